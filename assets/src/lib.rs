@@ -1,0 +1,1 @@
+//! Files of `assets/` embedded into the binary: robot descriptions and station configs.

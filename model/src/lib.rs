@@ -1,0 +1,3 @@
+//! geomvla-model: GeomVLA (Florence-2 + 3D scene trajectory denoiser + 3D action denoiser) in candle.
+
+pub mod layers;

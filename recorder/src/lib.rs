@@ -1,0 +1,6 @@
+//! geomvla-recorder: robot I/O (simulated ALOHA2 station, Dynamixel servos), the robot model,
+//! teleoperation, cameras and MCAP episodes.
+
+pub mod arm;
+pub mod camera;
+pub mod frame;
