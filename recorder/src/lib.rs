@@ -4,3 +4,6 @@
 pub mod arm;
 pub mod camera;
 pub mod frame;
+pub mod pose;
+pub mod robot;
+pub mod station;
