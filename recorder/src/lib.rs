@@ -6,4 +6,6 @@ pub mod camera;
 pub mod frame;
 pub mod pose;
 pub mod robot;
+pub mod sim;
 pub mod station;
+pub mod teleop;

@@ -16,15 +16,21 @@ pub struct IkOptions {
     pub position_tolerance: f64,
     /// …and the rotation error below this (rad).
     pub rotation_tolerance: f64,
-    /// Damping λ of `Jᵀ(JJᵀ + λ²I)⁻¹` far from the target; it shrinks with the error
-    /// (λ·min(1, 10·|e|)) so the last iterations converge like Gauss–Newton.
+    /// Damping λ of `Jᵀ(JJᵀ + λ²I)⁻¹` far from the target; it shrinks with the error,
+    /// λ·max(`damping_floor`, min(1, 10·|e|)), so the last iterations converge like Gauss–Newton.
     pub damping: f64,
+    /// Fraction of `damping` kept however small the error: 1 for constant damping (steady
+    /// tracking near singular wrist poses), 0 for the most precise solutions.
+    pub damping_floor: f64,
     /// Largest joint change per iteration (rad).
     pub max_step: f64,
     /// Extra attempts from seeded random configurations when the given seed fails.
     pub restarts: usize,
     /// Seed of those restarts.
     pub rng_seed: u64,
+    /// Narrower joint bounds `(lower, upper)` than the URDF's, e.g. to keep a tracker on one
+    /// branch of the wrist; intersected with the URDF limits.
+    pub joint_bounds: Option<([f64; ARM_JOINTS], [f64; ARM_JOINTS])>,
 }
 
 impl Default for IkOptions {
@@ -34,9 +40,11 @@ impl Default for IkOptions {
             position_tolerance: 2e-5,
             rotation_tolerance: 2e-4,
             damping: 0.03,
+            damping_floor: 0.0,
             max_step: 0.3,
             restarts: 40,
             rng_seed: 7,
+            joint_bounds: None,
         }
     }
 }
@@ -49,6 +57,8 @@ impl Default for IkOptions {
 pub struct IkError {
     pub position_error_m: f64,
     pub rotation_error_rad: f64,
+    /// The joint angles (within limits) that came closest.
+    pub best: [f64; ARM_JOINTS],
 }
 
 fn pose_error(model: &ArmModel, q: &[f64; ARM_JOINTS], target: &Isometry3<f64>) -> Vector6<f64> {
@@ -67,7 +77,13 @@ impl ArmModel {
         seed: &[f64; ARM_JOINTS],
         opts: &IkOptions,
     ) -> Result<[f64; ARM_JOINTS], IkError> {
-        let (lower, upper) = self.arm_limits();
+        let (mut lower, mut upper) = self.arm_limits();
+        if let Some((lo, hi)) = opts.joint_bounds {
+            for i in 0..ARM_JOINTS {
+                lower[i] = lower[i].max(lo[i]);
+                upper[i] = upper[i].min(hi[i]);
+            }
+        }
         let clamp = |q: [f64; ARM_JOINTS]| -> [f64; ARM_JOINTS] {
             std::array::from_fn(|i| q[i].clamp(lower[i], upper[i]))
         };
@@ -75,6 +91,7 @@ impl ArmModel {
         let mut best = IkError {
             position_error_m: f64::INFINITY,
             rotation_error_rad: f64::INFINITY,
+            best: clamp(*seed),
         };
         for attempt in 0..=opts.restarts {
             let mut q = if attempt == 0 {
@@ -97,13 +114,14 @@ impl ArmModel {
                     best = IkError {
                         position_error_m: ep,
                         rotation_error_rad: er,
+                        best: q,
                     };
                 }
                 if ep < opts.position_tolerance && er < opts.rotation_tolerance {
                     return Ok(q);
                 }
                 let j = self.jacobian(&q);
-                let lambda = opts.damping * (10.0 * e.norm()).min(1.0);
+                let lambda = opts.damping * (10.0 * e.norm()).min(1.0).max(opts.damping_floor);
                 let jjt: Matrix6<f64> = &j * j.transpose() + Matrix6::identity() * lambda.powi(2);
                 let Some(inv) = jjt.try_inverse() else { break };
                 let dq = j.transpose() * (inv * e);

@@ -1,0 +1,66 @@
+//! Running a scripted demonstration on the simulated station: expert (virtual leader) →
+//! teleop mapping → clamped follower commands → world step, at the control rate.
+
+use super::expert::ScriptedExpert;
+use super::tasks::Task;
+use super::world::SimWorld;
+use crate::arm::JOINTS;
+use crate::station::StationConfig;
+use crate::teleop::leader_to_follower;
+
+/// Result of one scripted episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RolloutOutcome {
+    pub task: Task,
+    pub seed: u64,
+    pub success: bool,
+    /// Control ticks simulated.
+    pub steps: usize,
+    /// Why the expert gave up, if it did.
+    pub expert_failure: Option<String>,
+}
+
+/// One control tick as seen by a recorder: leader targets and the follower command sent.
+pub struct Tick<'a> {
+    pub world: &'a SimWorld,
+    pub step: usize,
+    pub leader: [f64; JOINTS],
+    pub follower_command: [f64; JOINTS],
+}
+
+/// Runs the scripted expert of `task` for `seed` on `station` for at most `max_steps` ticks,
+/// calling `on_tick` after every world step.
+pub fn run_scripted(
+    station: &StationConfig,
+    task: Task,
+    seed: u64,
+    max_steps: usize,
+    mut on_tick: impl FnMut(&Tick),
+) -> RolloutOutcome {
+    let mut world = SimWorld::new(station.clone(), task.layout(seed));
+    let mut expert = ScriptedExpert::new(task, &world, 0);
+    let gripper = station.arms[0].gripper;
+    let mut steps = 0;
+    while steps < max_steps {
+        let Some(leader) = expert.next_action(&world) else {
+            break;
+        };
+        let follower_command = leader_to_follower(&leader, &gripper);
+        world.command(0, &follower_command);
+        world.step();
+        steps += 1;
+        on_tick(&Tick {
+            world: &world,
+            step: steps,
+            leader,
+            follower_command,
+        });
+    }
+    RolloutOutcome {
+        task,
+        seed,
+        success: task.success(&world),
+        steps,
+        expert_failure: expert.failure().map(str::to_string),
+    }
+}
