@@ -4,3 +4,4 @@
 pub mod arm;
 pub mod camera;
 pub mod frame;
+pub mod render;

@@ -1,0 +1,133 @@
+//! Filling one screen-space triangle into the z-buffer, colour and body-id buffers.
+//!
+//! Vertices are snapped to fixed point ([`SUBPIXEL`] steps per pixel) and coverage is decided
+//! with exact integer edge functions at pixel centres (pixel `(u, v)` is covered when the point
+//! `(u, v)` is inside), with the top-left rule for pixels exactly on an edge: triangles sharing
+//! an edge neither leave a crack nor cover a pixel twice. Each row's covered span is solved
+//! from the edge functions directly (no per-pixel inside test), so long thin triangles cost
+//! only their rows.
+
+/// Fixed-point steps per pixel for snapped vertex coordinates.
+pub const SUBPIXEL: i64 = 256;
+
+/// Inverse depth `1 / z` as an affine function of pixel coordinates over one triangle:
+/// `a * u + b * v + c`, clamped to `[iz_min, iz_max]` (the range over the triangle's vertices),
+/// which keeps values at snapped edge pixels from running away on nearly edge-on triangles.
+#[derive(Clone, Copy, Debug)]
+pub struct DepthPlane {
+    pub a: f64,
+    pub b: f64,
+    pub c: f64,
+    pub iz_min: f64,
+    pub iz_max: f64,
+}
+
+/// The buffers one frame is drawn into, all row-major `width * height` pixels.
+pub struct Target<'a> {
+    pub width: usize,
+    pub height: usize,
+    /// Inverse depth `1 / z` of the nearest surface so far (0 = nothing).
+    pub inv_depth: &'a mut [f32],
+    /// RGB8.
+    pub color: &'a mut [u8],
+    pub body_id: &'a mut [u16],
+}
+
+/// What a covered pixel receives when the triangle is nearest.
+#[derive(Clone, Copy, Debug)]
+pub struct Fragment {
+    pub color: [u8; 3],
+    pub body_id: u16,
+}
+
+fn floor_div(a: i64, b: i64) -> i64 {
+    a.div_euclid(b)
+}
+
+fn ceil_div(a: i64, b: i64) -> i64 {
+    -(-a).div_euclid(b)
+}
+
+/// Draws the triangle with fixed-point vertices `xy` (pixel × [`SUBPIXEL`]) of either winding,
+/// keeping a pixel only where it is nearer than what the buffer holds (strictly: on exact ties
+/// the earlier triangle stays).
+pub fn fill_triangle(target: &mut Target<'_>, xy: [[i64; 2]; 3], plane: &DepthPlane, frag: Fragment) {
+    let [p0, mut p1, mut p2] = xy;
+    let area = (p1[0] - p0[0]) * (p2[1] - p0[1]) - (p1[1] - p0[1]) * (p2[0] - p0[0]);
+    if area == 0 {
+        return;
+    }
+    if area < 0 {
+        std::mem::swap(&mut p1, &mut p2);
+    }
+    let (w, h) = (target.width as i64, target.height as i64);
+    let xmin = p0[0].min(p1[0]).min(p2[0]);
+    let xmax = p0[0].max(p1[0]).max(p2[0]);
+    let ymin = p0[1].min(p1[1]).min(p2[1]);
+    let ymax = p0[1].max(p1[1]).max(p2[1]);
+    let u_lo = ceil_div(xmin, SUBPIXEL).max(0);
+    let u_hi = floor_div(xmax, SUBPIXEL).min(w - 1);
+    let v_lo = ceil_div(ymin, SUBPIXEL).max(0);
+    let v_hi = floor_div(ymax, SUBPIXEL).min(h - 1);
+    if u_lo > u_hi || v_lo > v_hi {
+        return;
+    }
+    // Edge a→b: E(P) = dx (Py - ay) - dy (Px - ax) ≥ 0 inside (positive area). Pixels with
+    // E = 0 belong to the triangle only on "top-left" edges (dy < 0, or dy = 0 and dx > 0);
+    // a shared edge runs the other way in the neighbour, so exactly one of them takes it.
+    struct Edge {
+        /// E at (u = 0, current row).
+        e_row: i64,
+        /// E change per row.
+        step_v: i64,
+        /// E change per pixel to the right.
+        step_u: i64,
+        /// Smallest E that counts as inside (0 or 1).
+        threshold: i64,
+    }
+    let edge = |a: [i64; 2], b: [i64; 2]| {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let top_left = dy < 0 || (dy == 0 && dx > 0);
+        Edge {
+            e_row: dx * (v_lo * SUBPIXEL - a[1]) + dy * a[0],
+            step_v: dx * SUBPIXEL,
+            step_u: -dy * SUBPIXEL,
+            threshold: if top_left { 0 } else { 1 },
+        }
+    };
+    let mut edges = [edge(p0, p1), edge(p1, p2), edge(p2, p0)];
+    let [r, g, b] = frag.color;
+    for v in v_lo..=v_hi {
+        let (mut lo, mut hi) = (u_lo, u_hi);
+        for e in &edges {
+            // Solve e_row + step_u * u ≥ threshold for integer u.
+            if e.step_u > 0 {
+                lo = lo.max(ceil_div(e.threshold - e.e_row, e.step_u));
+            } else if e.step_u < 0 {
+                hi = hi.min(floor_div(e.e_row - e.threshold, -e.step_u));
+            } else if e.e_row < e.threshold {
+                hi = lo - 1;
+            }
+        }
+        for e in &mut edges {
+            e.e_row += e.step_v;
+        }
+        if lo > hi {
+            continue;
+        }
+        let row = v as usize * target.width;
+        let row_c = plane.b * v as f64 + plane.c;
+        for u in lo as usize..=hi as usize {
+            let iz = (plane.a * u as f64 + row_c).clamp(plane.iz_min, plane.iz_max) as f32;
+            let i = row + u;
+            if iz > target.inv_depth[i] {
+                target.inv_depth[i] = iz;
+                target.body_id[i] = frag.body_id;
+                let c = &mut target.color[3 * i..3 * i + 3];
+                c[0] = r;
+                c[1] = g;
+                c[2] = b;
+            }
+        }
+    }
+}
