@@ -32,11 +32,7 @@ fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>) -> Isometry3
 }
 
 fn ray_cam(k: &CameraIntrinsics, u: u32, v: u32) -> Vector3<f64> {
-    Vector3::new(
-        (u as f64 - k.cx) / k.fx,
-        (v as f64 - k.cy) / k.fy,
-        1.0,
-    )
+    Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0)
 }
 
 /// Camera-frame depth where the ray of pixel (u, v) enters the box, if it does (slab test).
@@ -114,8 +110,8 @@ fn box_depth_matches_ray_cast_and_unprojects_onto_the_box() {
                     "pose {pose_index} pixel ({u},{v}): depth {d} vs ray cast {z}"
                 );
                 // Unprojected through K and T_base_cam, the pixel lies on the box surface.
-                let p_box = t_base_box.inverse()
-                    * (t_base_cam * k.unproject(u as f64, v as f64, d));
+                let p_box =
+                    t_base_box.inverse() * (t_base_cam * k.unproject(u as f64, v as f64, d));
                 let surface = (0..3)
                     .map(|a| p_box[a].abs() - half[a])
                     .fold(f64::NEG_INFINITY, f64::max);
@@ -126,7 +122,10 @@ fn box_depth_matches_ray_cast_and_unprojects_onto_the_box() {
                 checked += 1;
             }
         }
-        assert!(checked > 2000, "pose {pose_index}: only {checked} box pixels");
+        assert!(
+            checked > 2000,
+            "pose {pose_index}: only {checked} box pixels"
+        );
         // Only pixel centres within the 1/256 px vertex snapping of a silhouette may differ.
         assert!(
             coverage_mismatch <= 8,
@@ -154,8 +153,12 @@ fn nearer_box_occludes_farther_whatever_the_draw_order() {
         body_id: 2,
     };
     let mut raster = Rasterizer::new(RenderSettings::default()).unwrap();
-    let a = raster.render(&[near, far], &k, &t_base_cam, "c", 0).unwrap();
-    let b = raster.render(&[far, near], &k, &t_base_cam, "c", 0).unwrap();
+    let a = raster
+        .render(&[near, far], &k, &t_base_cam, "c", 0)
+        .unwrap();
+    let b = raster
+        .render(&[far, near], &k, &t_base_cam, "c", 0)
+        .unwrap();
     assert_eq!(a, b, "draw order changed the image");
     // Image centre ray passes through both boxes: the near one is seen, at its front face.
     let c = pixel(&a, 320, 240);
@@ -237,14 +240,20 @@ fn cylinder_and_cup_silhouettes_have_no_holes() {
             let mut total = 0;
             for v in 0..k.height {
                 let row = &mut (0..k.width).map(|u| frame.body_id[pixel(&frame, u, v)] == id);
-                assert!(runs(row) <= 1, "eye {eye:?}: row {v} of body {id} has a gap");
+                assert!(
+                    runs(row) <= 1,
+                    "eye {eye:?}: row {v} of body {id} has a gap"
+                );
                 total += (0..k.width)
                     .filter(|&u| frame.body_id[pixel(&frame, u, v)] == id)
                     .count();
             }
             for u in 0..k.width {
                 let col = &mut (0..k.height).map(|v| frame.body_id[pixel(&frame, u, v)] == id);
-                assert!(runs(col) <= 1, "eye {eye:?}: column {u} of body {id} has a gap");
+                assert!(
+                    runs(col) <= 1,
+                    "eye {eye:?}: column {u} of body {id} has a gap"
+                );
             }
             assert!(total > 3000, "body {id} only covers {total} pixels");
         }
@@ -288,7 +297,10 @@ fn box_straddling_the_near_plane_keeps_its_visible_part() {
             }
         }
     }
-    assert!(covered > 5000, "only {covered} pixels of the face are drawn");
+    assert!(
+        covered > 5000,
+        "only {covered} pixels of the face are drawn"
+    );
     assert!(mismatch <= 8, "{mismatch} pixels differ from the ray cast");
     let z_min = frame.depth_mm.iter().filter(|&&d| d > 0).min().unwrap();
     assert!(*z_min < 80, "nearest drawn depth {z_min} mm");
@@ -306,13 +318,24 @@ fn depth_outside_the_sensor_range_is_invalid_but_still_drawn() {
         body_id: 2,
     };
     let mut raster = Rasterizer::new(RenderSettings::default()).unwrap();
-    let centre = pixel(&raster.render(&[], &intrinsics(), &Isometry3::identity(), "c", 0).unwrap(), 320, 240);
+    let centre = pixel(
+        &raster
+            .render(&[], &intrinsics(), &Isometry3::identity(), "c", 0)
+            .unwrap(),
+        320,
+        240,
+    );
     for (depth_min, depth_max, expected) in [(0.2, 3.0, 1000), (0.2, 0.9, 0), (1.05, 3.0, 0)] {
         let mut k = intrinsics();
         k.depth_min = depth_min;
         k.depth_max = depth_max;
-        let frame = raster.render(&[item], &k, &Isometry3::identity(), "c", 0).unwrap();
-        assert_eq!(frame.depth_mm[centre], expected, "range [{depth_min}, {depth_max}]");
+        let frame = raster
+            .render(&[item], &k, &Isometry3::identity(), "c", 0)
+            .unwrap();
+        assert_eq!(
+            frame.depth_mm[centre], expected,
+            "range [{depth_min}, {depth_max}]"
+        );
         assert_eq!(frame.body_id[centre], 2);
         assert_ne!(&frame.color[3 * centre..3 * centre + 3], &[32, 32, 40]);
     }
@@ -327,10 +350,25 @@ fn station_scene() -> (Vec<Mesh>, Vec<(usize, Isometry3<f64>, [u8; 3], u16)>) {
         Mesh::capsule(0.02, 0.08, 16).unwrap(),
     ];
     let placed = vec![
-        (0, Isometry3::translation(0.0, 0.0, -0.02), [150, 110, 70], 1),
+        (
+            0,
+            Isometry3::translation(0.0, 0.0, -0.02),
+            [150, 110, 70],
+            1,
+        ),
         (1, Isometry3::translation(0.1, 0.05, 0.0), [220, 60, 60], 2),
-        (2, Isometry3::translation(-0.15, 0.1, 0.06), [60, 200, 90], 3),
-        (3, Isometry3::translation(0.0, -0.12, 0.035), [240, 220, 50], 4),
+        (
+            2,
+            Isometry3::translation(-0.15, 0.1, 0.06),
+            [60, 200, 90],
+            3,
+        ),
+        (
+            3,
+            Isometry3::translation(0.0, -0.12, 0.035),
+            [240, 220, 50],
+            4,
+        ),
         (
             4,
             Isometry3::new(Vector3::new(-0.05, -0.05, 0.2), Vector3::new(0.8, 0.3, 0.0)),
@@ -354,14 +392,19 @@ fn rendering_is_deterministic_and_reused_buffers_do_not_leak() {
         })
         .collect();
     let k = intrinsics();
-    let wrist = look_at(Point3::new(0.05, 0.0, 0.17), Point3::new(0.08, 0.02, 0.0), Vector3::x());
+    let wrist = look_at(
+        Point3::new(0.05, 0.0, 0.17),
+        Point3::new(0.08, 0.02, 0.0),
+        Vector3::x(),
+    );
     let front = look_at(Point3::new(0.0, -0.9, 0.6), Point3::origin(), Vector3::z());
     let mut a = Rasterizer::new(RenderSettings::default()).unwrap();
     let mut b = Rasterizer::new(RenderSettings::default()).unwrap();
     let first = a.render(&items, &k, &wrist, "wrist", 42).unwrap();
     // Another frame in between, then into a reused frame from a different camera.
     let mut reused = a.render(&items, &k, &front, "front", 7).unwrap();
-    a.render_into(&items, &k, &wrist, "wrist", 42, &mut reused).unwrap();
+    a.render_into(&items, &k, &wrist, "wrist", 42, &mut reused)
+        .unwrap();
     let other = b.render(&items, &k, &wrist, "wrist", 42).unwrap();
     assert_eq!(first, reused);
     assert_eq!(first, other);
@@ -434,13 +477,23 @@ fn bad_cameras_are_rejected_with_a_reason() {
     let mut raster = Rasterizer::new(RenderSettings::default()).unwrap();
     let mut k = intrinsics();
     k.fx = 0.0;
-    let err = raster.render(&[], &k, &Isometry3::identity(), "front", 0).unwrap_err();
+    let err = raster
+        .render(&[], &k, &Isometry3::identity(), "front", 0)
+        .unwrap_err();
     assert!(err.to_string().contains("front") && err.to_string().contains("fx"));
     let mut k = intrinsics();
     k.depth_max = k.depth_min;
-    assert!(raster.render(&[], &k, &Isometry3::identity(), "front", 0).is_err());
+    assert!(
+        raster
+            .render(&[], &k, &Isometry3::identity(), "front", 0)
+            .is_err()
+    );
     let pose = Isometry3::translation(f64::NAN, 0.0, 0.0);
-    assert!(raster.render(&[], &intrinsics(), &pose, "front", 0).is_err());
+    assert!(
+        raster
+            .render(&[], &intrinsics(), &pose, "front", 0)
+            .is_err()
+    );
     let bad = RenderSettings {
         near_clip: 0.0,
         ..RenderSettings::default()

@@ -51,7 +51,12 @@ fn ceil_div(a: i64, b: i64) -> i64 {
 /// Draws the triangle with fixed-point vertices `xy` (pixel × [`SUBPIXEL`]) of either winding,
 /// keeping a pixel only where it is nearer than what the buffer holds (strictly: on exact ties
 /// the earlier triangle stays).
-pub fn fill_triangle(target: &mut Target<'_>, xy: [[i64; 2]; 3], plane: &DepthPlane, frag: Fragment) {
+pub fn fill_triangle(
+    target: &mut Target<'_>,
+    xy: [[i64; 2]; 3],
+    plane: &DepthPlane,
+    frag: Fragment,
+) {
     let [p0, mut p1, mut p2] = xy;
     let area = (p1[0] - p0[0]) * (p2[1] - p0[1]) - (p1[1] - p0[1]) * (p2[0] - p0[0]);
     if area == 0 {
@@ -97,14 +102,15 @@ pub fn fill_triangle(target: &mut Target<'_>, xy: [[i64; 2]; 3], plane: &DepthPl
     };
     let mut edges = [edge(p0, p1), edge(p1, p2), edge(p2, p0)];
     let [r, g, b] = frag.color;
+    let width = target.width;
     for v in v_lo..=v_hi {
         let (mut lo, mut hi) = (u_lo, u_hi);
         for e in &edges {
             // Solve e_row + step_u * u ≥ threshold for integer u.
             if e.step_u > 0 {
-                lo = lo.max(ceil_div(e.threshold - e.e_row, e.step_u));
+                lo = lo.max(first_inside(e.threshold - e.e_row, e.step_u));
             } else if e.step_u < 0 {
-                hi = hi.min(floor_div(e.e_row - e.threshold, -e.step_u));
+                hi = hi.min(last_inside(e.e_row - e.threshold, -e.step_u));
             } else if e.e_row < e.threshold {
                 hi = lo - 1;
             }
@@ -115,19 +121,54 @@ pub fn fill_triangle(target: &mut Target<'_>, xy: [[i64; 2]; 3], plane: &DepthPl
         if lo > hi {
             continue;
         }
-        let row = v as usize * target.width;
-        let row_c = plane.b * v as f64 + plane.c;
-        for u in lo as usize..=hi as usize {
-            let iz = (plane.a * u as f64 + row_c).clamp(plane.iz_min, plane.iz_max) as f32;
-            let i = row + u;
-            if iz > target.inv_depth[i] {
-                target.inv_depth[i] = iz;
-                target.body_id[i] = frag.body_id;
-                let c = &mut target.color[3 * i..3 * i + 3];
+        let (lo, hi) = (lo as usize, hi as usize);
+        let start = v as usize * width + lo;
+        let len = hi - lo + 1;
+        let mut iz_u = plane.a * lo as f64 + plane.b * v as f64 + plane.c;
+        let depth = &mut target.inv_depth[start..start + len];
+        let ids = &mut target.body_id[start..start + len];
+        let colors = &mut target.color[3 * start..3 * (start + len)];
+        for ((z, id), c) in depth
+            .iter_mut()
+            .zip(ids.iter_mut())
+            .zip(colors.chunks_exact_mut(3))
+        {
+            let iz = iz_u.clamp(plane.iz_min, plane.iz_max) as f32;
+            iz_u += plane.a;
+            if iz > *z {
+                *z = iz;
+                *id = frag.body_id;
                 c[0] = r;
                 c[1] = g;
                 c[2] = b;
             }
         }
     }
+}
+
+/// Smallest integer `u` with `k u ≥ a` for `k > 0` (`⌈a / k⌉`): a floating-point estimate
+/// corrected with exact integer checks, cheaper than an `i64` division per row.
+#[inline]
+fn first_inside(a: i64, k: i64) -> i64 {
+    let mut u = (a as f64 / k as f64) as i64;
+    while k * u < a {
+        u += 1;
+    }
+    while k * (u - 1) >= a {
+        u -= 1;
+    }
+    u
+}
+
+/// Largest integer `u` with `k u ≤ a` for `k > 0` (`⌊a / k⌋`), like [`first_inside`].
+#[inline]
+fn last_inside(a: i64, k: i64) -> i64 {
+    let mut u = (a as f64 / k as f64) as i64;
+    while k * u > a {
+        u -= 1;
+    }
+    while k * (u + 1) <= a {
+        u += 1;
+    }
+    u
 }

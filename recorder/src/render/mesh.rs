@@ -108,11 +108,7 @@ impl Mesh {
                 );
                 let n = (b - a).cross(&(c - a));
                 let len = n.norm();
-                if len > 0.0 {
-                    n / len
-                } else {
-                    Vector3::zeros()
-                }
+                if len > 0.0 { n / len } else { Vector3::zeros() }
             })
             .collect();
         let mut min = positions[triangles[0][0] as usize];
@@ -151,7 +147,10 @@ impl Mesh {
     /// A box centred on the body origin with the given half extents along x, y, z (12
     /// triangles).
     pub fn cuboid(half_extents: Vector3<f64>) -> Result<Self, MeshError> {
-        for (name, value) in ["half_x", "half_y", "half_z"].into_iter().zip(half_extents.iter()) {
+        for (name, value) in ["half_x", "half_y", "half_z"]
+            .into_iter()
+            .zip(half_extents.iter())
+        {
             check_dim("cuboid", name, *value)?;
         }
         let h = half_extents;
@@ -194,7 +193,12 @@ impl Mesh {
     /// centre of the outside of the bottom: the cup spans `z ∈ [0, height]`, the cavity
     /// `r < outer_radius - wall`, `z ∈ [wall, height]`. A closed solid, so back-face culling
     /// applies and the inside of the cup is visible through the opening.
-    pub fn cup(outer_radius: f64, height: f64, wall: f64, segments: u32) -> Result<Self, MeshError> {
+    pub fn cup(
+        outer_radius: f64,
+        height: f64,
+        wall: f64,
+        segments: u32,
+    ) -> Result<Self, MeshError> {
         check_dim("cup", "outer_radius", outer_radius)?;
         check_dim("cup", "height", height)?;
         check_dim("cup", "wall", wall)?;

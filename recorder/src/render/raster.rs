@@ -21,9 +21,22 @@ pub struct Rasterizer {
     settings: RenderSettings,
     light: Vector3<f64>,
     inv_depth: Vec<f32>,
-    cam_points: Vec<Point3<f64>>,
+    cam_points: Vec<CamVertex>,
     poly: Vec<Point3<f64>>,
     scratch: Vec<Point3<f64>>,
+    /// Items sorted near to far (camera depth of the bounds centre, then index).
+    order: Vec<(f64, usize)>,
+}
+
+/// A mesh vertex in the camera frame with its clip codes and, when inside the guard band
+/// (`clip == 0`), its fixed-point projection and inverse depth.
+#[derive(Clone, Copy, Debug)]
+struct CamVertex {
+    p: Point3<f64>,
+    clip: u32,
+    image: u32,
+    xy: [i64; 2],
+    iz: f64,
 }
 
 /// Per-frame camera constants.
@@ -151,6 +164,7 @@ impl Rasterizer {
             cam_points: Vec::new(),
             poly: Vec::new(),
             scratch: Vec::new(),
+            order: Vec::new(),
         })
     }
 
@@ -203,20 +217,23 @@ impl Rasterizer {
             )?;
         }
         let n = k.pixel_count();
+        let row_bytes = 3 * k.width as usize;
         frame.camera.clear();
         frame.camera.push_str(camera);
         frame.stamp_ns = stamp_ns;
         frame.width = k.width;
         frame.height = k.height;
         frame.color.resize(3 * n, 0);
-        for px in frame.color.chunks_exact_mut(3) {
+        for px in frame.color[..row_bytes].chunks_exact_mut(3) {
             px.copy_from_slice(&self.settings.background);
+        }
+        for row in 1..k.height as usize {
+            frame.color.copy_within(0..row_bytes, row * row_bytes);
         }
         frame.body_id.clear();
         frame.body_id.resize(n, BODY_NONE);
         self.inv_depth.clear();
         self.inv_depth.resize(n, 0.0);
-
         let view = View::new(k, self.settings.near_clip);
         let t_cam_base = t_base_cam.inverse();
         let mut target = Target {
@@ -226,7 +243,17 @@ impl Rasterizer {
             color: &mut frame.color,
             body_id: &mut frame.body_id,
         };
-        for item in items {
+        // Near to far, so that hidden surfaces mostly fail the depth test instead of being
+        // drawn and overwritten. The order only decides exact depth ties, deterministically.
+        self.order.clear();
+        self.order.extend(items.iter().enumerate().map(|(i, item)| {
+            let center = item.t_base_body * item.mesh.bounds().center;
+            ((t_cam_base * center).z, i)
+        }));
+        self.order
+            .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for &(_, index) in &self.order {
+            let item = &items[index];
             draw_item(
                 &mut target,
                 &view,
@@ -240,15 +267,18 @@ impl Rasterizer {
             );
         }
 
-        frame.depth_mm.clear();
-        frame.depth_mm.extend(self.inv_depth.iter().map(|&iz| {
-            let z = 1.0 / iz as f64;
-            if iz > 0.0 && z >= k.depth_min && z <= k.depth_max {
-                (z * 1000.0).round().min(u16::MAX as f64) as u16
+        // Valid depth z ∈ [depth_min, depth_max] ⇔ 1/z ∈ [1/depth_max, 1/depth_min].
+        let iz_lo = (1.0 / k.depth_max) as f32;
+        let iz_hi = (1.0 / k.depth_min) as f32;
+        frame.depth_mm.resize(n, DEPTH_INVALID);
+        for (d, &iz) in frame.depth_mm.iter_mut().zip(&self.inv_depth) {
+            let mm = (1000.0 / iz + 0.5).min(u16::MAX as f32) as u16;
+            *d = if iz >= iz_lo && iz <= iz_hi {
+                mm
             } else {
                 DEPTH_INVALID
-            }
-        }));
+            };
+        }
         Ok(())
     }
 }
@@ -261,7 +291,7 @@ fn draw_item(
     light: &Vector3<f64>,
     t_cam_base: &Isometry3<f64>,
     item: &RenderItem<'_>,
-    cam_points: &mut Vec<Point3<f64>>,
+    cam_points: &mut Vec<CamVertex>,
     poly: &mut Vec<Point3<f64>>,
     scratch: &mut Vec<Point3<f64>>,
 ) {
@@ -272,20 +302,36 @@ fn draw_item(
         return;
     }
     cam_points.clear();
-    cam_points.extend(mesh.positions().iter().map(|p| t_cam_body * p));
+    cam_points.extend(mesh.positions().iter().map(|p| {
+        let p = t_cam_body * p;
+        let clip = view.clip_code(&p);
+        let (xy, iz) = if clip == 0 {
+            (view.project_fixed(&p), 1.0 / p.z)
+        } else {
+            ([0, 0], 0.0)
+        };
+        CamVertex {
+            p,
+            clip,
+            image: view.image_code(&p),
+            xy,
+            iz,
+        }
+    }));
     let rot_base_body = item.t_base_body.rotation;
     let two_sided = mesh.two_sided();
 
     for (tri, n_body) in mesh.triangles().iter().zip(mesh.face_normals()) {
-        let p = [
-            cam_points[tri[0] as usize],
-            cam_points[tri[1] as usize],
-            cam_points[tri[2] as usize],
+        let vs = [
+            &cam_points[tri[0] as usize],
+            &cam_points[tri[1] as usize],
+            &cam_points[tri[2] as usize],
         ];
         // Outside one image side (or all in front of the near plane): invisible.
-        if view.image_code(&p[0]) & view.image_code(&p[1]) & view.image_code(&p[2]) != 0 {
+        if vs[0].image & vs[1].image & vs[2].image != 0 {
             continue;
         }
+        let p = [vs[0].p, vs[1].p, vs[2].p];
         let normal = (p[1] - p[0]).cross(&(p[2] - p[0]));
         // The plane normal · x = dist; the camera centre sees the front when dist < 0.
         let dist = normal.dot(&p[0].coords);
@@ -299,7 +345,7 @@ fn draw_item(
         let n_base = rot_base_body * n_body;
         let lambert = if front { 1.0 } else { -1.0 } * n_base.dot(light);
         let intensity = settings.ambient + (1.0 - settings.ambient) * lambert.max(0.0);
-        let shade = |c: u8| (c as f64 * intensity).round().min(255.0) as u8;
+        let shade = |c: u8| (c as f64 * intensity + 0.5).min(255.0) as u8;
         let frag = Fragment {
             color: [
                 shade(item.color[0]),
@@ -314,22 +360,16 @@ fn draw_item(
         let b = normal.y / (view.fy * dist);
         let c = (normal.z - normal.x * view.cx / view.fx - normal.y * view.cy / view.fy) / dist;
 
-        let mask = view.clip_code(&p[0]) | view.clip_code(&p[1]) | view.clip_code(&p[2]);
+        let mask = vs[0].clip | vs[1].clip | vs[2].clip;
         if mask == 0 {
-            let iz = [1.0 / p[0].z, 1.0 / p[1].z, 1.0 / p[2].z];
             let plane = DepthPlane {
                 a,
                 b,
                 c,
-                iz_min: iz[0].min(iz[1]).min(iz[2]),
-                iz_max: iz[0].max(iz[1]).max(iz[2]),
+                iz_min: vs[0].iz.min(vs[1].iz).min(vs[2].iz),
+                iz_max: vs[0].iz.max(vs[1].iz).max(vs[2].iz),
             };
-            let xy = [
-                view.project_fixed(&p[0]),
-                view.project_fixed(&p[1]),
-                view.project_fixed(&p[2]),
-            ];
-            fill_triangle(target, xy, &plane, frag);
+            fill_triangle(target, [vs[0].xy, vs[1].xy, vs[2].xy], &plane, frag);
             continue;
         }
         poly.clear();
@@ -371,7 +411,10 @@ fn check_intrinsics(k: &CameraIntrinsics, camera: &str) -> Result<(), RenderErro
         })
     };
     if !(k.fx.is_finite() && k.fx > 0.0 && k.fy.is_finite() && k.fy > 0.0) {
-        return bad(format!("fx {} and fy {} must be finite and > 0", k.fx, k.fy));
+        return bad(format!(
+            "fx {} and fy {} must be finite and > 0",
+            k.fx, k.fy
+        ));
     }
     if !(k.cx.is_finite() && k.cy.is_finite()) {
         return bad(format!("cx {} and cy {} must be finite", k.cx, k.cy));
