@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use geomvla_recorder::camera::CameraIntrinsics;
 use geomvla_recorder::frame::RgbdFrame;
-use geomvla_recorder::render::{Mesh, Rasterizer, RenderItem, RenderSettings};
+use geomvla_recorder::render::{Mesh, depth_colormap, Rasterizer, RenderItem, RenderSettings};
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>) -> Isometry3<f64> {
@@ -19,6 +19,13 @@ fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>) -> Isometry3
         Translation3::from(eye.coords),
         UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[x, y, z])),
     )
+}
+
+/// Time this thread has spent on a CPU (ns), from Linux `/proc/thread-self/schedstat`; the
+/// machine running the benchmark may be shared, so wall time alone overstates the cost.
+fn on_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
 }
 
 fn main() {
@@ -152,39 +159,69 @@ fn main() {
         );
     }
 
+    // GEOMVLA_RENDER_DUMP=<dir> writes each camera's colour and colormapped depth as PPM.
+    if let Ok(dir) = std::env::var("GEOMVLA_RENDER_DUMP") {
+        for f in &frames {
+            let depth = depth_colormap(&f.depth_mm, 100, 1500);
+            for (suffix, rgb) in [("color", &f.color), ("depth", &depth)] {
+                let path = std::path::Path::new(&dir).join(format!("{}_{suffix}.ppm", f.camera));
+                let mut bytes = format!("P6\n{} {}\n255\n", f.width, f.height).into_bytes();
+                bytes.extend_from_slice(rgb);
+                std::fs::write(&path, bytes).expect("cannot write the dump");
+            }
+        }
+    }
+
     let iterations = 200;
-    let mut per_camera: Vec<Vec<f64>> = vec![Vec::new(); cameras.len()];
+    // Per frame: wall time and, where the OS reports it, this thread's on-CPU time (ms).
+    let mut wall: Vec<Vec<f64>> = vec![Vec::new(); cameras.len()];
+    let mut cpu: Vec<Vec<f64>> = vec![Vec::new(); cameras.len()];
     let start = Instant::now();
     for it in 0..iterations {
         for (c, (name, k, t)) in cameras.iter().enumerate() {
+            let cpu0 = on_cpu_ns();
             let t0 = Instant::now();
             raster
                 .render_into(&items, k, t, name, it as u64, &mut frames[c])
                 .unwrap();
-            per_camera[c].push(t0.elapsed().as_secs_f64() * 1e3);
+            wall[c].push(t0.elapsed().as_secs_f64() * 1e3);
+            if let Some((a, b)) = cpu0.zip(on_cpu_ns()) {
+                cpu[c].push((b - a) as f64 * 1e-6);
+            }
         }
     }
     let total = start.elapsed().as_secs_f64();
-    let stats = |v: &mut Vec<f64>| {
+    let stats = |v: &[f64]| {
+        let mut v = v.to_vec();
         v.sort_by(f64::total_cmp);
         let mean = v.iter().sum::<f64>() / v.len() as f64;
-        let p99 = v[((v.len() as f64 * 0.99).ceil() as usize - 1).min(v.len() - 1)];
+        let p99 = v[((v.len() as f64 * 0.99).ceil() as usize).clamp(1, v.len()) - 1];
         (mean, p99)
     };
-    let mut all: Vec<f64> = per_camera.iter().flatten().copied().collect();
-    for (c, v) in per_camera.iter_mut().enumerate() {
-        let (mean, p99) = stats(v);
+    println!("per camera frame ({iterations} frames each, single thread):");
+    for (c, cam) in cameras.iter().enumerate() {
+        let (mean, p99) = stats(&wall[c]);
+        let cpu_text = if cpu[c].is_empty() {
+            "on-CPU n/a".to_string()
+        } else {
+            let (m, p) = stats(&cpu[c]);
+            format!("on-CPU mean {m:6.3} ms  p99 {p:6.3} ms")
+        };
+        println!("  {:5}: wall mean {mean:6.3} ms  p99 {p99:6.3} ms | {cpu_text}", cam.0);
+    }
+    let all_wall: Vec<f64> = wall.concat();
+    let all_cpu: Vec<f64> = cpu.concat();
+    let (mean, p99) = stats(&all_wall);
+    println!(
+        "all cameras: wall mean {mean:.3} ms  p99 {p99:.3} ms, {:.1} frames/s wall",
+        all_wall.len() as f64 / total
+    );
+    if !all_cpu.is_empty() {
+        let (m, p) = stats(&all_cpu);
         println!(
-            "  {:5}: mean {mean:6.3} ms  p99 {p99:6.3} ms per frame",
-            cameras[c].0
+            "all cameras: on-CPU mean {m:.3} ms  p99 {p:.3} ms, {:.0} frames/s of one core \
+             (3 cameras at 30 Hz need 90 frames/s)",
+            1e3 / m
         );
     }
-    let (mean, p99) = stats(&mut all);
-    let frames_done = iterations * cameras.len();
-    println!(
-        "all cameras: mean {mean:.3} ms  p99 {p99:.3} ms per frame, {:.1} frames/s single thread \
-         ({:.1} station steps of 3 cameras per second; 30 Hz needs 90 frames/s)",
-        frames_done as f64 / total,
-        iterations as f64 / total
-    );
 }

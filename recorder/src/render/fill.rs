@@ -116,7 +116,8 @@ pub fn fill_triangle(
             }
         }
         for e in &mut edges {
-            e.e_row += e.step_v;
+            // Bounded far below i64::MAX by the guard band; wrapping skips overflow checks.
+            e.e_row = e.e_row.wrapping_add(e.step_v);
         }
         if lo > hi {
             continue;
@@ -151,10 +152,10 @@ pub fn fill_triangle(
 #[inline]
 fn first_inside(a: i64, k: i64) -> i64 {
     let mut u = (a as f64 / k as f64) as i64;
-    while k * u < a {
+    while k.wrapping_mul(u) < a {
         u += 1;
     }
-    while k * (u - 1) >= a {
+    while k.wrapping_mul(u - 1) >= a {
         u -= 1;
     }
     u
@@ -164,11 +165,138 @@ fn first_inside(a: i64, k: i64) -> i64 {
 #[inline]
 fn last_inside(a: i64, k: i64) -> i64 {
     let mut u = (a as f64 / k as f64) as i64;
-    while k * u > a {
+    while k.wrapping_mul(u) > a {
         u -= 1;
     }
-    while k * (u + 1) <= a {
+    while k.wrapping_mul(u + 1) <= a {
         u += 1;
     }
     u
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Draws each triangle into fresh buffers and counts, per pixel, how many covered it.
+    fn coverage_counts(width: usize, height: usize, tris: &[[[i64; 2]; 3]]) -> Vec<u32> {
+        let mut counts = vec![0u32; width * height];
+        let plane = DepthPlane {
+            a: 0.0,
+            b: 0.0,
+            c: 1.0,
+            iz_min: 1.0,
+            iz_max: 1.0,
+        };
+        for tri in tris {
+            let (mut z, mut color, mut id) = (
+                vec![0.0f32; width * height],
+                vec![0u8; 3 * width * height],
+                vec![0u16; width * height],
+            );
+            let mut target = Target {
+                width,
+                height,
+                inv_depth: &mut z,
+                color: &mut color,
+                body_id: &mut id,
+            };
+            let frag = Fragment {
+                color: [1, 2, 3],
+                body_id: 1,
+            };
+            fill_triangle(&mut target, *tri, &plane, frag);
+            for (c, &i) in counts.iter_mut().zip(&id) {
+                *c += u32::from(i);
+            }
+        }
+        counts
+    }
+
+    #[test]
+    fn a_random_triangulated_square_covers_every_pixel_exactly_once() {
+        // A grid over a 40×30 px image, larger than it, with randomly jittered inner vertices
+        // (some exactly on pixel centres, so edges pass through sample points), each cell
+        // split along a random diagonal and wound either way.
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let (w, h) = (40usize, 30usize);
+        let n = 8;
+        let mut grid = vec![[0i64; 2]; (n + 1) * (n + 1)];
+        for j in 0..=n {
+            for i in 0..=n {
+                let x = -SUBPIXEL * 3 + (46 * SUBPIXEL * i as i64) / n as i64;
+                let y = -SUBPIXEL * 3 + (36 * SUBPIXEL * j as i64) / n as i64;
+                let inner = i > 0 && i < n && j > 0 && j < n;
+                let (jx, jy) = if inner && rng.random_bool(0.5) {
+                    (
+                        rng.random_range(-SUBPIXEL..SUBPIXEL),
+                        rng.random_range(-SUBPIXEL..SUBPIXEL),
+                    )
+                } else {
+                    (0, 0)
+                };
+                let mut snap = |c: i64| if inner && rng.random_bool(0.3) { c - c % SUBPIXEL } else { c };
+                grid[j * (n + 1) + i] = [snap(x + jx), snap(y + jy)];
+            }
+        }
+        let mut tris = Vec::new();
+        for j in 0..n {
+            for i in 0..n {
+                let a = grid[j * (n + 1) + i];
+                let b = grid[j * (n + 1) + i + 1];
+                let c = grid[(j + 1) * (n + 1) + i + 1];
+                let d = grid[(j + 1) * (n + 1) + i];
+                let pair = if rng.random_bool(0.5) {
+                    [[a, b, c], [a, c, d]]
+                } else {
+                    [[a, b, d], [b, c, d]]
+                };
+                for t in pair {
+                    tris.push(if rng.random_bool(0.5) { t } else { [t[0], t[2], t[1]] });
+                }
+            }
+        }
+        let counts = coverage_counts(w, h, &tris);
+        assert!(counts.iter().all(|&c| c == 1), "counts {counts:?}");
+    }
+
+    #[test]
+    fn fan_with_edges_through_pixel_centres_covers_each_pixel_once() {
+        // 16 triangles around the pixel centre (10, 10), all vertices on pixel centres, so
+        // every edge passes exactly through sample points, including the shared centre.
+        let s = SUBPIXEL;
+        let c = [10 * s, 10 * s];
+        let ring: Vec<[i64; 2]> = (0..16)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as f64 / 16.0;
+                [
+                    ((10.0 + 8.0 * a.cos()).round() as i64) * s,
+                    ((10.0 + 8.0 * a.sin()).round() as i64) * s,
+                ]
+            })
+            .collect();
+        let tris: Vec<_> = (0..16).map(|k| [c, ring[k], ring[(k + 1) % 16]]).collect();
+        let counts = coverage_counts(21, 21, &tris);
+        assert!(counts.iter().all(|&n| n <= 1), "a pixel was covered twice");
+        assert_eq!(counts[10 * 21 + 10], 1, "the shared centre vertex was lost");
+        // Interior of the polygon (well inside the ring) is fully covered.
+        for v in 5..16 {
+            for u in 5..16 {
+                assert_eq!(counts[v * 21 + u], 1, "pixel ({u},{v})");
+            }
+        }
+    }
+
+    #[test]
+    fn exact_division_helpers_match_integer_floor_and_ceil() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..10_000 {
+            let a = rng.random_range(-1_i64 << 40..1_i64 << 40);
+            let k = rng.random_range(1..1_i64 << 22);
+            assert_eq!(first_inside(a, k), ceil_div(a, k), "ceil {a}/{k}");
+            assert_eq!(last_inside(a, k), floor_div(a, k), "floor {a}/{k}");
+        }
+    }
 }
