@@ -5,6 +5,7 @@ pub mod arm;
 pub mod camera;
 pub mod frame;
 pub mod pose;
+pub mod render;
 pub mod robot;
 pub mod sim;
 pub mod station;
