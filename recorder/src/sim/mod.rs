@@ -1,14 +1,17 @@
 //! The simulated ALOHA2 station: a deterministic tabletop world, its tasks and scripted experts.
 
+pub mod cameras;
 pub mod expert;
 pub mod objects;
 pub mod rollout;
 pub mod settle;
 pub mod tasks;
+pub mod tracks;
 pub mod world;
 
+pub use cameras::{SimCameraError, StationCameras};
 pub use expert::ScriptedExpert;
 pub use objects::{ObjectRole, ObjectShape};
-pub use rollout::{RolloutOutcome, Tick, run_scripted};
+pub use rollout::{RolloutOutcome, Tick, camera_due, run_scripted};
 pub use tasks::{Task, UnknownTask};
 pub use world::{BodyPose, SimObject, SimWorld};

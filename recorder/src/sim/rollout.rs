@@ -64,3 +64,19 @@ pub fn run_scripted(
         expert_failure: expert.failure().map(str::to_string),
     }
 }
+
+/// Whether a camera running at `camera_hz` takes a frame at control tick `step` (1-based) of a
+/// loop at `control_hz`: on the ticks where `⌊t·camera_hz⌋` advances (30 of every 50 ticks).
+pub fn camera_due(step: usize, control_hz: f64, camera_hz: f64) -> bool {
+    let frames = |s: usize| ((s as f64 / control_hz) * camera_hz + 1e-9).floor() as u64;
+    step == 1 || frames(step) > frames(step - 1)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn cameras_at_30_hz_take_30_of_50_ticks() {
+        let n = (1..=50).filter(|&s| super::camera_due(s, 50.0, 30.0)).count();
+        assert_eq!(n, 30);
+    }
+}
