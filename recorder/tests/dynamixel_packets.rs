@@ -62,7 +62,10 @@ fn manual_status_examples_decode() {
     // Ping reply of an XM430-W210 (model 1030), firmware 38.
     let ping = hex("FF FF FD 00 01 07 00 55 00 06 04 26 65 5D");
     let s = decode_one(&ping);
-    assert_eq!((s.id, s.error, s.params.clone()), (1, StatusError::default(), vec![0x06, 0x04, 0x26]));
+    assert_eq!(
+        (s.id, s.error, s.params.clone()),
+        (1, StatusError::default(), vec![0x06, 0x04, 0x26])
+    );
     assert_eq!(s.encode(), ping);
     // Present Position 166 of ID 1.
     let read = hex("FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0");
@@ -84,7 +87,9 @@ fn crc_is_the_robotis_crc16() {
 
 #[test]
 fn status_error_byte_round_trips() {
-    for byte in [0x00, 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x80, 0x87, 0x0C] {
+    for byte in [
+        0x00, 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x80, 0x87, 0x0C,
+    ] {
         assert_eq!(StatusError::from_byte(byte).to_byte(), byte);
     }
     let e = StatusError::from_byte(0x87);
@@ -106,7 +111,10 @@ fn stuffing_inserts_fd_after_header_pattern() {
     assert_eq!(&frame[8..15], &hex("74 00 FF FF FD FD 00")[..]);
     let mut d = Decoder::new();
     d.push(&frame);
-    assert_eq!(d.next_frame().unwrap().unwrap().payload, hex("74 00 FF FF FD 00"));
+    assert_eq!(
+        d.next_frame().unwrap().unwrap().payload,
+        hex("74 00 FF FF FD 00")
+    );
 }
 
 #[test]
@@ -124,7 +132,10 @@ fn stuffing_round_trips_random_data() {
             })
             .collect();
         let s = stuff(&data);
-        assert!(!s.windows(4).any(|w| w == [0xFF, 0xFF, 0xFD, 0x00]), "{s:02X?}");
+        assert!(
+            !s.windows(4).any(|w| w == [0xFF, 0xFF, 0xFD, 0x00]),
+            "{s:02X?}"
+        );
         assert_eq!(unstuff(&s), data);
         let status = StatusPacket {
             id: 3,
@@ -133,7 +144,10 @@ fn stuffing_round_trips_random_data() {
         };
         let mut d = Decoder::new();
         d.push(&status.encode());
-        assert_eq!(d.next_frame().unwrap().unwrap().into_status().unwrap(), status);
+        assert_eq!(
+            d.next_frame().unwrap().unwrap().into_status().unwrap(),
+            status
+        );
     }
 }
 
@@ -183,13 +197,22 @@ fn decoder_reports_corrupt_packets_and_resynchronises() {
         Some(Err(FrameError::Crc { id: 2, .. })) => {}
         other => panic!("expected a CRC error, got {other:?}"),
     }
-    assert_eq!(d.next_frame().unwrap().unwrap().into_status().unwrap(), good);
+    assert_eq!(
+        d.next_frame().unwrap().unwrap().into_status().unwrap(),
+        good
+    );
     assert!(d.next_frame().is_none());
 
     // An impossible length field is skipped too.
     let mut d = Decoder::new();
     d.push(&hex("FF FF FD 00 01 FF 7F 55 00"));
     d.push(&good.encode());
-    assert!(matches!(d.next_frame(), Some(Err(FrameError::Length { .. }))));
-    assert_eq!(d.next_frame().unwrap().unwrap().into_status().unwrap(), good);
+    assert!(matches!(
+        d.next_frame(),
+        Some(Err(FrameError::Length { .. }))
+    ));
+    assert_eq!(
+        d.next_frame().unwrap().unwrap().into_status().unwrap(),
+        good
+    );
 }

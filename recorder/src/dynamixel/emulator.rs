@@ -67,7 +67,10 @@ impl EmulatedServo {
         s.set(ct::ID, u32::from(id));
         s.set(ct::BAUD_RATE, 3); // 1 Mbps
         s.set(ct::RETURN_DELAY_TIME, 250);
-        s.set(ct::OPERATING_MODE, u32::from(OperatingMode::Position.value()));
+        s.set(
+            ct::OPERATING_MODE,
+            u32::from(OperatingMode::Position.value()),
+        );
         s.set(ct::SECONDARY_ID, 255); // disabled
         s.set(ct::PROTOCOL_TYPE, 2);
         s.set(ct::TEMPERATURE_LIMIT, 80);
@@ -183,7 +186,10 @@ impl EmulatedServo {
         } else {
             0.0
         };
-        self.set(ct::PRESENT_CURRENT, u32::from(current.round() as i16 as u16));
+        self.set(
+            ct::PRESENT_CURRENT,
+            u32::from(current.round() as i16 as u16),
+        );
         self.set(ct::MOVING, u32::from(velocity_ticks_s != 0.0));
     }
 
@@ -253,7 +259,11 @@ impl EmulatedServo {
             }
             _ => true,
         };
-        if ok { Ok(()) } else { Err(ErrorCode::DataRange) }
+        if ok {
+            Ok(())
+        } else {
+            Err(ErrorCode::DataRange)
+        }
     }
 
     fn reboot(&mut self) {
@@ -455,11 +465,20 @@ fn handle(servos: &mut [EmulatedServo], frame: &Frame, out: &mut Vec<u8>) {
                 if p.len() < 4 {
                     return;
                 }
-                let (a, n) = (u16::from_le_bytes([p[0], p[1]]), u16::from_le_bytes([p[2], p[3]]));
+                let (a, n) = (
+                    u16::from_le_bytes([p[0], p[1]]),
+                    u16::from_le_bytes([p[2], p[3]]),
+                );
                 p[4..].iter().map(|&id| (id, a, n)).collect()
             } else {
                 p.chunks_exact(5)
-                    .map(|c| (c[0], u16::from_le_bytes([c[1], c[2]]), u16::from_le_bytes([c[3], c[4]])))
+                    .map(|c| {
+                        (
+                            c[0],
+                            u16::from_le_bytes([c[1], c[2]]),
+                            u16::from_le_bytes([c[3], c[4]]),
+                        )
+                    })
                     .collect()
             };
             for (id, a, n) in entries {
@@ -490,8 +509,7 @@ fn handle(servos: &mut [EmulatedServo], frame: &Frame, out: &mut Vec<u8>) {
         _ => {
             for s in servos.iter_mut().filter(|s| !s.faults.silent) {
                 let primary = frame.id == s.id();
-                let addressed =
-                    primary || frame.id == BROADCAST_ID || frame.id == s.secondary_id();
+                let addressed = primary || frame.id == BROADCAST_ID || frame.id == s.secondary_id();
                 if !addressed {
                     continue;
                 }
@@ -507,7 +525,10 @@ fn handle(servos: &mut [EmulatedServo], frame: &Frame, out: &mut Vec<u8>) {
                         continue;
                     }
                     Some(Instruction::Read) if p.len() == 4 => {
-                        let (a, n) = (u16::from_le_bytes([p[0], p[1]]), u16::from_le_bytes([p[2], p[3]]));
+                        let (a, n) = (
+                            u16::from_le_bytes([p[0], p[1]]),
+                            u16::from_le_bytes([p[2], p[3]]),
+                        );
                         match s.read(a, n) {
                             Ok(d) => s.status(None, d),
                             Err(c) => s.status(Some(c), Vec::new()),

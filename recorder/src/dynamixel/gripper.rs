@@ -51,7 +51,8 @@ impl GripperMapping {
     /// Follower gripper joint target for a leader gripper joint angle:
     /// `follower.unnormalize(leader.normalize(x))`.
     pub fn leader_to_follower(&self, leader_angle: f64) -> f64 {
-        self.follower.unnormalize(self.leader.normalize(leader_angle))
+        self.follower
+            .unnormalize(self.leader.normalize(leader_angle))
     }
 
     /// The follower's gripper angle as the normalised opening (0 closed, 1 open), the form

@@ -335,8 +335,14 @@ impl StatusPacket {
 #[derive(Clone, Debug, PartialEq, Eq, Error)]
 pub enum FrameError {
     /// The CRC did not match: the packet was corrupted on the line.
-    #[error("CRC mismatch in packet from id {id}: computed {computed:#06x}, received {received:#06x}")]
-    Crc { id: u8, computed: u16, received: u16 },
+    #[error(
+        "CRC mismatch in packet from id {id}: computed {computed:#06x}, received {received:#06x}"
+    )]
+    Crc {
+        id: u8,
+        computed: u16,
+        received: u16,
+    },
     /// The length field is impossible (shorter than a bare packet or absurdly long).
     #[error("impossible length field {length} in packet from id {id}")]
     Length { id: u8, length: usize },

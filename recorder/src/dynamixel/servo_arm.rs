@@ -64,7 +64,10 @@ impl DynamixelArm {
 
     /// Uses an already opened port (e.g. from [`super::EmulatedBus::start`]).
     pub fn with_port(config: &ArmConfig, port: SerialPort) -> Result<Self, ArmError> {
-        Self::with_bus(config, Bus::from_port(port, config.port.clone(), config.bus))
+        Self::with_bus(
+            config,
+            Bus::from_port(port, config.port.clone(), config.bus),
+        )
     }
 
     /// Sets the servos up on `bus`: pings every servo, switches torque off, writes
@@ -153,7 +156,10 @@ impl DynamixelArm {
         let mut ticks = [0; JOINTS];
         for (i, j) in self.config.joints.iter().enumerate() {
             if !target[i].is_finite() {
-                return Err(format!("non-finite target {} for joint {}", target[i], j.name));
+                return Err(format!(
+                    "non-finite target {} for joint {}",
+                    target[i], j.name
+                ));
             }
             let q = target[i].clamp(j.lower, j.upper);
             ticks[i] = j.calibration.radians_to_ticks(q);
@@ -205,15 +211,15 @@ impl DynamixelArm {
         }
     }
 
-    /// Applies the failure policy: hold (goal = last read position; torque off if the arm
-    /// was never read) or torque off.
-    fn make_safe(&mut self) -> SafetyOutcome {
-        let hold = match (self.config.failure_policy, self.last_present) {
-            (FailurePolicy::Hold, Some(p)) => Some(p),
-            _ => None,
-        };
-        let outcome = match hold {
-            Some(present) => {
+    /// Applies the failure policy. Hold: every joint's goal := its present position, read
+    /// afresh from the primaries that still answer (the `unreachable` ones, and all if that
+    /// read fails, use the last good read, which lags by the failed attempts); the goal is
+    /// sent to unreachable primaries too, so a living shadow behind a dead primary holds.
+    /// If the arm was never read, torque off instead. Torque off: one broadcast write.
+    fn make_safe(&mut self, unreachable: &[u8]) -> SafetyOutcome {
+        let outcome = match (self.config.failure_policy, self.last_present) {
+            (FailurePolicy::Hold, Some(last)) => {
+                let present = self.fresh_present(unreachable).unwrap_or(last);
                 let values: Vec<(u8, u32)> = self
                     .config
                     .joints
@@ -226,7 +232,7 @@ impl DynamixelArm {
                     Err(e) => SafetyOutcome::Failed(e.to_string()),
                 }
             }
-            None => match self.bus.write_field(BROADCAST_ID, ct::TORQUE_ENABLE, 0) {
+            _ => match self.bus.write_field(BROADCAST_ID, ct::TORQUE_ENABLE, 0) {
                 Ok(()) => SafetyOutcome::TorqueOff,
                 Err(e) => SafetyOutcome::Failed(e.to_string()),
             },
@@ -235,8 +241,42 @@ impl DynamixelArm {
         outcome
     }
 
+    /// Present positions of the joints, read now from the reachable primaries (the
+    /// unreachable keep their last good value); `None` if that read fails too.
+    fn fresh_present(&mut self, unreachable: &[u8]) -> Option<[i32; JOINTS]> {
+        let mut present = self.last_present?;
+        let slots: Vec<(usize, u8)> = self
+            .config
+            .joints
+            .iter()
+            .enumerate()
+            .filter(|(_, j)| !unreachable.contains(&j.id))
+            .map(|(i, j)| (i, j.id))
+            .collect();
+        let ids: Vec<u8> = slots.iter().map(|(_, id)| *id).collect();
+        if ids.is_empty() {
+            return Some(present);
+        }
+        let data = self
+            .bus
+            .sync_read(
+                &ids,
+                ct::PRESENT_POSITION.address,
+                ct::PRESENT_POSITION.size,
+            )
+            .ok()?;
+        for ((i, _), d) in slots.iter().zip(data) {
+            present[*i] = i32::from_le_bytes([d[0], d[1], d[2], d[3]]);
+        }
+        Some(present)
+    }
+
     fn fail(&mut self, e: DxlError) -> ArmError {
-        let outcome = self.make_safe();
+        let unreachable = match &e {
+            DxlError::NoReply { missing, .. } => missing.clone(),
+            _ => Vec::new(),
+        };
+        let outcome = self.make_safe(&unreachable);
         self.comm_error(&e, Some(&outcome))
     }
 
@@ -250,7 +290,7 @@ impl DynamixelArm {
             };
             parts.push(format!("servo {}: {what}", self.describe_ids(&[id])));
         }
-        let outcome = self.make_safe();
+        let outcome = self.make_safe(&[]);
         let mut message = format!(
             "{}; the servo switched its torque off (reboot it to clear)",
             parts.join("; ")
@@ -339,7 +379,7 @@ impl Arm for DynamixelArm {
             .map(|(id, _)| *id)
             .collect();
         if !wrong.is_empty() {
-            let outcome = self.make_safe();
+            let outcome = self.make_safe(&[]);
             return Err(ArmError::Fault {
                 arm: self.config.name.clone(),
                 message: format!(
