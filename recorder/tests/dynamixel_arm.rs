@@ -67,6 +67,7 @@ fn setup_writes_modes_shadows_and_current_limit() {
     for id in 1..=8 {
         let s = emu.servo(id).unwrap();
         assert_eq!(s.get(ct::OPERATING_MODE), 3, "servo {id}");
+        assert_eq!(s.get(ct::RETURN_DELAY_TIME), 0, "servo {id}");
         assert!(!s.torque_enabled());
     }
     let gripper = emu.servo(9).unwrap();

@@ -58,6 +58,21 @@ fn sync_read_of_nine_servos_in_one_transaction() {
 }
 
 #[test]
+fn bulk_read_reads_a_different_field_of_each_servo() {
+    let (_emu, mut bus) = nine();
+    let data = bus
+        .bulk_read(&[
+            (2, ct::PRESENT_POSITION.address, 4),
+            (9, ct::OPERATING_MODE.address, 1),
+            (5, ct::MODEL_NUMBER.address, 2),
+        ])
+        .unwrap();
+    assert_eq!(data[0], 1200i32.to_le_bytes());
+    assert_eq!(data[1], vec![3]);
+    assert_eq!(data[2], XM540_W270.to_le_bytes());
+}
+
+#[test]
 fn sync_write_then_read_back_and_servos_move() {
     let (emu, mut bus) = nine();
     let ids: Vec<u8> = (1..=9).collect();

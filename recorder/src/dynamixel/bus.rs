@@ -184,8 +184,13 @@ impl Bus {
         if ids.is_empty() {
             return Err(DxlError::InvalidRequest("sync read of no servos".into()));
         }
-        for &id in ids {
+        for (i, &id) in ids.iter().enumerate() {
             check_id(id)?;
+            if ids[..i].contains(&id) {
+                return Err(DxlError::InvalidRequest(format!(
+                    "servo id {id} appears twice in a sync read"
+                )));
+            }
         }
         let replies = self.transact(&InstructionPacket::sync_read(address, len, ids), ids)?;
         let mut out = Vec::with_capacity(ids.len());
@@ -194,6 +199,38 @@ impl Bus {
                 return Err(self.malformed(
                     *id,
                     Instruction::SyncRead,
+                    reply.params.len(),
+                    len as usize,
+                ));
+            }
+            out.push(reply.params);
+        }
+        Ok(out)
+    }
+
+    /// Reads a different block of each servo in one transaction: entries are
+    /// (id, address, len); the result is in entry order.
+    pub fn bulk_read(&mut self, entries: &[(u8, u16, u16)]) -> Result<Vec<Vec<u8>>, DxlError> {
+        if entries.is_empty() {
+            return Err(DxlError::InvalidRequest("bulk read of no servos".into()));
+        }
+        let mut ids = Vec::with_capacity(entries.len());
+        for &(id, _, _) in entries {
+            check_id(id)?;
+            if ids.contains(&id) {
+                return Err(DxlError::InvalidRequest(format!(
+                    "servo id {id} appears twice in a bulk read"
+                )));
+            }
+            ids.push(id);
+        }
+        let replies = self.transact(&InstructionPacket::bulk_read(entries), &ids)?;
+        let mut out = Vec::with_capacity(entries.len());
+        for (&(id, _, len), reply) in entries.iter().zip(replies) {
+            if reply.params.len() != len as usize {
+                return Err(self.malformed(
+                    id,
+                    Instruction::BulkRead,
                     reply.params.len(),
                     len as usize,
                 ));

@@ -70,9 +70,10 @@ impl DynamixelArm {
         )
     }
 
-    /// Sets the servos up on `bus`: pings every servo, switches torque off, writes
-    /// Operating Mode (3 or 5), Current Limit and the shadows' Secondary ID and Drive Mode
-    /// (EEPROM, only where they differ), and Profile Velocity. Torque is left off.
+    /// Sets the servos up on `bus`: pings every servo, switches torque off, writes Return
+    /// Delay Time 0, Operating Mode (3 or 5), Current Limit and the shadows' Secondary ID and
+    /// Drive Mode (EEPROM, each only where it differs), Profile Velocity and, in mode 5, Goal
+    /// Current = Current Limit. Torque is left off.
     pub fn with_bus(config: &ArmConfig, bus: Bus) -> Result<Self, ArmError> {
         let ids = config.servo_ids();
         let joint_slot = std::array::from_fn(|i| {
@@ -96,8 +97,10 @@ impl DynamixelArm {
         for &id in &self.ids {
             self.bus.ping(id)?;
         }
-        for &id in &self.ids {
+        for id in self.ids.clone() {
             self.bus.write_field(id, ct::TORQUE_ENABLE, 0)?;
+            // Factory default 250 (500 µs) per servo would add 4.5 ms to a nine-servo read.
+            self.ensure(id, ct::RETURN_DELAY_TIME, 0)?;
         }
         for j in self.config.joints.clone() {
             let mode = u32::from(j.mode.operating_mode().value());
