@@ -5,6 +5,7 @@
 pub mod bus;
 pub mod control_table;
 pub mod crc;
+pub mod emulated_servo;
 pub mod emulator;
 pub mod error;
 pub mod gripper;
