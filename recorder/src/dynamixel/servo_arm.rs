@@ -20,7 +20,7 @@ use crate::arm::{Arm, ArmError, JOINTS, JointState};
 /// What the arm did to stay safe after a failure.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum SafetyOutcome {
-    /// Reachable servos were commanded to their last read positions.
+    /// Every joint was commanded to its present position (read afresh where possible).
     Held,
     /// Torque was switched off on every reachable servo (broadcast).
     TorqueOff,
@@ -200,7 +200,7 @@ impl DynamixelArm {
             message.push_str(&format!("; servo(s) {}", self.describe_ids(&ids)));
         }
         match safety {
-            Some(SafetyOutcome::Held) => message.push_str("; arm held at its last read position"),
+            Some(SafetyOutcome::Held) => message.push_str("; arm held at its present position"),
             Some(SafetyOutcome::TorqueOff) => message.push_str("; torque switched off"),
             Some(SafetyOutcome::Failed(why)) => {
                 message.push_str(&format!("; SAFETY ACTION FAILED: {why}"))
