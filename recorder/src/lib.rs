@@ -3,6 +3,7 @@
 
 pub mod arm;
 pub mod camera;
+pub mod dynamixel;
 pub mod frame;
 pub mod pose;
 pub mod render;
