@@ -3,4 +3,5 @@
 
 pub mod arm;
 pub mod camera;
+pub mod episode;
 pub mod frame;

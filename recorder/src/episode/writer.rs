@@ -1,0 +1,627 @@
+//! `EpisodeWriter`: records one episode into one MCAP file on background threads.
+//!
+//! The control loop hands over ticks, frames and transforms with non-blocking calls; a pool of
+//! encoder threads turns them into protobuf messages (JPEG encoding included) and one writer
+//! thread appends them to zstd chunks, closing a chunk at least every
+//! [`WriterOptions::chunk_interval`] so that a crash loses at most that much.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError, bounded};
+use mcap::records::{Metadata, MessageHeader};
+use mcap::{Attachment, WriteOptions, Writer};
+use nalgebra::Isometry3;
+use prost::{Message, Name};
+
+use super::error::EpisodeError;
+use super::health::Health;
+use super::messages::{
+    BODY_ID_ENCODING, BodyPose, DEPTH_ENCODING, Transform, action_msg, body_poses_msg,
+    calibration_msg, ee_pose_msg, jpeg_msg, joint_states_msg, transforms_msg, u16_image_msg,
+};
+use super::meta::{EPISODE_METADATA, EpisodeMeta, EpisodeStatus};
+use super::schema::{PROTOBUF, descriptor_set, foxglove, geomvla};
+use super::topics;
+use crate::arm::{JOINTS, JointState};
+use crate::frame::RgbdFrame;
+
+/// Tuning of an [`EpisodeWriter`].
+#[derive(Clone, Debug)]
+pub struct WriterOptions {
+    /// JPEG quality of the colour images, 1–100.
+    pub jpeg_quality: u8,
+    /// Items (ticks, frames, transforms) the control loop may queue ahead of the encoders;
+    /// beyond that they are dropped and counted.
+    pub queue_capacity: usize,
+    /// Encoder threads (JPEG encoding, protobuf serialisation).
+    pub encoder_threads: usize,
+    /// Longest time a chunk stays open: what a crash may lose.
+    pub chunk_interval: Duration,
+    /// Uncompressed chunk size in bytes after which a chunk is closed early.
+    pub chunk_size: u64,
+    /// zstd level of the chunks.
+    pub zstd_level: u32,
+}
+
+impl Default for WriterOptions {
+    fn default() -> Self {
+        Self {
+            jpeg_quality: 90,
+            queue_capacity: 64,
+            encoder_threads: 2,
+            chunk_interval: Duration::from_millis(500),
+            chunk_size: 8 << 20,
+            zstd_level: 1,
+        }
+    }
+}
+
+/// A file to store inside the episode as an MCAP attachment (URDFs, station config).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct EpisodeAttachment {
+    /// File name, for example `vx300s.urdf`.
+    pub name: String,
+    /// Media type, for example `application/xml` or `application/toml`.
+    pub media_type: String,
+    /// File contents.
+    pub data: Vec<u8>,
+}
+
+/// One arm at one control tick.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ArmSample {
+    /// Measured follower state.
+    pub follower: JointState,
+    /// Measured leader state (teleoperation only).
+    pub leader: Option<JointState>,
+    /// Joint targets sent to the follower at this tick.
+    pub action: Option<[f64; JOINTS]>,
+    /// End-effector pose `T_base_ee` in the arm's base frame.
+    pub ee_pose: Option<Isometry3<f64>>,
+}
+
+/// Everything the control loop records at one tick, all stamped `stamp_ns`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tick {
+    /// Tick time in nanoseconds.
+    pub stamp_ns: u64,
+    /// One sample per arm, in the order of [`EpisodeMeta::arms`].
+    pub arms: Vec<ArmSample>,
+}
+
+/// What [`EpisodeWriter::finish`] reports.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeSummary {
+    /// The episode file.
+    pub path: PathBuf,
+    /// The final `geomvla.episode` record.
+    pub meta: EpisodeMeta,
+    /// Messages written.
+    pub messages: u64,
+    /// Size of the file in bytes.
+    pub bytes: u64,
+    /// Time between the first and the last message, seconds.
+    pub duration_s: f64,
+}
+
+/// Work for the encoder threads.
+enum Job {
+    Tick(Tick),
+    Frame(RgbdFrame),
+    Transforms(u64, Vec<Transform>),
+    Bodies(u64, String, Vec<BodyPose>),
+}
+
+/// Work for the writer thread.
+enum Out {
+    Messages(Vec<(u16, u64, Vec<u8>)>),
+    Failed(String),
+    Finish(Box<EpisodeMeta>),
+}
+
+/// Channel ids of every topic of the episode.
+#[derive(Debug, Default)]
+struct Channels {
+    color: HashMap<String, u16>,
+    depth: HashMap<String, u16>,
+    calibration: HashMap<String, u16>,
+    body_id: HashMap<String, u16>,
+    follower: Vec<u16>,
+    leader: Vec<u16>,
+    ee_pose: Vec<u16>,
+    tf: u16,
+    action: u16,
+    body_poses: u16,
+}
+
+/// Records one episode. Create with [`EpisodeWriter::create`], feed with the `record_*`
+/// methods from the control loop (they never block), close with [`EpisodeWriter::finish`].
+/// Dropping it without `finish` still closes the file properly (status `recording`).
+pub struct EpisodeWriter {
+    path: PathBuf,
+    meta: EpisodeMeta,
+    jobs: Option<Sender<Job>>,
+    encoders: Vec<JoinHandle<()>>,
+    out: Option<Sender<Out>>,
+    writer: Option<JoinHandle<Result<(u64, Option<(u64, u64)>), EpisodeError>>>,
+    cameras: HashMap<String, usize>,
+    tick_stamps: Vec<u64>,
+    camera_stamps: BTreeMap<String, Vec<u64>>,
+    dropped: u64,
+}
+
+impl EpisodeWriter {
+    /// Creates `path` and writes the header, schemas, channels, the attachments and a first
+    /// `geomvla.episode` record (status `recording`), then starts the encoder and writer
+    /// threads.
+    pub fn create(
+        path: &Path,
+        meta: EpisodeMeta,
+        attachments: &[EpisodeAttachment],
+        options: WriterOptions,
+    ) -> Result<Self, EpisodeError> {
+        let invalid = |message: String| EpisodeError::Invalid {
+            path: path.to_path_buf(),
+            message,
+        };
+        if meta.arms.is_empty() {
+            return Err(invalid("episode has no arms".into()));
+        }
+        if options.queue_capacity == 0 || options.encoder_threads == 0 {
+            return Err(invalid("queue_capacity and encoder_threads must be > 0".into()));
+        }
+        let mut meta = meta;
+        meta.status = EpisodeStatus::Recording;
+        meta.success = None;
+        meta.health = None;
+
+        let file = File::create(path).map_err(|e| EpisodeError::io(path, e))?;
+        let mcap_err = |e| EpisodeError::mcap(path, e);
+        let mut w = WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(options.zstd_level)
+            .chunk_size(Some(options.chunk_size))
+            // Chunks are built in memory and written whole: a crash leaves no half chunk.
+            .disable_seeking(true)
+            .library(format!("geomvla-recorder {}", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .map_err(mcap_err)?;
+
+        let channels = register_channels(&mut w, &meta).map_err(mcap_err)?;
+        for a in attachments {
+            w.attach(&Attachment {
+                log_time: 0,
+                create_time: 0,
+                name: a.name.clone(),
+                media_type: a.media_type.clone(),
+                data: a.data.as_slice().into(),
+            })
+            .map_err(mcap_err)?;
+        }
+        w.write_metadata(&Metadata {
+            name: EPISODE_METADATA.into(),
+            metadata: meta.to_metadata(),
+        })
+        .map_err(mcap_err)?;
+        w.flush().map_err(mcap_err)?;
+
+        let channels = Arc::new(channels);
+        let (job_tx, job_rx) = bounded::<Job>(options.queue_capacity);
+        let (out_tx, out_rx) = bounded::<Out>(options.queue_capacity);
+        let shared_meta = Arc::new(meta.clone());
+        let encoders = (0..options.encoder_threads)
+            .map(|i| {
+                let (rx, tx) = (job_rx.clone(), out_tx.clone());
+                let (channels, meta) = (channels.clone(), shared_meta.clone());
+                let quality = options.jpeg_quality;
+                std::thread::Builder::new()
+                    .name(format!("episode-encode-{i}"))
+                    .spawn(move || encode_loop(rx, tx, &channels, &meta, quality))
+                    .map_err(|e| EpisodeError::io(path, e))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let interval = options.chunk_interval;
+        let wpath = path.to_path_buf();
+        let writer = std::thread::Builder::new()
+            .name("episode-writer".into())
+            .spawn(move || write_loop(w, out_rx, interval, &wpath))
+            .map_err(|e| EpisodeError::io(path, e))?;
+
+        Ok(Self {
+            path: path.to_path_buf(),
+            cameras: meta
+                .cameras
+                .iter()
+                .enumerate()
+                .map(|(i, c)| (c.name.clone(), i))
+                .collect(),
+            camera_stamps: meta
+                .cameras
+                .iter()
+                .map(|c| (c.name.clone(), Vec::new()))
+                .collect(),
+            meta,
+            jobs: Some(job_tx),
+            encoders,
+            out: Some(out_tx),
+            writer: Some(writer),
+            tick_stamps: Vec::new(),
+            dropped: 0,
+        })
+    }
+
+    /// The episode file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Ticks and frames dropped so far because the queue was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+
+    /// Health measured from what was queued so far.
+    pub fn health(&self) -> Health {
+        Health::from_stamps(
+            &self.tick_stamps,
+            self.meta.control_hz,
+            &self.camera_stamps,
+            self.meta.camera_fps,
+            self.dropped,
+        )
+    }
+
+    /// Queues one control tick (joint states, action, end-effector poses of every arm).
+    /// Never blocks: returns `Ok(false)` when the queue was full and the tick was dropped.
+    pub fn record_tick(&mut self, tick: Tick) -> Result<bool, EpisodeError> {
+        if tick.arms.len() != self.meta.arms.len() {
+            return Err(self.invalid(format!(
+                "tick has {} arms, the episode has {}",
+                tick.arms.len(),
+                self.meta.arms.len()
+            )));
+        }
+        let stamp = tick.stamp_ns;
+        let queued = self.push(Job::Tick(tick))?;
+        if queued {
+            self.tick_stamps.push(stamp);
+        }
+        Ok(queued)
+    }
+
+    /// Queues one RGB-D frame of a camera of the episode (colour JPEG-encoded off this thread,
+    /// depth and body ids lossless). Never blocks: `Ok(false)` when it was dropped.
+    pub fn record_frame(&mut self, frame: RgbdFrame) -> Result<bool, EpisodeError> {
+        let Some(&index) = self.cameras.get(&frame.camera) else {
+            return Err(self.invalid(format!("unknown camera `{}`", frame.camera)));
+        };
+        let spec = &self.meta.cameras[index];
+        let n = frame.width as usize * frame.height as usize;
+        if frame.width != spec.intrinsics.width
+            || frame.height != spec.intrinsics.height
+            || frame.color.len() != 3 * n
+            || frame.depth_mm.len() != n
+            || !(frame.body_id.is_empty() || frame.body_id.len() == n)
+        {
+            return Err(self.invalid(format!(
+                "frame of `{}` is {}×{} with {} colour bytes, {} depth and {} body-id pixels; \
+                 the camera is {}×{}",
+                frame.camera,
+                frame.width,
+                frame.height,
+                frame.color.len(),
+                frame.depth_mm.len(),
+                frame.body_id.len(),
+                spec.intrinsics.width,
+                spec.intrinsics.height
+            )));
+        }
+        let (camera, stamp) = (frame.camera.clone(), frame.stamp_ns);
+        let queued = self.push(Job::Frame(frame))?;
+        if queued && let Some(s) = self.camera_stamps.get_mut(&camera) {
+            s.push(stamp);
+        }
+        Ok(queued)
+    }
+
+    /// Queues transforms for `/tf`. Never blocks: `Ok(false)` when dropped.
+    pub fn record_transforms(
+        &mut self,
+        stamp_ns: u64,
+        transforms: Vec<Transform>,
+    ) -> Result<bool, EpisodeError> {
+        self.push(Job::Transforms(stamp_ns, transforms))
+    }
+
+    /// Queues simulator body poses (`T_frame_body`, frame `frame_id`) for `/sim/body_poses`.
+    /// Never blocks: `Ok(false)` when dropped.
+    pub fn record_body_poses(
+        &mut self,
+        stamp_ns: u64,
+        frame_id: &str,
+        bodies: Vec<BodyPose>,
+    ) -> Result<bool, EpisodeError> {
+        self.push(Job::Bodies(stamp_ns, frame_id.to_string(), bodies))
+    }
+
+    /// Drains the queues, writes the final `geomvla.episode` record with `success` and
+    /// `health` (the measured [`EpisodeWriter::health`] when `None`), the summary and the
+    /// footer, and closes the file.
+    pub fn finish(
+        mut self,
+        success: bool,
+        health: Option<Health>,
+    ) -> Result<EpisodeSummary, EpisodeError> {
+        let mut meta = self.meta.clone();
+        meta.status = EpisodeStatus::Finished;
+        meta.success = Some(success);
+        meta.health = Some(health.unwrap_or_else(|| self.health()));
+        let (messages, bounds) = self.close(Some(meta.clone()))?;
+        let bytes = std::fs::metadata(&self.path)
+            .map_err(|e| EpisodeError::io(&self.path, e))?
+            .len();
+        Ok(EpisodeSummary {
+            path: self.path.clone(),
+            meta,
+            messages,
+            bytes,
+            duration_s: bounds.map_or(0.0, |(a, b)| (b - a) as f64 / 1e9),
+        })
+    }
+
+    fn invalid(&self, message: String) -> EpisodeError {
+        EpisodeError::Invalid {
+            path: self.path.clone(),
+            message,
+        }
+    }
+
+    fn push(&mut self, job: Job) -> Result<bool, EpisodeError> {
+        let Some(jobs) = &self.jobs else {
+            return Err(self.dead("already closed".into()));
+        };
+        match jobs.try_send(job) {
+            Ok(()) => Ok(true),
+            Err(TrySendError::Full(_)) => {
+                self.dropped += 1;
+                Ok(false)
+            }
+            Err(TrySendError::Disconnected(_)) => {
+                // The writer failed; report its error.
+                let err = self.close(None).err();
+                Err(err.unwrap_or_else(|| self.dead("stopped".into())))
+            }
+        }
+    }
+
+    fn dead(&self, message: String) -> EpisodeError {
+        EpisodeError::WriterThread {
+            path: self.path.clone(),
+            message,
+        }
+    }
+
+    /// Stops the encoders, hands the final record to the writer and joins it.
+    fn close(
+        &mut self,
+        final_meta: Option<EpisodeMeta>,
+    ) -> Result<(u64, Option<(u64, u64)>), EpisodeError> {
+        drop(self.jobs.take());
+        for e in std::mem::take(&mut self.encoders) {
+            if e.join().is_err() {
+                return Err(self.dead("an encoder thread panicked".into()));
+            }
+        }
+        if let Some(out) = self.out.take()
+            && let Some(meta) = final_meta
+        {
+            // A failed send means the writer already stopped; its result says why.
+            let _ = out.send(Out::Finish(Box::new(meta)));
+        }
+        match self.writer.take() {
+            Some(h) => h
+                .join()
+                .map_err(|_| self.dead("the writer thread panicked".into()))?,
+            None => Err(self.dead("already closed".into())),
+        }
+    }
+}
+
+impl Drop for EpisodeWriter {
+    fn drop(&mut self) {
+        if self.writer.is_some() {
+            // Closes the file with the status `recording` record written at the start.
+            let _ = self.close(None);
+        }
+    }
+}
+
+fn register_channels(
+    w: &mut Writer<BufWriter<File>>,
+    meta: &EpisodeMeta,
+) -> mcap::McapResult<Channels> {
+    let mut schema_ids: HashMap<String, u16> = HashMap::new();
+    let mut add = |w: &mut Writer<BufWriter<File>>, topic: &str, schema: String| {
+        let id = match schema_ids.get(&schema) {
+            Some(&id) => id,
+            None => {
+                let data = descriptor_set(&schema).expect("schema compiled by build.rs");
+                let id = w.add_schema(&schema, PROTOBUF, data)?;
+                schema_ids.insert(schema, id);
+                id
+            }
+        };
+        w.add_channel(id, topic, PROTOBUF, &BTreeMap::new())
+    };
+    let mut c = Channels::default();
+    for cam in &meta.cameras {
+        let n = cam.name.clone();
+        c.color.insert(
+            n.clone(),
+            add(w, &topics::color(&n), foxglove::CompressedImage::full_name())?,
+        );
+        c.depth.insert(
+            n.clone(),
+            add(w, &topics::depth(&n), foxglove::RawImage::full_name())?,
+        );
+        c.calibration.insert(
+            n.clone(),
+            add(w, &topics::calibration(&n), foxglove::CameraCalibration::full_name())?,
+        );
+        if cam.body_id {
+            c.body_id.insert(
+                n.clone(),
+                add(w, &topics::body_id(&n), foxglove::RawImage::full_name())?,
+            );
+        }
+    }
+    c.tf = add(w, topics::TF, foxglove::FrameTransforms::full_name())?;
+    for arm in &meta.arms {
+        c.follower
+            .push(add(w, &topics::follower(arm), foxglove::JointStates::full_name())?);
+        c.leader
+            .push(add(w, &topics::leader(arm), foxglove::JointStates::full_name())?);
+        c.ee_pose
+            .push(add(w, &topics::ee_pose(arm), foxglove::PoseInFrame::full_name())?);
+    }
+    c.action = add(w, topics::ACTION, geomvla::Action::full_name())?;
+    c.body_poses = add(w, topics::BODY_POSES, geomvla::BodyPoses::full_name())?;
+    Ok(c)
+}
+
+fn encode_loop(rx: Receiver<Job>, tx: Sender<Out>, c: &Channels, meta: &EpisodeMeta, quality: u8) {
+    for job in rx {
+        let out = match encode(job, c, meta, quality) {
+            Ok(msgs) => Out::Messages(msgs),
+            Err(e) => Out::Failed(e),
+        };
+        if tx.send(out).is_err() {
+            return;
+        }
+    }
+}
+
+fn encode(
+    job: Job,
+    c: &Channels,
+    meta: &EpisodeMeta,
+    quality: u8,
+) -> Result<Vec<(u16, u64, Vec<u8>)>, String> {
+    let arms = &meta.arms;
+    let mut out = Vec::new();
+    match job {
+        Job::Tick(t) => {
+            let s = t.stamp_ns;
+            let mut targets = Vec::new();
+            for (i, a) in t.arms.iter().enumerate() {
+                out.push((c.follower[i], s, joint_states_msg(s, &a.follower).encode_to_vec()));
+                if let Some(l) = &a.leader {
+                    out.push((c.leader[i], s, joint_states_msg(s, l).encode_to_vec()));
+                }
+                if let Some(p) = &a.ee_pose {
+                    out.push((c.ee_pose[i], s, ee_pose_msg(s, &arms[i], p).encode_to_vec()));
+                }
+                if let Some(act) = &a.action {
+                    targets.push((arms[i].as_str(), act));
+                }
+            }
+            if !targets.is_empty() {
+                out.push((c.action, s, action_msg(s, &targets).encode_to_vec()));
+            }
+        }
+        Job::Frame(f) => {
+            let (s, cam, w, h) = (f.stamp_ns, f.camera.as_str(), f.width, f.height);
+            if let Some(spec) = meta.cameras.iter().find(|c| c.name == cam) {
+                let calib = calibration_msg(s, cam, &spec.intrinsics);
+                out.push((c.calibration[cam], s, calib.encode_to_vec()));
+            }
+            let jpeg = jpeg_msg(s, cam, &f.color, w, h, quality)?;
+            out.push((c.color[cam], s, jpeg.encode_to_vec()));
+            let depth = u16_image_msg(s, cam, &f.depth_mm, w, h, DEPTH_ENCODING);
+            out.push((c.depth[cam], s, depth.encode_to_vec()));
+            if let Some(&id) = c.body_id.get(cam)
+                && !f.body_id.is_empty()
+            {
+                let ids = u16_image_msg(s, cam, &f.body_id, w, h, BODY_ID_ENCODING);
+                out.push((id, s, ids.encode_to_vec()));
+            }
+        }
+        Job::Transforms(s, t) => out.push((c.tf, s, transforms_msg(s, &t).encode_to_vec())),
+        Job::Bodies(s, frame, b) => {
+            out.push((c.body_poses, s, body_poses_msg(s, &frame, &b).encode_to_vec()))
+        }
+    }
+    Ok(out)
+}
+
+/// Appends messages until told to finish (or every producer is gone), closing a chunk at
+/// least every `interval`. Returns the message count and the time bounds.
+fn write_loop(
+    mut w: Writer<BufWriter<File>>,
+    rx: Receiver<Out>,
+    interval: Duration,
+    path: &Path,
+) -> Result<(u64, Option<(u64, u64)>), EpisodeError> {
+    let mcap_err = |e| EpisodeError::mcap(path, e);
+    let mut sequence: HashMap<u16, u32> = HashMap::new();
+    let mut count = 0u64;
+    let mut bounds: Option<(u64, u64)> = None;
+    let mut deadline = Instant::now() + interval;
+    let mut final_meta = None;
+    loop {
+        let wait = deadline.saturating_duration_since(Instant::now());
+        match rx.recv_timeout(wait) {
+            Ok(Out::Messages(msgs)) => {
+                for (channel_id, log_time, data) in msgs {
+                    let seq = sequence.entry(channel_id).or_insert(0);
+                    *seq += 1;
+                    let header = MessageHeader {
+                        channel_id,
+                        sequence: *seq,
+                        log_time,
+                        publish_time: log_time,
+                    };
+                    w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
+                    count += 1;
+                    bounds = Some(bounds.map_or((log_time, log_time), |(a, b)| {
+                        (a.min(log_time), b.max(log_time))
+                    }));
+                }
+            }
+            Ok(Out::Failed(message)) => {
+                let _ = w.finish();
+                return Err(EpisodeError::Invalid {
+                    path: path.to_path_buf(),
+                    message,
+                });
+            }
+            Ok(Out::Finish(meta)) => {
+                final_meta = Some(meta);
+                break;
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if Instant::now() >= deadline {
+            w.flush().map_err(mcap_err)?;
+            deadline = Instant::now() + interval;
+        }
+    }
+    if let Some(meta) = final_meta {
+        w.write_metadata(&Metadata {
+            name: EPISODE_METADATA.into(),
+            metadata: meta.to_metadata(),
+        })
+        .map_err(mcap_err)?;
+    }
+    w.finish().map_err(mcap_err)?;
+    let mut inner = w.into_inner();
+    std::io::Write::flush(&mut inner).map_err(|e| EpisodeError::io(path, e))?;
+    Ok((count, bounds))
+}
