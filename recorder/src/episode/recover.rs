@@ -1,0 +1,115 @@
+//! Repairing an episode cut off by a crash: everything up to its last complete chunk is
+//! rewritten into a properly closed file.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Attachment, WriteOptions};
+
+use super::error::EpisodeError;
+use super::meta::{EPISODE_METADATA, EpisodeStatus};
+use super::reader::EpisodeReader;
+
+/// What [`recover`] did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecoveryReport {
+    /// Whether the source was already closed cleanly (then the copy is just a rewrite).
+    pub source_complete: bool,
+    /// Bytes of the source after its last complete record (lost).
+    pub lost_bytes: u64,
+    /// Messages copied.
+    pub messages: u64,
+    /// Log time of the last message copied, nanoseconds (0 without messages).
+    pub last_ns: u64,
+}
+
+/// Copies the readable part of episode `src` into a new, properly closed episode `dst`:
+/// schemas, channels, every message of every complete chunk, the attachments, and the
+/// `geomvla.episode` record with status `recovered` (unless `src` had finished).
+pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
+    let reader = EpisodeReader::open(src)?;
+    let mcap_err = |e| EpisodeError::mcap(dst, e);
+    let file = File::create(dst).map_err(|e| EpisodeError::io(dst, e))?;
+    let mut w = WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_level(1)
+        .chunk_size(Some(8 << 20))
+        .library(format!("geomvla-recorder {} (recovered)", env!("CARGO_PKG_VERSION")))
+        .create(BufWriter::with_capacity(1 << 20, file))
+        .map_err(mcap_err)?;
+
+    let mut schema_ids: BTreeMap<(String, String), u16> = BTreeMap::new();
+    for c in reader.channels() {
+        let key = (c.schema_name.clone(), c.schema_encoding.clone());
+        let schema_id = match schema_ids.get(&key) {
+            Some(&id) => id,
+            None => {
+                let id = w
+                    .add_schema(&c.schema_name, &c.schema_encoding, &c.schema_data)
+                    .map_err(mcap_err)?;
+                schema_ids.insert(key, id);
+                id
+            }
+        };
+        w.add_channel_with_id(c.id, schema_id, &c.topic, &c.message_encoding, &BTreeMap::new())
+            .map_err(mcap_err)?;
+    }
+    for a in reader.attachments() {
+        w.attach(&Attachment {
+            log_time: 0,
+            create_time: 0,
+            name: a.name.clone(),
+            media_type: a.media_type.clone(),
+            data: a.data.as_slice().into(),
+        })
+        .map_err(mcap_err)?;
+    }
+
+    let mut messages = 0u64;
+    let mut last_ns = 0u64;
+    for chunk in 0..reader.chunk_count() {
+        for m in reader.chunk_messages(chunk)? {
+            let header = MessageHeader {
+                channel_id: m.channel.id,
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.log_time,
+            };
+            w.write_to_known_channel(&header, &m.data).map_err(mcap_err)?;
+            messages += 1;
+            last_ns = last_ns.max(m.log_time);
+        }
+    }
+
+    for (name, map) in reader.metadata_records() {
+        if name != EPISODE_METADATA {
+            w.write_metadata(&Metadata {
+                name: name.clone(),
+                metadata: map.clone(),
+            })
+            .map_err(mcap_err)?;
+        }
+    }
+    let mut meta = reader.meta().clone();
+    if meta.status != EpisodeStatus::Finished {
+        meta.status = EpisodeStatus::Recovered;
+    }
+    w.write_metadata(&Metadata {
+        name: EPISODE_METADATA.into(),
+        metadata: meta.to_metadata(),
+    })
+    .map_err(mcap_err)?;
+    w.finish().map_err(mcap_err)?;
+    let mut inner = w.into_inner();
+    std::io::Write::flush(&mut inner).map_err(|e| EpisodeError::io(dst, e))?;
+
+    Ok(RecoveryReport {
+        source_complete: reader.is_complete(),
+        lost_bytes: reader.file_len() - reader.valid_len(),
+        messages,
+        last_ns,
+    })
+}
