@@ -1,0 +1,126 @@
+//! Files that are not (intact) geomvla episodes give clear errors naming the file.
+
+#[path = "episode_fixture.rs"]
+mod fixture;
+
+use std::collections::BTreeMap;
+
+use fixture::*;
+use geomvla_recorder::episode::{EpisodeError, EpisodeReader, EpisodeWriter, WriterOptions, recover};
+
+fn small_episode(path: &std::path::Path) {
+    let mut w = EpisodeWriter::create(
+        path,
+        meta(3, &CAMERAS[..1], 160, 120, false),
+        &[],
+        WriterOptions {
+            queue_capacity: 1024,
+            chunk_size: 64 << 10,
+            ..WriterOptions::default()
+        },
+    )
+    .unwrap();
+    for k in 0..50 {
+        assert!(w.record_tick(tick(k)).unwrap());
+        if k % 2 == 0 {
+            assert!(w.record_frame(frame(CAMERAS[0], 0, k / 2, 160, 120, false)).unwrap());
+        }
+    }
+    w.finish(true, None).unwrap();
+}
+
+#[test]
+fn foreign_file_is_not_mcap() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("notes.mcap");
+    std::fs::write(&path, "these are not the bytes you are looking for").unwrap();
+    let err = EpisodeReader::open(&path).err().unwrap();
+    assert!(matches!(err, EpisodeError::NotMcap { .. }), "{err}");
+    let text = err.to_string();
+    assert!(text.contains("notes.mcap") && text.contains("not an MCAP file"), "{text}");
+    // recover refuses it the same way, without creating anything useful.
+    assert!(matches!(
+        recover(&path, &dir.path().join("out.mcap")),
+        Err(EpisodeError::NotMcap { .. })
+    ));
+}
+
+#[test]
+fn foreign_mcap_is_not_an_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ros_bag.mcap");
+    {
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&path).unwrap()))
+            .unwrap();
+        let ch = w.add_channel(0, "/chatter", "json", &BTreeMap::new()).unwrap();
+        let header = mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: 1,
+            log_time: 5,
+            publish_time: 5,
+        };
+        w.write_to_known_channel(&header, b"{\"data\":\"hi\"}").unwrap();
+        w.finish().unwrap();
+    }
+    let err = EpisodeReader::open(&path).err().unwrap();
+    assert!(matches!(err, EpisodeError::NotEpisode { .. }), "{err}");
+    assert!(err.to_string().contains("ros_bag.mcap"), "{err}");
+}
+
+#[test]
+fn damaged_chunk_is_corrupt_with_offset() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("episode_000003.mcap");
+    small_episode(&path);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let chunk = &summary.chunk_indexes[summary.chunk_indexes.len() / 2];
+    // Flip bytes in the middle of the chunk's compressed data.
+    let mid = (chunk.chunk_start_offset + chunk.chunk_length / 2) as usize;
+    for b in &mut bytes[mid..mid + 16] {
+        *b ^= 0x5a;
+    }
+    let bad = dir.path().join("damaged.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let err = EpisodeReader::open(&bad).err().unwrap();
+    match &err {
+        EpisodeError::Corrupt { offset, .. } => assert_eq!(*offset, chunk.chunk_start_offset),
+        other => panic!("expected Corrupt, got {other}"),
+    }
+    assert!(err.to_string().contains("damaged.mcap"), "{err}");
+}
+
+#[test]
+fn garbage_after_magic_is_corrupt() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("garbage.mcap");
+    let mut bytes = b"\x89MCAP0\r\n".to_vec();
+    bytes.push(0x05); // a message record where the header must be
+    bytes.extend_from_slice(&4u64.to_le_bytes());
+    bytes.extend_from_slice(&[1, 2, 3, 4]);
+    std::fs::write(&path, &bytes).unwrap();
+    let err = EpisodeReader::open(&path).err().unwrap();
+    assert!(matches!(err, EpisodeError::Corrupt { offset: 8, .. }), "{err}");
+}
+
+#[test]
+fn writer_rejects_frames_that_do_not_match_the_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("episode_000004.mcap");
+    let mut w =
+        EpisodeWriter::create(&path, meta(4, &CAMERAS[..1], 160, 120, false), &[], Default::default())
+            .unwrap();
+    let wrong_size = frame(CAMERAS[0], 0, 0, 80, 60, false);
+    assert!(matches!(w.record_frame(wrong_size), Err(EpisodeError::Invalid { .. })));
+    let unknown = frame("cam_low", 0, 0, 160, 120, false);
+    let err = w.record_frame(unknown).err().unwrap();
+    assert!(err.to_string().contains("unknown camera `cam_low`"), "{err}");
+    let mut one_arm = tick(0);
+    one_arm.arms.pop();
+    assert!(matches!(w.record_tick(one_arm), Err(EpisodeError::Invalid { .. })));
+    w.finish(false, None).unwrap();
+    // The file is still a valid, empty episode.
+    let r = EpisodeReader::open(&path).unwrap();
+    assert!(r.is_complete());
+    assert_eq!(r.messages().count(), 0);
+}
