@@ -20,7 +20,11 @@ fn main() {
     }
     let relative: Vec<PathBuf> = files
         .iter()
-        .map(|p| p.strip_prefix(&proto_dir).expect("under proto/").to_path_buf())
+        .map(|p| {
+            p.strip_prefix(&proto_dir)
+                .expect("under proto/")
+                .to_path_buf()
+        })
         .collect();
 
     let mut compiler = protox::Compiler::new([&proto_dir]).expect("protox compiler");
@@ -31,8 +35,11 @@ fn main() {
     let fds = compiler.file_descriptor_set();
 
     let out = PathBuf::from(std::env::var("OUT_DIR").expect("OUT_DIR"));
-    std::fs::write(out.join("episode_schemas.bin"), compiler.encode_file_descriptor_set())
-        .expect("writing descriptor set");
+    std::fs::write(
+        out.join("episode_schemas.bin"),
+        compiler.encode_file_descriptor_set(),
+    )
+    .expect("writing descriptor set");
 
     prost_build::Config::new()
         .bytes(["."])

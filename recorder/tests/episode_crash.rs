@@ -1,15 +1,14 @@
 //! Episodes cut off by a crash: truncated files read up to their last complete chunk, and
 //! `recover` writes a properly closed copy. Includes a real SIGKILL of a recording process.
 
-#[path = "episode_fixture.rs"]
-mod fixture;
+mod episode_fixture;
 
 use std::io::Write;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use fixture::*;
+use episode_fixture::*;
 use geomvla_recorder::episode::{
     EpisodeReader, EpisodeStatus, EpisodeWriter, WriterOptions, recover, topics,
 };
@@ -34,7 +33,10 @@ fn finished_episode(path: &Path) {
         assert!(w.record_tick(tick(k)).unwrap());
         if k % 5 == 0 || k % 5 == 2 || k % 5 == 4 {
             let j = k / 5 * 3 + [0, 0, 1, 1, 2][k as usize % 5];
-            assert!(w.record_frame(frame(CAMERAS[0], 0, j, W, H, false)).unwrap());
+            assert!(
+                w.record_frame(frame(CAMERAS[0], 0, j, W, H, false))
+                    .unwrap()
+            );
         }
     }
     w.finish(false, None).unwrap();
@@ -66,7 +68,11 @@ fn truncated_episode_reads_to_last_chunk_and_recovers() {
         let got: Vec<_> = r.messages().map(Result::unwrap).collect();
         // Only a cut inside the summary keeps every message.
         let lost_some = got.len() < all.len();
-        assert!(!got.is_empty() && (lost_some || fraction > 0.95), "cut at {cut}: {}", got.len());
+        assert!(
+            !got.is_empty() && (lost_some || fraction > 0.95),
+            "cut at {cut}: {}",
+            got.len()
+        );
         // What is readable is exactly a set of original messages (compare by content).
         for m in &got {
             assert!(
@@ -96,7 +102,10 @@ fn truncated_episode_reads_to_last_chunk_and_recovers() {
         let again: Vec<_> = f.messages().map(Result::unwrap).collect();
         assert_eq!(again.len(), got.len());
         for (a, b) in again.iter().zip(&got) {
-            assert_eq!((a.log_time, &a.channel.topic, &a.data), (b.log_time, &b.channel.topic, &b.data));
+            assert_eq!(
+                (a.log_time, &a.channel.topic, &a.data),
+                (b.log_time, &b.channel.topic, &b.data)
+            );
         }
         // The repaired file has a summary the mcap crate reads.
         let fb = std::fs::read(&fixed).unwrap();
@@ -110,7 +119,10 @@ fn truncated_episode_reads_to_last_chunk_and_recovers() {
     let report = recover(&full_path, &copy).unwrap();
     assert!(report.source_complete);
     assert_eq!(report.messages, all.len() as u64);
-    assert_eq!(EpisodeReader::open(&copy).unwrap().meta().status, EpisodeStatus::Finished);
+    assert_eq!(
+        EpisodeReader::open(&copy).unwrap().meta().status,
+        EpisodeStatus::Finished
+    );
 }
 
 /// Environment variable that turns [`sigkill_child_entry`] into the recording child.
@@ -162,7 +174,12 @@ fn episode_survives_sigkill() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("episode_000002.mcap");
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "sigkill_child_entry", "--nocapture", "--test-threads=1"])
+        .args([
+            "--exact",
+            "sigkill_child_entry",
+            "--nocapture",
+            "--test-threads=1",
+        ])
         .env(CHILD_ENV, &path)
         .stdout(Stdio::null())
         .spawn()
@@ -175,7 +192,10 @@ fn episode_survives_sigkill() {
         if n >= 150 {
             break;
         }
-        assert!(Instant::now() < deadline, "child recorded only {n} ticks in 30 s");
+        assert!(
+            Instant::now() < deadline,
+            "child recorded only {n} ticks in 30 s"
+        );
         assert!(child.try_wait().unwrap().is_none(), "child exited early");
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -192,7 +212,10 @@ fn episode_survives_sigkill() {
     let last_logged = *logged.last().unwrap();
 
     let r = EpisodeReader::open(&path).unwrap();
-    assert!(!r.is_complete(), "a killed recorder cannot have written the footer");
+    assert!(
+        !r.is_complete(),
+        "a killed recorder cannot have written the footer"
+    );
     let fixed = dir.path().join("recovered.mcap");
     recover(&path, &fixed).unwrap();
     let f = EpisodeReader::open(&fixed).unwrap();

@@ -1,12 +1,13 @@
 //! Files that are not (intact) geomvla episodes give clear errors naming the file.
 
-#[path = "episode_fixture.rs"]
-mod fixture;
+mod episode_fixture;
 
 use std::collections::BTreeMap;
 
-use fixture::*;
-use geomvla_recorder::episode::{EpisodeError, EpisodeReader, EpisodeWriter, WriterOptions, recover};
+use episode_fixture::*;
+use geomvla_recorder::episode::{
+    EpisodeError, EpisodeReader, EpisodeWriter, WriterOptions, recover,
+};
 
 fn small_episode(path: &std::path::Path) {
     let mut w = EpisodeWriter::create(
@@ -23,7 +24,10 @@ fn small_episode(path: &std::path::Path) {
     for k in 0..50 {
         assert!(w.record_tick(tick(k)).unwrap());
         if k % 2 == 0 {
-            assert!(w.record_frame(frame(CAMERAS[0], 0, k / 2, 160, 120, false)).unwrap());
+            assert!(
+                w.record_frame(frame(CAMERAS[0], 0, k / 2, 160, 120, false))
+                    .unwrap()
+            );
         }
     }
     w.finish(true, None).unwrap();
@@ -37,7 +41,10 @@ fn foreign_file_is_not_mcap() {
     let err = EpisodeReader::open(&path).err().unwrap();
     assert!(matches!(err, EpisodeError::NotMcap { .. }), "{err}");
     let text = err.to_string();
-    assert!(text.contains("notes.mcap") && text.contains("not an MCAP file"), "{text}");
+    assert!(
+        text.contains("notes.mcap") && text.contains("not an MCAP file"),
+        "{text}"
+    );
     // recover refuses it the same way, without creating anything useful.
     assert!(matches!(
         recover(&path, &dir.path().join("out.mcap")),
@@ -50,16 +57,21 @@ fn foreign_mcap_is_not_an_episode() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ros_bag.mcap");
     {
-        let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&path).unwrap()))
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(
+            std::fs::File::create(&path).unwrap(),
+        ))
+        .unwrap();
+        let ch = w
+            .add_channel(0, "/chatter", "json", &BTreeMap::new())
             .unwrap();
-        let ch = w.add_channel(0, "/chatter", "json", &BTreeMap::new()).unwrap();
         let header = mcap::records::MessageHeader {
             channel_id: ch,
             sequence: 1,
             log_time: 5,
             publish_time: 5,
         };
-        w.write_to_known_channel(&header, b"{\"data\":\"hi\"}").unwrap();
+        w.write_to_known_channel(&header, b"{\"data\":\"hi\"}")
+            .unwrap();
         w.finish().unwrap();
     }
     let err = EpisodeReader::open(&path).err().unwrap();
@@ -100,24 +112,40 @@ fn garbage_after_magic_is_corrupt() {
     bytes.extend_from_slice(&[1, 2, 3, 4]);
     std::fs::write(&path, &bytes).unwrap();
     let err = EpisodeReader::open(&path).err().unwrap();
-    assert!(matches!(err, EpisodeError::Corrupt { offset: 8, .. }), "{err}");
+    assert!(
+        matches!(err, EpisodeError::Corrupt { offset: 8, .. }),
+        "{err}"
+    );
 }
 
 #[test]
 fn writer_rejects_frames_that_do_not_match_the_camera() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("episode_000004.mcap");
-    let mut w =
-        EpisodeWriter::create(&path, meta(4, &CAMERAS[..1], 160, 120, false), &[], Default::default())
-            .unwrap();
+    let mut w = EpisodeWriter::create(
+        &path,
+        meta(4, &CAMERAS[..1], 160, 120, false),
+        &[],
+        Default::default(),
+    )
+    .unwrap();
     let wrong_size = frame(CAMERAS[0], 0, 0, 80, 60, false);
-    assert!(matches!(w.record_frame(wrong_size), Err(EpisodeError::Invalid { .. })));
+    assert!(matches!(
+        w.record_frame(wrong_size),
+        Err(EpisodeError::Invalid { .. })
+    ));
     let unknown = frame("cam_low", 0, 0, 160, 120, false);
     let err = w.record_frame(unknown).err().unwrap();
-    assert!(err.to_string().contains("unknown camera `cam_low`"), "{err}");
+    assert!(
+        err.to_string().contains("unknown camera `cam_low`"),
+        "{err}"
+    );
     let mut one_arm = tick(0);
     one_arm.arms.pop();
-    assert!(matches!(w.record_tick(one_arm), Err(EpisodeError::Invalid { .. })));
+    assert!(matches!(
+        w.record_tick(one_arm),
+        Err(EpisodeError::Invalid { .. })
+    ));
     w.finish(false, None).unwrap();
     // The file is still a valid, empty episode.
     let r = EpisodeReader::open(&path).unwrap();

@@ -1,11 +1,10 @@
 //! Write → read round trip of a synthetic 640×480 RGB-D episode through an MCAP file.
 
-#[path = "episode_fixture.rs"]
-mod fixture;
+mod episode_fixture;
 
 use std::collections::BTreeSet;
 
-use fixture::*;
+use episode_fixture::*;
 use geomvla_recorder::episode::schema::{foxglove, geomvla};
 use geomvla_recorder::episode::{
     BodyPose, EpisodeAttachment, EpisodeReader, EpisodeStatus, EpisodeWriter, Transform,
@@ -74,7 +73,10 @@ fn write_episode(dir: &std::path::Path) -> std::path::PathBuf {
                     name: "red_cube".into(),
                     t_frame_body: Isometry3::translation(0.01 * k as f64, 0.0, 0.02),
                 }];
-                assert!(w.record_body_poses(T0 + k * TICK_NS, "world", bodies).unwrap());
+                assert!(
+                    w.record_body_poses(T0 + k * TICK_NS, "world", bodies)
+                        .unwrap()
+                );
             }
             k += 1;
         } else {
@@ -107,18 +109,26 @@ fn episode_round_trip_is_exact_except_jpeg() {
     assert_eq!(m.success, Some(true));
     assert_eq!(m.episode, 7);
     assert_eq!(m.task, "transfer_cube");
-    assert_eq!(m.instruction, "pick up the red cube and hand it to the other arm");
+    assert_eq!(
+        m.instruction,
+        "pick up the red cube and hand it to the other arm"
+    );
     assert_eq!(m.cameras, meta(7, &CAMERAS, W, H, true).cameras);
     let health = m.health.as_ref().unwrap();
     assert_eq!(health.dropped_frames, 0);
     assert!((health.control_hz - 50.0).abs() < 1e-6, "{health:?}");
-    assert!((health.camera_fps["cam_high"] - 30.0).abs() < 1e-3, "{health:?}");
+    assert!(
+        (health.camera_fps["cam_high"] - 30.0).abs() < 1e-3,
+        "{health:?}"
+    );
     assert!(health.healthy);
     assert_eq!(r.attachments(), attachments().as_slice());
 
     // Channels, schema names and counts.
     let expect = |topic: &str, schema: &str, count: u64| {
-        let c = r.channel(topic).unwrap_or_else(|| panic!("no channel {topic}"));
+        let c = r
+            .channel(topic)
+            .unwrap_or_else(|| panic!("no channel {topic}"));
         assert_eq!(c.schema_name, schema, "{topic}");
         assert_eq!(c.schema_encoding, "protobuf");
         assert_eq!(c.message_encoding, "protobuf");
@@ -128,7 +138,11 @@ fn episode_round_trip_is_exact_except_jpeg() {
         expect(&topics::color(cam), "foxglove.CompressedImage", FRAMES);
         expect(&topics::depth(cam), "foxglove.RawImage", FRAMES);
         expect(&topics::body_id(cam), "foxglove.RawImage", FRAMES);
-        expect(&topics::calibration(cam), "foxglove.CameraCalibration", FRAMES);
+        expect(
+            &topics::calibration(cam),
+            "foxglove.CameraCalibration",
+            FRAMES,
+        );
     }
     for arm in ARMS {
         expect(&topics::follower(arm), "foxglove.JointStates", TICKS);
@@ -148,16 +162,20 @@ fn episode_round_trip_is_exact_except_jpeg() {
     assert!(all.windows(2).all(|w| w[0].log_time <= w[1].log_time));
     let t_seek = T0 + 500_000_000;
     let after: Vec<_> = r.messages_from(t_seek).map(Result::unwrap).collect();
-    assert_eq!(after.len(), all.iter().filter(|m| m.log_time >= t_seek).count());
+    assert_eq!(
+        after.len(),
+        all.iter().filter(|m| m.log_time >= t_seek).count()
+    );
     assert!(after.iter().all(|m| m.log_time >= t_seek));
 
     // Transforms and body poses decode to what was written.
     let tf = all.iter().find(|m| m.channel.topic == topics::TF).unwrap();
     let tf: foxglove::FrameTransforms = tf.decode(r.path()).unwrap();
     for (c, t) in tf.transforms.iter().enumerate() {
-        let back = geomvla_recorder::episode::messages::transforms_from_msg(&foxglove::FrameTransforms {
-            transforms: vec![t.clone()],
-        });
+        let back =
+            geomvla_recorder::episode::messages::transforms_from_msg(&foxglove::FrameTransforms {
+                transforms: vec![t.clone()],
+            });
         assert_eq!(back[0].child, camera_frame_id(CAMERAS[c]));
         let d = back[0].t_parent_child.inverse() * t_world_cam(c);
         assert!(d.translation.vector.norm() < 1e-12 && d.rotation.angle() < 1e-12);
@@ -168,7 +186,17 @@ fn episode_round_trip_is_exact_except_jpeg() {
         .map(|m| m.decode::<geomvla::BodyPoses>(r.path()).unwrap())
         .collect::<Vec<_>>();
     assert_eq!(bodies[2].bodies[0].name, "red_cube");
-    assert_eq!(bodies[2].bodies[0].pose.as_ref().unwrap().position.as_ref().unwrap().x, 0.2);
+    assert_eq!(
+        bodies[2].bodies[0]
+            .pose
+            .as_ref()
+            .unwrap()
+            .position
+            .as_ref()
+            .unwrap()
+            .x,
+        0.2
+    );
 
     // Steps: exact joint states, actions and poses; nearest frames; exact depth.
     let steps: Vec<_> = r.steps().map(Result::unwrap).collect();
@@ -218,7 +246,10 @@ fn episode_round_trip_is_exact_except_jpeg() {
     eprintln!("JPEG worst mean abs error {worst_mean_err:.3}");
     // JPEG at quality 90 on these noisy gradients: mean absolute error per channel value.
     assert!(worst_mean_err < 4.0, "JPEG mean abs error {worst_mean_err}");
-    assert!(worst_mean_err > 0.0, "colour went through JPEG, it cannot be bit-exact");
+    assert!(
+        worst_mean_err > 0.0,
+        "colour went through JPEG, it cannot be bit-exact"
+    );
 
     // Steps from a time start at the first tick at or after it.
     let first = r.steps_from(t_seek).next().unwrap().unwrap();
@@ -232,13 +263,20 @@ fn mcap_crate_reads_the_episode_and_schemas_are_descriptor_sets() {
     let dir = tempfile::tempdir().unwrap();
     let path = write_episode(dir.path());
     let bytes = std::fs::read(&path).unwrap();
-    let summary = mcap::Summary::read(&bytes).unwrap().expect("summary section");
+    let summary = mcap::Summary::read(&bytes)
+        .unwrap()
+        .expect("summary section");
     let stats = summary.stats.as_ref().expect("statistics");
     let ours = EpisodeReader::open(&path).unwrap();
     let ours_total: u64 = ours.channels().map(|c| c.message_count).sum();
     assert_eq!(stats.message_count, ours_total);
     assert!(summary.chunk_indexes.len() >= 2);
-    assert!(summary.chunk_indexes.iter().all(|c| c.compression == "zstd"));
+    assert!(
+        summary
+            .chunk_indexes
+            .iter()
+            .all(|c| c.compression == "zstd")
+    );
     let count = mcap::MessageStream::new(&bytes).unwrap().count() as u64;
     assert_eq!(count, ours_total);
 
@@ -247,14 +285,23 @@ fn mcap_crate_reads_the_episode_and_schemas_are_descriptor_sets() {
         assert_eq!(schema.encoding, "protobuf");
         let set = prost_types::FileDescriptorSet::decode(schema.data.as_ref()).unwrap();
         let (package, message) = schema.name.rsplit_once('.').unwrap();
-        let declared = set.file.iter().any(|f| {
-            f.package() == package && f.message_type.iter().any(|m| m.name() == message)
-        });
-        assert!(declared, "{} not declared in its descriptor set", schema.name);
+        let declared = set
+            .file
+            .iter()
+            .any(|f| f.package() == package && f.message_type.iter().any(|m| m.name() == message));
+        assert!(
+            declared,
+            "{} not declared in its descriptor set",
+            schema.name
+        );
         let files: BTreeSet<&str> = set.file.iter().map(|f| f.name()).collect();
         for f in &set.file {
             for dep in &f.dependency {
-                assert!(files.contains(dep.as_str()), "{}: import {dep} missing", schema.name);
+                assert!(
+                    files.contains(dep.as_str()),
+                    "{}: import {dep} missing",
+                    schema.name
+                );
             }
         }
         names.insert(schema.name.clone());
@@ -284,5 +331,10 @@ fn mcap_crate_reads_the_episode_and_schemas_are_descriptor_sets() {
     assert_eq!(img.format, "jpeg");
     assert_eq!(&img.data[..2], &[0xFF, 0xD8], "JPEG SOI marker");
     // Field 4 is frame_id (tag byte 0x22), field 3 is format (0x1a): check the wire bytes.
-    assert!(color.data.windows(5).any(|w| w == [0x1a, 0x04, b'j', b'p', b'e']));
+    assert!(
+        color
+            .data
+            .windows(5)
+            .any(|w| w == [0x1a, 0x04, b'j', b'p', b'e'])
+    );
 }

@@ -1,12 +1,11 @@
 //! Session directories: episode numbering, the index round trip, discarding, and the 90 %
 //! health flag.
 
-#[path = "episode_fixture.rs"]
-mod fixture;
+mod episode_fixture;
 
 use std::collections::BTreeMap;
 
-use fixture::*;
+use episode_fixture::*;
 use geomvla_recorder::episode::{EpisodeWriter, Health, IndexEntry, Session, WriterOptions};
 
 /// Records `ticks` ticks at `hz` into episode `n` of `session`, adds it to the index.
@@ -26,7 +25,7 @@ fn record(session: &mut Session, n: u32, hz: f64, ticks: u64) -> IndexEntry {
     for k in 0..ticks {
         assert!(w.record_tick(tick_at(k, T0 + k * period)).unwrap());
     }
-    let summary = w.finish(n % 2 == 0, None).unwrap();
+    let summary = w.finish(n.is_multiple_of(2), None).unwrap();
     let entry = IndexEntry::from_summary(&summary);
     session.add(entry.clone()).unwrap();
     entry
@@ -34,7 +33,8 @@ fn record(session: &mut Session, n: u32, hz: f64, ticks: u64) -> IndexEntry {
 
 #[test]
 fn health_flag_is_ninety_percent_of_target() {
-    let stamps = |hz: f64, n: u64| -> Vec<u64> { (0..n).map(|k| (k as f64 * 1e9 / hz) as u64).collect() };
+    let stamps =
+        |hz: f64, n: u64| -> Vec<u64> { (0..n).map(|k| (k as f64 * 1e9 / hz) as u64).collect() };
     let cams = |fps: f64| BTreeMap::from([("cam_high".to_string(), stamps(fps, 31))]);
     let ok = Health::from_stamps(&stamps(45.5, 51), 50.0, &cams(30.0), 30.0, 0);
     assert!(ok.healthy, "{ok:?}");
@@ -52,7 +52,11 @@ fn health_flag_is_ninety_percent_of_target() {
         *s += 10_000_000;
     }
     let h = Health::from_stamps(&jittery, 50.0, &BTreeMap::new(), 30.0, 0);
-    assert!((h.worst_jitter_ms - 10.0).abs() < 1e-6, "{}", h.worst_jitter_ms);
+    assert!(
+        (h.worst_jitter_ms - 10.0).abs() < 1e-6,
+        "{}",
+        h.worst_jitter_ms
+    );
 }
 
 #[test]
@@ -92,7 +96,11 @@ fn session_index_round_trip_numbering_and_discard() {
 #[test]
 fn bad_index_line_names_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("index.jsonl"), "\n{\"episode\": \"zero\"}\n").unwrap();
+    std::fs::write(
+        dir.path().join("index.jsonl"),
+        "\n{\"episode\": \"zero\"}\n",
+    )
+    .unwrap();
     let err = Session::open(dir.path()).err().unwrap().to_string();
     assert!(err.contains("index.jsonl:2"), "{err}");
 }

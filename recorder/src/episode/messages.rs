@@ -1,7 +1,5 @@
 //! Conversions between the recorder's types and the episode's protobuf messages.
 
-use image::ExtendedColorType;
-use image::codecs::jpeg::JpegEncoder;
 use nalgebra::Isometry3;
 use prost::bytes::Bytes;
 
@@ -144,8 +142,8 @@ pub fn transforms_from_msg(msg: &foxglove::FrameTransforms) -> Vec<Transform> {
             parent: t.parent_frame_id.clone(),
             child: t.child_frame_id.clone(),
             t_parent_child: pose_from_foxglove(&foxglove::Pose {
-                position: t.translation.clone(),
-                orientation: t.rotation.clone(),
+                position: t.translation,
+                orientation: t.rotation,
             }),
         })
         .collect()
@@ -184,7 +182,11 @@ pub fn body_poses_from_msg(msg: &geomvla::BodyPoses) -> Vec<BodyPose> {
 }
 
 /// Pinhole intrinsics as `foxglove.CameraCalibration` (no distortion: `plumb_bob`, D = 0).
-pub fn calibration_msg(stamp_ns: u64, camera: &str, k: &CameraIntrinsics) -> foxglove::CameraCalibration {
+pub fn calibration_msg(
+    stamp_ns: u64,
+    camera: &str,
+    k: &CameraIntrinsics,
+) -> foxglove::CameraCalibration {
     foxglove::CameraCalibration {
         timestamp: Some(timestamp(stamp_ns)),
         frame_id: camera_frame_id(camera),
@@ -194,7 +196,9 @@ pub fn calibration_msg(stamp_ns: u64, camera: &str, k: &CameraIntrinsics) -> fox
         d: vec![0.0; 5],
         k: vec![k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
         r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: vec![k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        p: vec![
+            k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
     }
 }
 
@@ -206,7 +210,10 @@ pub fn intrinsics_from_msg(
     depth_max: f64,
 ) -> Result<CameraIntrinsics, String> {
     if msg.k.len() != 9 {
-        return Err(format!("calibration K has {} values, expected 9", msg.k.len()));
+        return Err(format!(
+            "calibration K has {} values, expected 9",
+            msg.k.len()
+        ));
     }
     Ok(CameraIntrinsics {
         fx: msg.k[0],
@@ -220,7 +227,8 @@ pub fn intrinsics_from_msg(
     })
 }
 
-/// RGB8 pixels as a JPEG `foxglove.CompressedImage` with the given quality (1–100).
+/// RGB8 pixels as a JPEG `foxglove.CompressedImage` with the given quality (1–100), 4:2:0
+/// chroma subsampling (the `jpeg-encoder` crate, AVX2 where the CPU has it).
 pub fn jpeg_msg(
     stamp_ns: u64,
     camera: &str,
@@ -229,9 +237,14 @@ pub fn jpeg_msg(
     height: u32,
     quality: u8,
 ) -> Result<foxglove::CompressedImage, String> {
+    let (Ok(w), Ok(h)) = (u16::try_from(width), u16::try_from(height)) else {
+        return Err(format!("{camera}: {width}×{height} is too large for JPEG"));
+    };
     let mut data = Vec::with_capacity(rgb.len() / 8);
-    JpegEncoder::new_with_quality(&mut data, quality.clamp(1, 100))
-        .encode(rgb, width, height, ExtendedColorType::Rgb8)
+    let mut encoder = jpeg_encoder::Encoder::new(&mut data, quality.clamp(1, 100));
+    encoder.set_sampling_factor(jpeg_encoder::SamplingFactor::F_2_2);
+    encoder
+        .encode(rgb, w, h, jpeg_encoder::ColorType::Rgb)
         .map_err(|e| format!("JPEG encoding of {camera}: {e}"))?;
     Ok(foxglove::CompressedImage {
         timestamp: Some(timestamp(stamp_ns)),
@@ -276,7 +289,10 @@ pub fn u16_image_msg(
 /// Back to u16 pixels; the encoding must be `expected` with 2 bytes per pixel.
 pub fn u16_image_from_msg(msg: &foxglove::RawImage, expected: &str) -> Result<Vec<u16>, String> {
     if msg.encoding != expected {
-        return Err(format!("encoding `{}`, expected `{expected}`", msg.encoding));
+        return Err(format!(
+            "encoding `{}`, expected `{expected}`",
+            msg.encoding
+        ));
     }
     let (w, h) = (msg.width as usize, msg.height as usize);
     let step = msg.step as usize;

@@ -77,7 +77,10 @@ impl EpisodeMeta {
         m.insert("cameras".into(), to_json(&self.cameras));
         m.insert("control_hz".into(), self.control_hz.to_string());
         m.insert("camera_fps".into(), self.camera_fps.to_string());
-        m.insert("status".into(), to_json(&self.status).trim_matches('"').into());
+        m.insert(
+            "status".into(),
+            to_json(&self.status).trim_matches('"').into(),
+        );
         m.insert(
             "success".into(),
             self.success.map(|s| s.to_string()).unwrap_or_default(),

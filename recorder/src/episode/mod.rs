@@ -19,8 +19,10 @@ pub use error::EpisodeError;
 pub use health::{HEALTHY_FRACTION, Health};
 pub use messages::{BodyPose, Transform, arm_base_frame_id, camera_frame_id};
 pub use meta::{CameraSpec, EPISODE_METADATA, EpisodeMeta, EpisodeStatus};
-pub use writer::{ArmSample, EpisodeAttachment, EpisodeSummary, EpisodeWriter, Tick, WriterOptions};
 pub use reader::{ChannelInfo, EpisodeReader, Messages, RawMessage};
-pub use step::{ArmStep, DecodedFrame, Step, Steps};
 pub use recover::{RecoveryReport, recover};
 pub use session::{INDEX_FILE, IndexEntry, Session};
+pub use step::{ArmStep, DecodedFrame, Step, Steps};
+pub use writer::{
+    ArmSample, EpisodeAttachment, EpisodeSummary, EpisodeWriter, Tick, WriterOptions,
+};

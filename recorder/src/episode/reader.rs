@@ -226,10 +226,7 @@ impl EpisodeReader {
     }
 
     /// Messages in file order, chunk by chunk (what [`super::recover`] copies).
-    pub(crate) fn chunk_messages(
-        &self,
-        chunk: usize,
-    ) -> Result<Vec<RawMessage>, EpisodeError> {
+    pub(crate) fn chunk_messages(&self, chunk: usize) -> Result<Vec<RawMessage>, EpisodeError> {
         self.decode_chunk(&self.chunks[chunk])
     }
 
@@ -360,9 +357,7 @@ impl EpisodeReader {
                     }
                     Record::Channel(c) => self.channel_record(c)?,
                     Record::Message { header, .. } => {
-                        let e = counts
-                            .entry(header.channel_id)
-                            .or_insert((0, u64::MAX, 0));
+                        let e = counts.entry(header.channel_id).or_insert((0, u64::MAX, 0));
                         e.0 += 1;
                         e.1 = e.1.min(header.log_time);
                         e.2 = e.2.max(header.log_time);
@@ -409,7 +404,10 @@ impl EpisodeReader {
         for record in self.chunk_records(chunk)? {
             if let Record::Message { header, data } = record {
                 let channel = self.channels.get(&header.channel_id).ok_or_else(|| {
-                    self.corrupt(chunk.offset, format!("unknown channel {}", header.channel_id))
+                    self.corrupt(
+                        chunk.offset,
+                        format!("unknown channel {}", header.channel_id),
+                    )
                 })?;
                 out.push(RawMessage {
                     channel: channel.clone(),

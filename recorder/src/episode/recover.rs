@@ -37,7 +37,10 @@ pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
         .compression(Some(mcap::Compression::Zstd))
         .compression_level(1)
         .chunk_size(Some(8 << 20))
-        .library(format!("geomvla-recorder {} (recovered)", env!("CARGO_PKG_VERSION")))
+        .library(format!(
+            "geomvla-recorder {} (recovered)",
+            env!("CARGO_PKG_VERSION")
+        ))
         .create(BufWriter::with_capacity(1 << 20, file))
         .map_err(mcap_err)?;
 
@@ -54,8 +57,14 @@ pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
                 id
             }
         };
-        w.add_channel_with_id(c.id, schema_id, &c.topic, &c.message_encoding, &BTreeMap::new())
-            .map_err(mcap_err)?;
+        w.add_channel_with_id(
+            c.id,
+            schema_id,
+            &c.topic,
+            &c.message_encoding,
+            &BTreeMap::new(),
+        )
+        .map_err(mcap_err)?;
     }
     for a in reader.attachments() {
         w.attach(&Attachment {
@@ -78,7 +87,8 @@ pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
                 log_time: m.log_time,
                 publish_time: m.log_time,
             };
-            w.write_to_known_channel(&header, &m.data).map_err(mcap_err)?;
+            w.write_to_known_channel(&header, &m.data)
+                .map_err(mcap_err)?;
             messages += 1;
             last_ns = last_ns.max(m.log_time);
         }

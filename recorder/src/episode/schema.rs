@@ -142,7 +142,7 @@ pub fn pose_to_foxglove(t: &Isometry3<f64>) -> foxglove::Pose {
 
 /// A Foxglove pose back to a rigid transform (missing parts are identity).
 pub fn pose_from_foxglove(p: &foxglove::Pose) -> Isometry3<f64> {
-    let v = p.position.clone().unwrap_or_default();
+    let v = p.position.unwrap_or_default();
     let q = p
         .orientation
         .as_ref()

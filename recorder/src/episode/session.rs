@@ -125,7 +125,12 @@ impl Session {
 
     /// The next free episode number: one past the highest in the index or on disk.
     pub fn next_episode(&self) -> Result<u32, EpisodeError> {
-        let mut next = self.entries.iter().map(|e| e.episode + 1).max().unwrap_or(0);
+        let mut next = self
+            .entries
+            .iter()
+            .map(|e| e.episode + 1)
+            .max()
+            .unwrap_or(0);
         let list = std::fs::read_dir(&self.dir).map_err(|e| EpisodeError::io(&self.dir, e))?;
         for entry in list {
             let entry = entry.map_err(|e| EpisodeError::io(&self.dir, e))?;

@@ -181,9 +181,7 @@ impl Steps<'_> {
             Role::Color(c) => self.frames[c].entry(t).or_default().color = Some(msg),
             Role::Depth(c) => self.frames[c].entry(t).or_default().depth = Some(msg),
             Role::BodyId(c) => self.frames[c].entry(t).or_default().body_id = Some(msg),
-            Role::Calibration(c) => {
-                self.frames[c].entry(t).or_default().calibration = Some(msg)
-            }
+            Role::Calibration(c) => self.frames[c].entry(t).or_default().calibration = Some(msg),
         }
         Ok(())
     }
@@ -253,7 +251,11 @@ impl Steps<'_> {
 
     /// The complete frame of camera `c` nearest to `t`, decoded (cached across steps); frames
     /// older than it are dropped.
-    fn nearest_frame(&mut self, c: usize, t: u64) -> Result<Option<Arc<DecodedFrame>>, EpisodeError> {
+    fn nearest_frame(
+        &mut self,
+        c: usize,
+        t: u64,
+    ) -> Result<Option<Arc<DecodedFrame>>, EpisodeError> {
         let complete = |f: &PartialFrame| f.color.is_some() && f.depth.is_some();
         let before = self.frames[c]
             .range(..=t)

@@ -14,7 +14,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError, bounded};
-use mcap::records::{Metadata, MessageHeader};
+use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 use nalgebra::Isometry3;
 use prost::{Message, Name};
@@ -23,7 +23,7 @@ use super::error::EpisodeError;
 use super::health::Health;
 use super::messages::{
     BODY_ID_ENCODING, BodyPose, DEPTH_ENCODING, Transform, action_msg, body_poses_msg,
-    calibration_msg, ee_pose_msg, jpeg_msg, joint_states_msg, transforms_msg, u16_image_msg,
+    calibration_msg, ee_pose_msg, joint_states_msg, jpeg_msg, transforms_msg, u16_image_msg,
 };
 use super::meta::{EPISODE_METADATA, EpisodeMeta, EpisodeStatus};
 use super::schema::{PROTOBUF, descriptor_set, foxglove, geomvla};
@@ -110,6 +110,9 @@ pub struct EpisodeSummary {
     pub duration_s: f64,
 }
 
+/// What the writer thread returns: messages written and their time bounds.
+type WriteResult = Result<(u64, Option<(u64, u64)>), EpisodeError>;
+
 /// Work for the encoder threads.
 enum Job {
     Tick(Tick),
@@ -149,7 +152,7 @@ pub struct EpisodeWriter {
     jobs: Option<Sender<Job>>,
     encoders: Vec<JoinHandle<()>>,
     out: Option<Sender<Out>>,
-    writer: Option<JoinHandle<Result<(u64, Option<(u64, u64)>), EpisodeError>>>,
+    writer: Option<JoinHandle<WriteResult>>,
     cameras: HashMap<String, usize>,
     tick_stamps: Vec<u64>,
     camera_stamps: BTreeMap<String, Vec<u64>>,
@@ -174,7 +177,9 @@ impl EpisodeWriter {
             return Err(invalid("episode has no arms".into()));
         }
         if options.queue_capacity == 0 || options.encoder_threads == 0 {
-            return Err(invalid("queue_capacity and encoder_threads must be > 0".into()));
+            return Err(invalid(
+                "queue_capacity and encoder_threads must be > 0".into(),
+            ));
         }
         let mut meta = meta;
         meta.status = EpisodeStatus::Recording;
@@ -408,10 +413,7 @@ impl EpisodeWriter {
     }
 
     /// Stops the encoders, hands the final record to the writer and joins it.
-    fn close(
-        &mut self,
-        final_meta: Option<EpisodeMeta>,
-    ) -> Result<(u64, Option<(u64, u64)>), EpisodeError> {
+    fn close(&mut self, final_meta: Option<EpisodeMeta>) -> WriteResult {
         drop(self.jobs.take());
         for e in std::mem::take(&mut self.encoders) {
             if e.join().is_err() {
@@ -464,7 +466,11 @@ fn register_channels(
         let n = cam.name.clone();
         c.color.insert(
             n.clone(),
-            add(w, &topics::color(&n), foxglove::CompressedImage::full_name())?,
+            add(
+                w,
+                &topics::color(&n),
+                foxglove::CompressedImage::full_name(),
+            )?,
         );
         c.depth.insert(
             n.clone(),
@@ -472,7 +478,11 @@ fn register_channels(
         );
         c.calibration.insert(
             n.clone(),
-            add(w, &topics::calibration(&n), foxglove::CameraCalibration::full_name())?,
+            add(
+                w,
+                &topics::calibration(&n),
+                foxglove::CameraCalibration::full_name(),
+            )?,
         );
         if cam.body_id {
             c.body_id.insert(
@@ -483,12 +493,21 @@ fn register_channels(
     }
     c.tf = add(w, topics::TF, foxglove::FrameTransforms::full_name())?;
     for arm in &meta.arms {
-        c.follower
-            .push(add(w, &topics::follower(arm), foxglove::JointStates::full_name())?);
-        c.leader
-            .push(add(w, &topics::leader(arm), foxglove::JointStates::full_name())?);
-        c.ee_pose
-            .push(add(w, &topics::ee_pose(arm), foxglove::PoseInFrame::full_name())?);
+        c.follower.push(add(
+            w,
+            &topics::follower(arm),
+            foxglove::JointStates::full_name(),
+        )?);
+        c.leader.push(add(
+            w,
+            &topics::leader(arm),
+            foxglove::JointStates::full_name(),
+        )?);
+        c.ee_pose.push(add(
+            w,
+            &topics::ee_pose(arm),
+            foxglove::PoseInFrame::full_name(),
+        )?);
     }
     c.action = add(w, topics::ACTION, geomvla::Action::full_name())?;
     c.body_poses = add(w, topics::BODY_POSES, geomvla::BodyPoses::full_name())?;
@@ -520,7 +539,11 @@ fn encode(
             let s = t.stamp_ns;
             let mut targets = Vec::new();
             for (i, a) in t.arms.iter().enumerate() {
-                out.push((c.follower[i], s, joint_states_msg(s, &a.follower).encode_to_vec()));
+                out.push((
+                    c.follower[i],
+                    s,
+                    joint_states_msg(s, &a.follower).encode_to_vec(),
+                ));
                 if let Some(l) = &a.leader {
                     out.push((c.leader[i], s, joint_states_msg(s, l).encode_to_vec()));
                 }
@@ -553,9 +576,11 @@ fn encode(
             }
         }
         Job::Transforms(s, t) => out.push((c.tf, s, transforms_msg(s, &t).encode_to_vec())),
-        Job::Bodies(s, frame, b) => {
-            out.push((c.body_poses, s, body_poses_msg(s, &frame, &b).encode_to_vec()))
-        }
+        Job::Bodies(s, frame, b) => out.push((
+            c.body_poses,
+            s,
+            body_poses_msg(s, &frame, &b).encode_to_vec(),
+        )),
     }
     Ok(out)
 }
@@ -567,7 +592,7 @@ fn write_loop(
     rx: Receiver<Out>,
     interval: Duration,
     path: &Path,
-) -> Result<(u64, Option<(u64, u64)>), EpisodeError> {
+) -> WriteResult {
     let mcap_err = |e| EpisodeError::mcap(path, e);
     let mut sequence: HashMap<u16, u32> = HashMap::new();
     let mut count = 0u64;

@@ -1,5 +1,5 @@
 //! Synthetic episodes built from the recorder's real types, shared by the episode tests and
-//! the episode benchmark (included with `#[path]`). Everything is seeded.
+//! the episode benchmark (`mod episode_fixture;`, or `#[path]` from the bench). Everything is seeded.
 #![allow(dead_code)]
 
 use geomvla_recorder::arm::{JOINTS, JointState};
