@@ -338,3 +338,55 @@ fn mcap_crate_reads_the_episode_and_schemas_are_descriptor_sets() {
             .any(|w| w == [0x1a, 0x04, b'j', b'p', b'e'])
     );
 }
+
+/// A camera that stops mid-episode does not hold back the steps: later ticks get its last
+/// frame, and the other camera keeps its nearest frames.
+#[test]
+fn steps_continue_after_a_camera_stops() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("episode_000008.mcap");
+    let (w_px, h_px) = (96, 64);
+    let mut w = EpisodeWriter::create(
+        &path,
+        meta(8, &CAMERAS[..2], w_px, h_px, false),
+        &[],
+        WriterOptions {
+            queue_capacity: 1024,
+            ..WriterOptions::default()
+        },
+    )
+    .unwrap();
+    let ticks = 150; // 3 s
+    let frames = 90;
+    let (mut k, mut j) = (0, 0);
+    while k < ticks || j < frames {
+        if j >= frames || (k < ticks && T0 + k * TICK_NS <= frame_stamp(j)) {
+            assert!(w.record_tick(tick(k)).unwrap());
+            k += 1;
+        } else {
+            assert!(
+                w.record_frame(frame(CAMERAS[0], 0, j, w_px, h_px, false))
+                    .unwrap()
+            );
+            if j < 15 {
+                // The second camera dies after half a second.
+                assert!(
+                    w.record_frame(frame(CAMERAS[1], 1, j, w_px, h_px, false))
+                        .unwrap()
+                );
+            }
+            j += 1;
+        }
+    }
+    w.finish(true, None).unwrap();
+    let r = EpisodeReader::open(&path).unwrap();
+    let steps: Vec<_> = r.steps().map(Result::unwrap).collect();
+    assert_eq!(steps.len() as u64, ticks);
+    let last = steps.last().unwrap();
+    assert_eq!(last.frames[1].frame.stamp_ns, frame_stamp(14));
+    let t = last.stamp_ns as i128;
+    let j = (0..frames)
+        .min_by_key(|&j| ((frame_stamp(j) as i128 - t).abs(), j))
+        .unwrap();
+    assert_eq!(last.frames[0].frame.stamp_ns, frame_stamp(j));
+}

@@ -19,6 +19,10 @@ use crate::arm::{JOINTS, JointState};
 use crate::camera::CameraIntrinsics;
 use crate::frame::RgbdFrame;
 
+/// How long a step waits for a later frame of a camera before it takes the best one so far
+/// (a camera that stopped must not hold back every later step).
+const FRAME_WAIT_NS: u64 = 1_000_000_000;
+
 /// A camera frame read back: colour decoded from JPEG (lossy), depth and body ids exact.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DecodedFrame {
@@ -200,12 +204,14 @@ impl Steps<'_> {
             if !self.passed(t) {
                 return Ok(None);
             }
-            // Every camera needs a complete frame at or after t, unless the stream ended.
+            // Every camera needs a complete frame at or after t, unless the stream ended or the
+            // camera has been silent for FRAME_WAIT_NS.
+            let waited = self.now > t.saturating_add(FRAME_WAIT_NS);
             for c in 0..self.frames.len() {
                 let later = self.frames[c]
                     .range(t..)
                     .any(|(&s, f)| self.passed(s) && f.color.is_some() && f.depth.is_some());
-                if !later && !self.ended {
+                if !later && !self.ended && !waited {
                     return Ok(None);
                 }
             }
