@@ -1,13 +1,14 @@
 //! `EpisodeReader`: opens an episode (complete or truncated by a crash), lists its channels,
 //! and iterates its messages in time order from any time.
 
-use std::borrow::Cow;
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap, HashMap, VecDeque};
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
-use mcap::records::{ChunkHeader, Record, op};
+use mcap::records::{Record, op};
 use prost::{Message, Name};
 
 use super::error::EpisodeError;
@@ -88,16 +89,18 @@ impl RawMessage {
 pub(crate) struct ChunkEntry {
     /// Offset of the chunk record (its opcode) in the file.
     pub offset: u64,
-    /// Byte range of the record body.
-    pub body: std::ops::Range<usize>,
+    /// Byte range of the record body in the file.
+    pub body: std::ops::Range<u64>,
     pub start_ns: u64,
     pub end_ns: u64,
 }
 
-/// An episode file opened for reading. The whole file is held in memory.
+/// An episode file opened for reading. Chunks are read from the file when needed: memory
+/// holds the chunks being merged, not the file.
 pub struct EpisodeReader {
     path: PathBuf,
-    data: Vec<u8>,
+    file: Mutex<File>,
+    file_len: u64,
     channels: BTreeMap<u16, Arc<ChannelInfo>>,
     chunks: Vec<ChunkEntry>,
     metadata: Vec<(String, BTreeMap<String, String>)>,
@@ -113,18 +116,19 @@ impl EpisodeReader {
     /// too, up to its last complete chunk: see [`EpisodeReader::is_complete`].
     pub fn open(path: impl AsRef<Path>) -> Result<Self, EpisodeError> {
         let path = path.as_ref().to_path_buf();
-        let data = std::fs::read(&path).map_err(|e| EpisodeError::io(&path, e))?;
-        Self::from_bytes(path, data)
-    }
-
-    /// Like [`EpisodeReader::open`] on bytes already in memory; `path` names them in errors.
-    pub fn from_bytes(path: PathBuf, data: Vec<u8>) -> Result<Self, EpisodeError> {
-        if data.len() < MAGIC.len() || &data[..MAGIC.len()] != MAGIC {
+        let mut file = File::open(&path).map_err(|e| EpisodeError::io(&path, e))?;
+        let file_len = file
+            .metadata()
+            .map_err(|e| EpisodeError::io(&path, e))?
+            .len();
+        let mut magic = [0u8; MAGIC.len()];
+        if file_len < MAGIC.len() as u64 || file.read_exact(&mut magic).is_err() || magic != MAGIC {
             return Err(EpisodeError::NotMcap { path });
         }
         let mut r = Self {
             path,
-            data,
+            file: Mutex::new(file),
+            file_len,
             channels: BTreeMap::new(),
             chunks: Vec::new(),
             metadata: Vec::new(),
@@ -172,7 +176,7 @@ impl EpisodeReader {
 
     /// Size of the file in bytes.
     pub fn file_len(&self) -> u64 {
-        self.data.len() as u64
+        self.file_len
     }
 
     /// All channels in id order, with message counts and times.
@@ -234,82 +238,98 @@ impl EpisodeReader {
         self.chunks.len()
     }
 
-    /// Walks the top-level records: chunks are located, not decompressed.
+    /// Walks the top-level records: chunks are located (only their time range is read),
+    /// schemas, channels, metadata and attachments are parsed, index records skipped.
     fn scan(&mut self) -> Result<(), EpisodeError> {
-        let data = std::mem::take(&mut self.data);
-        let result = self.scan_records(&data);
-        self.data = data;
-        result
-    }
-
-    fn scan_records(&mut self, data: &[u8]) -> Result<(), EpisodeError> {
-        let mut pos = MAGIC.len();
+        let len = self.file_len;
+        let mut pos = MAGIC.len() as u64;
         let mut first = true;
-        while pos + 9 <= data.len() {
-            let opcode = data[pos];
-            let len = u64::from_le_bytes(data[pos + 1..pos + 9].try_into().expect("8 bytes"));
+        while pos + 9 <= len {
+            let head = self.read_at(pos, 9)?;
+            let opcode = head[0];
+            let rec_len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
             let body_start = pos + 9;
-            let Some(body_end) = usize::try_from(len)
-                .ok()
-                .and_then(|l| body_start.checked_add(l))
-                .filter(|&e| e <= data.len())
-            else {
+            let Some(body_end) = body_start.checked_add(rec_len).filter(|&e| e <= len) else {
                 break; // cut off by a crash
             };
             if first && opcode != op::HEADER {
-                return Err(self.corrupt(pos as u64, "first record is not an MCAP header".into()));
+                return Err(self.corrupt(pos, "first record is not an MCAP header".into()));
             }
             first = false;
-            let body = &data[body_start..body_end];
-            let record = match mcap::parse_record(opcode, body) {
-                Ok(r) => r,
-                // A record that fits but does not parse as its opcode is damage, not truncation,
-                // unless nothing complete follows it.
-                Err(_) if body_end == data.len() => break,
-                Err(e) => return Err(self.corrupt(pos as u64, e.to_string())),
-            };
-            match record {
-                Record::Chunk { header, .. } => self.chunks.push(ChunkEntry {
-                    offset: pos as u64,
+            let wanted = matches!(
+                opcode,
+                op::HEADER
+                    | op::FOOTER
+                    | op::SCHEMA
+                    | op::CHANNEL
+                    | op::MESSAGE
+                    | op::METADATA
+                    | op::ATTACHMENT
+            );
+            if opcode == op::CHUNK {
+                if rec_len < 16 {
+                    return Err(self.corrupt(pos, "chunk record too short".into()));
+                }
+                let times = self.read_at(body_start, 16)?;
+                self.chunks.push(ChunkEntry {
+                    offset: pos,
                     body: body_start..body_end,
-                    start_ns: header.message_start_time,
-                    end_ns: header.message_end_time,
-                }),
-                Record::Schema { header, data } => {
-                    self.schema(header.id, &header.name, &header.encoding, &data)
-                }
-                Record::Channel(c) => self.channel_record(c)?,
-                Record::Message { .. } => {
-                    return Err(self.corrupt(
-                        pos as u64,
-                        "message outside a chunk (episodes are always chunked)".into(),
-                    ));
-                }
-                Record::Metadata(m) => self.metadata.push((m.name, m.metadata)),
-                Record::Attachment { header, data, .. } => {
-                    self.attachments.push(EpisodeAttachment {
-                        name: header.name,
-                        media_type: header.media_type,
-                        data: data.into_owned(),
-                    })
-                }
-                Record::Footer(_) => {
-                    self.complete = true;
-                    self.valid_len = body_end as u64;
-                    if data.len() >= body_end + MAGIC.len() {
-                        self.valid_len += MAGIC.len() as u64;
+                    start_ns: u64::from_le_bytes(times[..8].try_into().expect("8 bytes")),
+                    end_ns: u64::from_le_bytes(times[8..].try_into().expect("8 bytes")),
+                });
+            } else if wanted {
+                let body = self.read_at(body_start, rec_len as usize)?;
+                let record = match mcap::parse_record(opcode, &body) {
+                    Ok(r) => r.into_owned(),
+                    // A record that fits but does not parse is damage, not truncation, unless
+                    // nothing follows it.
+                    Err(_) if body_end == len => break,
+                    Err(e) => return Err(self.corrupt(pos, e.to_string())),
+                };
+                match record {
+                    Record::Schema { header, data } => {
+                        self.schema(header.id, &header.name, &header.encoding, &data)
                     }
-                    return Ok(());
+                    Record::Channel(c) => self.channel_record(c)?,
+                    Record::Message { .. } => {
+                        return Err(self.corrupt(
+                            pos,
+                            "message outside a chunk (episodes are always chunked)".into(),
+                        ));
+                    }
+                    Record::Metadata(m) => self.metadata.push((m.name, m.metadata)),
+                    Record::Attachment { header, data, .. } => {
+                        self.attachments.push(EpisodeAttachment {
+                            name: header.name,
+                            media_type: header.media_type,
+                            data: data.into_owned(),
+                        })
+                    }
+                    Record::Footer(_) => {
+                        self.complete = true;
+                        self.valid_len = (body_end + MAGIC.len() as u64).min(len);
+                        return Ok(());
+                    }
+                    _ => {}
                 }
-                _ => {}
             }
-            self.valid_len = body_end as u64;
+            self.valid_len = body_end;
             pos = body_end;
         }
         if first {
             return Err(self.corrupt(MAGIC.len() as u64, "no complete MCAP header".into()));
         }
         Ok(())
+    }
+
+    /// Reads `len` bytes at `offset`.
+    fn read_at(&self, offset: u64, len: usize) -> Result<Vec<u8>, EpisodeError> {
+        let mut buf = vec![0; len];
+        let mut file = self.file.lock().unwrap_or_else(|p| p.into_inner());
+        file.seek(SeekFrom::Start(offset))
+            .and_then(|_| file.read_exact(&mut buf))
+            .map_err(|e| EpisodeError::io(&self.path, e))?;
+        Ok(buf)
     }
 
     fn schema(&mut self, id: u16, name: &str, encoding: &str, data: &[u8]) {
@@ -380,14 +400,15 @@ impl EpisodeReader {
 
     /// The records of one chunk, decompressed and CRC-checked.
     fn chunk_records(&self, chunk: &ChunkEntry) -> Result<Vec<Record<'static>>, EpisodeError> {
-        let body = &self.data[chunk.body.clone()];
-        let (header, compressed) = match mcap::parse_record(op::CHUNK, body) {
+        let body = self.read_at(
+            chunk.body.start,
+            (chunk.body.end - chunk.body.start) as usize,
+        )?;
+        let (header, compressed) = match mcap::parse_record(op::CHUNK, &body) {
             Ok(Record::Chunk { header, data }) => (header, data),
             Ok(_) => unreachable!("parse_record(CHUNK) returns a chunk"),
             Err(e) => return Err(self.corrupt(chunk.offset, e.to_string())),
         };
-        let header: ChunkHeader = header;
-        let compressed: Cow<'_, [u8]> = compressed;
         let reader = mcap::read::ChunkReader::new(header, &compressed)
             .map_err(|e| self.corrupt(chunk.offset, format!("chunk: {e}")))?;
         reader
