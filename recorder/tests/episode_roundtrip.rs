@@ -218,6 +218,13 @@ fn episode_round_trip_is_exact_except_jpeg() {
             assert!(p.rotation.angle_to(&q.rotation) < 1e-12);
         }
         assert_eq!(step.frames.len(), CAMERAS.len());
+        assert_eq!(step.transforms.len(), CAMERAS.len());
+        for (c, cam) in CAMERAS.iter().enumerate() {
+            let t = step.transform(&camera_frame_id(cam)).unwrap();
+            assert_eq!(t.parent, "world");
+            let d = t.t_parent_child.inverse() * t_world_cam(c);
+            assert!(d.translation.vector.norm() < 1e-12 && d.rotation.angle() < 1e-12);
+        }
         // Independently computed nearest frame index.
         let t = step.stamp_ns as i128;
         let j = (0..FRAMES)

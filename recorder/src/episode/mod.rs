@@ -2,6 +2,44 @@
 //! layout"): one `episode_NNNNNN.mcap` per demonstration, written by [`EpisodeWriter`] on its
 //! own threads, read back by [`EpisodeReader`] (messages, per-step samples), repaired by
 //! [`recover`] after a crash, and listed by a [`Session`] index.
+//!
+//! | topic | schema |
+//! |---|---|
+//! | `/<cam>/color` | `foxglove.CompressedImage` (JPEG) |
+//! | `/<cam>/depth` | `foxglove.RawImage` (`16UC1`, millimetres, little-endian) |
+//! | `/<cam>/calibration` | `foxglove.CameraCalibration` (one per frame) |
+//! | `/<cam>/body_id` | `foxglove.RawImage` (`mono16`, simulated cameras only) |
+//! | `/tf` | `foxglove.FrameTransforms` |
+//! | `/follower_<arm>/joint_states`, `/leader_<arm>/joint_states` | `foxglove.JointStates` |
+//! | `/<arm>/ee_pose` | `foxglove.PoseInFrame` (`T_base_ee`, frame `<arm>_base`) |
+//! | `/action` | `geomvla.Action` (joint targets of every arm) |
+//! | `/sim/body_poses` | `geomvla.BodyPoses` |
+//!
+//! The `geomvla.episode` metadata record ([`EpisodeMeta`]) is written at the start (status
+//! `recording`) and again by [`EpisodeWriter::finish`] (status `finished`, success, health);
+//! URDFs and the station config are attachments. Images and calibration use the frame id
+//! [`camera_frame_id`]; publish camera poses on `/tf` with that child frame.
+//!
+//! ```no_run
+//! use geomvla_recorder::episode::*;
+//! # fn demo(meta: EpisodeMeta, tick: Tick, frame: geomvla_recorder::frame::RgbdFrame)
+//! #     -> Result<(), EpisodeError> {
+//! let mut session = Session::create("/data/sessions/today")?;
+//! let n = session.next_episode()?;
+//! let mut writer = EpisodeWriter::create(&session.episode_path(n), meta, &[], Default::default())?;
+//! writer.record_tick(tick)?; // never blocks; Ok(false) = dropped (queue full)
+//! writer.record_frame(frame)?;
+//! let summary = writer.finish(true, None)?;
+//! session.add(IndexEntry::from_summary(&summary))?;
+//!
+//! let reader = EpisodeReader::open(session.episode_path(n))?;
+//! for step in reader.steps() {
+//!     let step = step?;
+//!     println!("{} {:?}", step.stamp_ns, step.arms[0].follower.position);
+//! }
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod error;
 pub mod health;

@@ -8,12 +8,12 @@ use nalgebra::Isometry3;
 
 use super::error::EpisodeError;
 use super::messages::{
-    BODY_ID_ENCODING, DEPTH_ENCODING, action_for_arm, decode_color, ee_pose_from_msg,
-    intrinsics_from_msg, joint_state_from_msg, u16_image_from_msg,
+    BODY_ID_ENCODING, DEPTH_ENCODING, Transform, action_for_arm, decode_color, ee_pose_from_msg,
+    intrinsics_from_msg, joint_state_from_msg, transforms_from_msg, u16_image_from_msg,
 };
 use super::reader::{EpisodeReader, Messages, RawMessage};
-use super::schema::foxglove;
 use super::schema::geomvla;
+use super::schema::{foxglove, stamp_ns};
 use super::topics;
 use crate::arm::{JOINTS, JointState};
 use crate::camera::CameraIntrinsics;
@@ -57,6 +57,17 @@ pub struct Step {
     /// Per camera (episode order), the complete frame nearest in time to the tick; cameras
     /// without any frame are absent. Consecutive steps share frames through the `Arc`.
     pub frames: Vec<Arc<DecodedFrame>>,
+    /// Per child frame (sorted by child name), the latest `/tf` transform stamped at or before
+    /// the tick, or the first one after it when none precedes it (for example camera
+    /// extrinsics `T_world_<cam>_optical`).
+    pub transforms: Vec<Transform>,
+}
+
+impl Step {
+    /// The transform whose child frame is `child`, if `/tf` had one.
+    pub fn transform(&self, child: &str) -> Option<&Transform> {
+        self.transforms.iter().find(|t| t.child == child)
+    }
 }
 
 /// What belongs to a step before it is complete.
@@ -98,6 +109,7 @@ enum Role {
     Depth(usize),
     BodyId(usize),
     Calibration(usize),
+    Tf,
 }
 
 /// Iterator over the [`Step`]s of an episode, from [`EpisodeReader::steps`].
@@ -108,6 +120,8 @@ pub struct Steps<'r> {
     steps: BTreeMap<u64, PartialStep>,
     frames: Vec<BTreeMap<u64, PartialFrame>>,
     decoded: Vec<Option<Arc<DecodedFrame>>>,
+    /// `/tf` history per child frame, by stamp.
+    tf: BTreeMap<String, BTreeMap<u64, Transform>>,
     now: u64,
     ended: bool,
 }
@@ -128,6 +142,7 @@ impl EpisodeReader {
             roles.insert(topics::ee_pose(arm), Role::EePose(i));
         }
         roles.insert(topics::ACTION.to_string(), Role::Action);
+        roles.insert(topics::TF.to_string(), Role::Tf);
         for (i, cam) in meta.cameras.iter().enumerate() {
             roles.insert(topics::color(&cam.name), Role::Color(i));
             roles.insert(topics::depth(&cam.name), Role::Depth(i));
@@ -142,6 +157,7 @@ impl EpisodeReader {
             steps: BTreeMap::new(),
             frames: (0..n_cams).map(|_| BTreeMap::new()).collect(),
             decoded: vec![None; n_cams],
+            tf: BTreeMap::new(),
             now: 0,
             ended: false,
         }
@@ -186,6 +202,16 @@ impl Steps<'_> {
             Role::Depth(c) => self.frames[c].entry(t).or_default().depth = Some(msg),
             Role::BodyId(c) => self.frames[c].entry(t).or_default().body_id = Some(msg),
             Role::Calibration(c) => self.frames[c].entry(t).or_default().calibration = Some(msg),
+            Role::Tf => {
+                let tf: foxglove::FrameTransforms = msg.decode(path)?;
+                for (ft, tr) in tf.transforms.iter().zip(transforms_from_msg(&tf)) {
+                    let stamp = ft.timestamp.as_ref().map_or(t, stamp_ns);
+                    self.tf
+                        .entry(tr.child.clone())
+                        .or_default()
+                        .insert(stamp, tr);
+                }
+            }
         }
         Ok(())
     }
@@ -248,10 +274,24 @@ impl Steps<'_> {
                 frames.push(f);
             }
         }
+        let mut transforms = Vec::new();
+        for history in self.tf.values_mut() {
+            let chosen = history
+                .range(..=t)
+                .next_back()
+                .or_else(|| history.range(t..).next())
+                .map(|(&s, tr)| (s, tr.clone()));
+            if let Some((s, tr)) = chosen {
+                // Older entries can never be chosen for a later tick.
+                *history = history.split_off(&s);
+                transforms.push(tr);
+            }
+        }
         Ok(Some(Step {
             stamp_ns: t,
             arms,
             frames,
+            transforms,
         }))
     }
 
