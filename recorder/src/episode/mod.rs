@@ -45,6 +45,7 @@ pub mod error;
 pub mod health;
 pub mod messages;
 pub mod meta;
+mod pipeline;
 pub mod reader;
 pub mod recover;
 pub mod schema;

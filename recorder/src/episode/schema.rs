@@ -50,9 +50,7 @@ fn build_descriptor_sets() -> HashMap<String, Vec<u8>> {
         all.file.iter().map(|f| (f.name(), f)).collect();
     let mut out = HashMap::new();
     for file in &all.file {
-        let mut needed = BTreeSet::new();
-        collect_imports(file.name(), &by_name, &mut needed);
-        // Dependencies first, as protoc orders them.
+        // The file and everything it imports, dependencies first (as protoc orders them).
         let mut ordered = Vec::new();
         order_files(file.name(), &by_name, &mut BTreeSet::new(), &mut ordered);
         let set = FileDescriptorSet {
@@ -64,20 +62,6 @@ fn build_descriptor_sets() -> HashMap<String, Vec<u8>> {
         }
     }
     out
-}
-
-fn collect_imports<'a>(
-    name: &'a str,
-    by_name: &HashMap<&'a str, &'a FileDescriptorProto>,
-    seen: &mut BTreeSet<&'a str>,
-) {
-    if seen.insert(name)
-        && let Some(file) = by_name.get(name)
-    {
-        for dep in &file.dependency {
-            collect_imports(dep, by_name, seen);
-        }
-    }
 }
 
 fn order_files<'a>(
