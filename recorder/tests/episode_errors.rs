@@ -152,3 +152,46 @@ fn writer_rejects_frames_that_do_not_match_the_camera() {
     assert!(r.is_complete());
     assert_eq!(r.messages().count(), 0);
 }
+
+/// With a full queue the producer is not blocked: items are dropped, counted, reported in the
+/// health record, and everything accepted is in the file.
+#[test]
+fn full_queue_drops_and_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("episode_000005.mcap");
+    let mut w = EpisodeWriter::create(
+        &path,
+        meta(5, &CAMERAS[..1], 640, 480, false),
+        &[],
+        WriterOptions {
+            queue_capacity: 1,
+            encoder_threads: 1,
+            ..WriterOptions::default()
+        },
+    )
+    .unwrap();
+    let f = frame(CAMERAS[0], 0, 0, 640, 480, false);
+    let mut accepted = 0u64;
+    for j in 0..40 {
+        let mut fj = f.clone();
+        fj.stamp_ns = frame_stamp(j);
+        // A 640×480 JPEG takes milliseconds; a clone and a try-send take microseconds.
+        if w.record_frame(fj).unwrap() {
+            accepted += 1;
+        }
+    }
+    let dropped = w.dropped();
+    assert_eq!(accepted + dropped, 40);
+    assert!(
+        dropped > 0,
+        "a one-slot queue fed 40 frames at once must drop some"
+    );
+    let summary = w.finish(true, None).unwrap();
+    let health = summary.meta.health.unwrap();
+    assert_eq!(health.dropped_frames, dropped);
+    let r = EpisodeReader::open(&path).unwrap();
+    let color = r
+        .channel(&geomvla_recorder::episode::topics::color(CAMERAS[0]))
+        .unwrap();
+    assert_eq!(color.message_count, accepted);
+}
