@@ -10,9 +10,10 @@ mod fixture;
 use std::time::{Duration, Instant};
 
 use fixture::*;
-use geomvla_recorder::episode::messages::jpeg_msg;
+use geomvla_recorder::episode::messages::{jpeg_msg, u16_image_msg};
 use geomvla_recorder::episode::{EpisodeWriter, WriterOptions};
 use geomvla_recorder::frame::RgbdFrame;
+use prost::Message;
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -95,6 +96,44 @@ fn main() {
             per * 1e3,
             1.0 / per,
             bytes as f64 / n as f64 / 1024.0
+        );
+    }
+
+    // The writer thread's share: protobuf + zstd (level 1) of depth images alone.
+    for zstd_threads in [0u32, 2] {
+        let dir = tempfile::tempdir().unwrap();
+        let file = std::fs::File::create(dir.path().join("depth.mcap")).unwrap();
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(1)
+            .compression_threads(zstd_threads)
+            .chunk_size(Some(8 << 20))
+            .disable_seeking(true)
+            .create(std::io::BufWriter::new(file))
+            .unwrap();
+        let ch = w
+            .add_channel(0, "/depth", "protobuf", &Default::default())
+            .unwrap();
+        let n = 90;
+        let t = Instant::now();
+        for i in 0..n {
+            let f = &pool[i % 3][i % 8];
+            let msg = u16_image_msg(0, "cam", &f.depth_mm, W, H, "16UC1").encode_to_vec();
+            let header = mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: i as u32,
+                log_time: i as u64,
+                publish_time: i as u64,
+            };
+            w.write_to_known_channel(&header, &msg).unwrap();
+        }
+        w.finish().unwrap();
+        let per = t.elapsed().as_secs_f64() / n as f64;
+        println!(
+            "  depth 16UC1 protobuf + zstd-1 chunking, {zstd_threads} zstd worker threads: \
+             {:.1} ms/frame ({:.0} frames/s)",
+            per * 1e3,
+            1.0 / per
         );
     }
 
