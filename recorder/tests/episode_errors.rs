@@ -94,12 +94,31 @@ fn damaged_chunk_is_corrupt_with_offset() {
     }
     let bad = dir.path().join("damaged.mcap");
     std::fs::write(&bad, &bytes).unwrap();
-    let err = EpisodeReader::open(&bad).err().unwrap();
-    match &err {
-        EpisodeError::Corrupt { offset, .. } => assert_eq!(*offset, chunk.chunk_start_offset),
-        other => panic!("expected Corrupt, got {other}"),
-    }
-    assert!(err.to_string().contains("damaged.mcap"), "{err}");
+    // Opening uses the message indexes; reading the damaged chunk fails with its offset.
+    let r = EpisodeReader::open(&bad).unwrap();
+    let check = |err: EpisodeError| {
+        match &err {
+            EpisodeError::Corrupt { offset, .. } => assert_eq!(*offset, chunk.chunk_start_offset),
+            other => panic!("expected Corrupt, got {other}"),
+        }
+        assert!(err.to_string().contains("damaged.mcap"), "{err}");
+    };
+    check(r.verify().err().expect("verify finds the damage"));
+    check(
+        r.messages()
+            .find_map(Result::err)
+            .expect("iteration reaches the damaged chunk"),
+    );
+    // recover skips the damaged chunk and keeps every other message.
+    let fixed = dir.path().join("fixed.mcap");
+    let report = recover(&bad, &fixed).unwrap();
+    assert_eq!(report.skipped_chunks, vec![chunk.chunk_start_offset]);
+    let f = EpisodeReader::open(&fixed).unwrap();
+    f.verify().unwrap();
+    let original = EpisodeReader::open(&path).unwrap();
+    let all = original.messages().count() as u64;
+    assert!(report.messages < all && report.messages > 0);
+    assert_eq!(f.messages().count() as u64, report.messages);
 }
 
 #[test]

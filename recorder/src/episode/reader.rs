@@ -93,6 +93,9 @@ pub(crate) struct ChunkEntry {
     pub body: std::ops::Range<u64>,
     pub start_ns: u64,
     pub end_ns: u64,
+    /// Per channel (count, first, last) from the message index records after the chunk;
+    /// `None` when none followed it.
+    pub index: Option<BTreeMap<u16, (u64, u64, u64)>>,
 }
 
 /// An episode file opened for reading. Chunks are read from the file when needed: memory
@@ -265,6 +268,7 @@ impl EpisodeReader {
                     | op::MESSAGE
                     | op::METADATA
                     | op::ATTACHMENT
+                    | op::MESSAGE_INDEX
             );
             if opcode == op::CHUNK {
                 if rec_len < 16 {
@@ -276,6 +280,7 @@ impl EpisodeReader {
                     body: body_start..body_end,
                     start_ns: u64::from_le_bytes(times[..8].try_into().expect("8 bytes")),
                     end_ns: u64::from_le_bytes(times[8..].try_into().expect("8 bytes")),
+                    index: None,
                 });
             } else if wanted {
                 let body = self.read_at(body_start, rec_len as usize)?;
@@ -304,6 +309,23 @@ impl EpisodeReader {
                             media_type: header.media_type,
                             data: data.into_owned(),
                         })
+                    }
+                    Record::MessageIndex(ix) => {
+                        if let Some(chunk) = self.chunks.last_mut()
+                            && !ix.records.is_empty()
+                        {
+                            let first = ix.records.iter().map(|r| r.log_time).min();
+                            let last = ix.records.iter().map(|r| r.log_time).max();
+                            let e = chunk.index.get_or_insert_with(BTreeMap::new);
+                            e.insert(
+                                ix.channel_id,
+                                (
+                                    ix.records.len() as u64,
+                                    first.unwrap_or(0),
+                                    last.unwrap_or(0),
+                                ),
+                            );
+                        }
                     }
                     Record::Footer(_) => {
                         self.complete = true;
@@ -364,12 +386,31 @@ impl EpisodeReader {
         Ok(())
     }
 
-    /// One pass over every chunk: registers the schemas and channels written inside chunks
-    /// and counts messages per channel (validating every chunk's CRC on the way).
+    /// Counts messages per channel from the message index records that follow each chunk,
+    /// decompressing only the chunks without a (trustworthy) index: the ones holding schema
+    /// and channel records, and the last chunk of a truncated file. Chunk CRCs are checked
+    /// when a chunk is read ([`EpisodeReader::verify`] reads them all).
     fn count_messages(&mut self) -> Result<(), EpisodeError> {
         let mut counts: BTreeMap<u16, (u64, u64, u64)> = BTreeMap::new();
-        for i in 0..self.chunks.len() {
+        let mut add = |id: u16, n: u64, first: u64, last: u64| {
+            let e = counts.entry(id).or_insert((0, u64::MAX, 0));
+            e.0 += n;
+            e.1 = e.1.min(first);
+            e.2 = e.2.max(last);
+        };
+        let n_chunks = self.chunks.len();
+        for i in 0..n_chunks {
             let chunk = self.chunks[i].clone();
+            let trusted = chunk.index.as_ref().filter(|ix| {
+                (self.complete || i + 1 < n_chunks)
+                    && ix.keys().all(|id| self.channels.contains_key(id))
+            });
+            if let Some(ix) = trusted {
+                for (&id, &(n, first, last)) in ix {
+                    add(id, n, first, last);
+                }
+                continue;
+            }
             for record in self.chunk_records(&chunk)? {
                 match record {
                     Record::Schema { header, data } => {
@@ -377,10 +418,7 @@ impl EpisodeReader {
                     }
                     Record::Channel(c) => self.channel_record(c)?,
                     Record::Message { header, .. } => {
-                        let e = counts.entry(header.channel_id).or_insert((0, u64::MAX, 0));
-                        e.0 += 1;
-                        e.1 = e.1.min(header.log_time);
-                        e.2 = e.2.max(header.log_time);
+                        add(header.channel_id, 1, header.log_time, header.log_time)
                     }
                     _ => {}
                 }
@@ -394,6 +432,15 @@ impl EpisodeReader {
             c.message_count = n;
             c.first_ns = first;
             c.last_ns = last;
+        }
+        Ok(())
+    }
+
+    /// Reads and CRC-checks every chunk; the first damaged one is reported as
+    /// [`EpisodeError::Corrupt`] with its offset.
+    pub fn verify(&self) -> Result<(), EpisodeError> {
+        for chunk in &self.chunks {
+            self.chunk_records(chunk)?;
         }
         Ok(())
     }

@@ -24,11 +24,14 @@ pub struct RecoveryReport {
     pub messages: u64,
     /// Log time of the last message copied, nanoseconds (0 without messages).
     pub last_ns: u64,
+    /// Damaged chunks (bad CRC or compression) that were skipped, by file offset.
+    pub skipped_chunks: Vec<u64>,
 }
 
 /// Copies the readable part of episode `src` into a new, properly closed episode `dst`:
 /// schemas, channels, every message of every complete chunk, the attachments, and the
-/// `geomvla.episode` record with status `recovered` (unless `src` had finished).
+/// `geomvla.episode` record with status `recovered` (unless `src` had finished). Damaged
+/// chunks are skipped and listed in the report.
 pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
     let reader = EpisodeReader::open(src)?;
     let mcap_err = |e| EpisodeError::mcap(dst, e);
@@ -79,8 +82,17 @@ pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
 
     let mut messages = 0u64;
     let mut last_ns = 0u64;
+    let mut skipped_chunks = Vec::new();
     for chunk in 0..reader.chunk_count() {
-        for m in reader.chunk_messages(chunk)? {
+        let msgs = match reader.chunk_messages(chunk) {
+            Ok(m) => m,
+            Err(EpisodeError::Corrupt { offset, .. }) => {
+                skipped_chunks.push(offset);
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        for m in msgs {
             let header = MessageHeader {
                 channel_id: m.channel.id,
                 sequence: m.sequence,
@@ -121,5 +133,6 @@ pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
         lost_bytes: reader.file_len() - reader.valid_len(),
         messages,
         last_ns,
+        skipped_chunks,
     })
 }
