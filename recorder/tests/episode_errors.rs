@@ -103,7 +103,7 @@ fn damaged_chunk_is_corrupt_with_offset() {
         }
         assert!(err.to_string().contains("damaged.mcap"), "{err}");
     };
-    check(r.verify().err().expect("verify finds the damage"));
+    check(r.verify().expect_err("verify finds the damage"));
     check(
         r.messages()
             .find_map(Result::err)
