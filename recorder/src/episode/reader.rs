@@ -115,8 +115,11 @@ pub struct EpisodeReader {
 }
 
 impl EpisodeReader {
-    /// Opens and checks an episode. A file cut off by a crash (no summary, no footer) opens
-    /// too, up to its last complete chunk: see [`EpisodeReader::is_complete`].
+    /// Opens an episode: walks its records, reads the metadata, attachments and message
+    /// counts (from the message indexes, without decompressing the data). A file cut off by a
+    /// crash (no summary, no footer) opens too, up to its last complete chunk: see
+    /// [`EpisodeReader::is_complete`]. Chunk CRCs are checked when chunks are read; call
+    /// [`EpisodeReader::verify`] to check them all.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, EpisodeError> {
         let path = path.as_ref().to_path_buf();
         let mut file = File::open(&path).map_err(|e| EpisodeError::io(&path, e))?;
