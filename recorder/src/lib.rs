@@ -4,6 +4,7 @@
 pub mod arm;
 pub mod camera;
 pub mod dynamixel;
+pub mod episode;
 pub mod frame;
 pub mod pose;
 pub mod render;
