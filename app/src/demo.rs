@@ -16,22 +16,15 @@ const SAVE_EVERY_S: f64 = 1.0;
 /// Runs the demo and returns the text summary it also writes to `out/summary.txt`.
 pub fn run(station: StationConfig, task: Task, seed: u64, out: &Path) -> Result<String> {
     let frames_dir = out.join("frames");
-    std::fs::create_dir_all(&frames_dir).with_context(|| format!("creating {}", frames_dir.display()))?;
+    std::fs::create_dir_all(&frames_dir)
+        .with_context(|| format!("creating {}", frames_dir.display()))?;
     let (control_hz, camera_hz) = (station.control_hz, station.camera_hz);
     let save_every = (SAVE_EVERY_S * control_hz).round().max(1.0) as usize;
     let mut cams: Option<StationCameras> = None;
     let mut render_time = Duration::ZERO;
     let mut camera_frames = 0usize;
     let mut saved = 0usize;
-    let mut frame = RgbdFrame {
-        camera: String::new(),
-        stamp_ns: 0,
-        width: 0,
-        height: 0,
-        color: Vec::new(),
-        depth_mm: Vec::new(),
-        body_id: Vec::new(),
-    };
+    let mut frame = RgbdFrame::default();
     let mut error: Option<anyhow::Error> = None;
     let started = Instant::now();
     let outcome = run_scripted(&station, task, seed, 60 * control_hz as usize, |tick| {
@@ -82,8 +75,11 @@ pub fn run(station: StationConfig, task: Task, seed: u64, out: &Path) -> Result<
         "mean_ms_per_camera_frame": render_ms,
         "frames_saved": saved,
     });
-    std::fs::write(out.join("summary.json"), serde_json::to_string_pretty(&summary)?)
-        .with_context(|| format!("writing {}", out.join("summary.json").display()))?;
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )
+    .with_context(|| format!("writing {}", out.join("summary.json").display()))?;
     let text = format!(
         "task: {} (seed {seed})\ninstruction: {}\nsuccess: {}\nsteps: {} ({sim_s:.1} s of episode at {control_hz} Hz)\n\
          cameras: {} frames rendered at {camera_hz} Hz, {render_ms:.2} ms per frame\n\
@@ -96,6 +92,7 @@ pub fn run(station: StationConfig, task: Task, seed: u64, out: &Path) -> Result<
         sim_s / wall.max(1e-9),
         frames_dir.display(),
     );
-    std::fs::write(out.join("summary.txt"), &text).with_context(|| format!("writing {}", out.join("summary.txt").display()))?;
+    std::fs::write(out.join("summary.txt"), &text)
+        .with_context(|| format!("writing {}", out.join("summary.txt").display()))?;
     Ok(text)
 }

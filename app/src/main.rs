@@ -11,7 +11,11 @@ use std::path::PathBuf;
 
 /// The geomvla command line.
 #[derive(Parser)]
-#[command(name = "geomvla", version, about = "Record ALOHA2 demonstrations, run GeomVLA, see what it saw and predicted.")]
+#[command(
+    name = "geomvla",
+    version,
+    about = "Record ALOHA2 demonstrations, run GeomVLA, see what it saw and predicted."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -60,15 +64,27 @@ enum SimCommand {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Command::Demo { out, task, seed, station } => {
+        Command::Demo {
+            out,
+            task,
+            seed,
+            station,
+        } => {
             let task = Task::from_name(&task)?;
             let text = demo::run(sim_cmd::load_station(station.as_deref())?, task, seed, &out)?;
             print!("{text}");
         }
         Command::Sim { command } => match command {
-            SimCommand::Render { task, seed, out, station } => {
+            SimCommand::Render {
+                task,
+                seed,
+                out,
+                station,
+            } => {
                 let task = Task::from_name(&task)?;
-                for f in sim_cmd::render(sim_cmd::load_station(station.as_deref())?, task, seed, &out)? {
+                for f in
+                    sim_cmd::render(sim_cmd::load_station(station.as_deref())?, task, seed, &out)?
+                {
                     println!("{}", f.display());
                 }
             }

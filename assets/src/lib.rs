@@ -10,6 +10,9 @@ pub const WX250S_URDF: &str = include_str!("../urdf/wx250s.urdf");
 /// The simulated single-arm ALOHA2 station of the paper's real-world rig.
 pub const ALOHA2_SIM_STATION: &str = include_str!("../station/aloha2_sim.toml");
 
+/// The Dynamixel rig of the right ALOHA2 arm pair (servo ids, shadows, modes, limits).
+pub const ALOHA2_RIGHT_RIG: &str = include_str!("../rig/aloha2_right.toml");
+
 /// An embedded file by its name relative to `assets/` (for example `urdf/vx300s.urdf`).
 pub fn embedded(name: &str) -> Option<&'static str> {
     EMBEDDED
@@ -23,6 +26,7 @@ pub const EMBEDDED: &[(&str, &str)] = &[
     ("urdf/vx300s.urdf", VX300S_URDF),
     ("urdf/wx250s.urdf", WX250S_URDF),
     ("station/aloha2_sim.toml", ALOHA2_SIM_STATION),
+    ("rig/aloha2_right.toml", ALOHA2_RIGHT_RIG),
 ];
 
 #[cfg(test)]

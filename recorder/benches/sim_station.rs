@@ -21,16 +21,12 @@ fn main() {
     let mut render_ms = Vec::new();
     let mut sim_seconds = 0.0;
     let mut busy = Duration::ZERO;
-    let mut frame = RgbdFrame {
-        camera: String::new(),
-        stamp_ns: 0,
-        width: 0,
-        height: 0,
-        color: Vec::new(),
-        depth_mm: Vec::new(),
-        body_id: Vec::new(),
-    };
-    for (task, seed) in [(Task::PlaceBottles, 0), (Task::StackBlocks, 1), (Task::InsertMarker, 2)] {
+    let mut frame = RgbdFrame::default();
+    for (task, seed) in [
+        (Task::PlaceBottles, 0),
+        (Task::StackBlocks, 1),
+        (Task::InsertMarker, 2),
+    ] {
         let mut world = SimWorld::new(station.clone(), task.layout(seed));
         let mut expert = ScriptedExpert::new(task, &world, 0);
         let mut cams = StationCameras::new(&world).expect("meshes");
@@ -38,7 +34,9 @@ fn main() {
         let mut step = 0;
         loop {
             let t = Instant::now();
-            let Some(leader) = expert.next_action(&world) else { break };
+            let Some(leader) = expert.next_action(&world) else {
+                break;
+            };
             world.command(0, &leader_to_follower(&leader, &gripper));
             world.step();
             let dt = t.elapsed();
@@ -60,9 +58,21 @@ fn main() {
     let (n_steps, n_frames) = (step_ms.len(), render_ms.len());
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let (sm, rm) = (mean(&step_ms), mean(&render_ms));
-    println!("simulated {sim_seconds:.1} s: {n_steps} control ticks at {control_hz} Hz, {n_frames} camera frames (3 cameras at {camera_hz} Hz, 640x480)");
-    println!("sim step (expert + IK + world):  mean {sm:.3} ms  p99 {:.3} ms", percentile(&mut step_ms, 0.99));
-    println!("camera frame (colour+depth+ids): mean {rm:.3} ms  p99 {:.3} ms", percentile(&mut render_ms, 0.99));
+    println!(
+        "simulated {sim_seconds:.1} s: {n_steps} control ticks at {control_hz} Hz, {n_frames} camera frames (3 cameras at {camera_hz} Hz, 640x480)"
+    );
+    println!(
+        "sim step (expert + IK + world):  mean {sm:.3} ms  p99 {:.3} ms",
+        percentile(&mut step_ms, 0.99)
+    );
+    println!(
+        "camera frame (colour+depth+ids): mean {rm:.3} ms  p99 {:.3} ms",
+        percentile(&mut render_ms, 0.99)
+    );
     let load = busy.as_secs_f64() / sim_seconds;
-    println!("one thread is busy {:.1} % of real time ({:.1}x faster than real time)", load * 100.0, 1.0 / load);
+    println!(
+        "one thread is busy {:.1} % of real time ({:.1}x faster than real time)",
+        load * 100.0,
+        1.0 / load
+    );
 }

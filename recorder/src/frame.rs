@@ -8,7 +8,7 @@ pub const BODY_NONE: u16 = 0;
 
 /// One RGB-D capture: colour RGB8, depth u16 millimetres and, in simulation, the id of the
 /// body each pixel shows. All buffers are row-major, `width * height` pixels.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct RgbdFrame {
     /// Camera name as in the station config.
     pub camera: String,

@@ -13,16 +13,26 @@ fn world(task: Task, seed: u64) -> SimWorld {
 }
 
 fn camera_index(w: &SimWorld, name: &str) -> usize {
-    w.station.cameras.iter().position(|c| c.name == name).unwrap()
+    w.station
+        .cameras
+        .iter()
+        .position(|c| c.name == name)
+        .unwrap()
 }
 
 #[test]
 fn depth_on_a_block_face_unprojects_onto_the_face() {
     let w = world(Task::StackBlocks, 3);
     let mut cams = StationCameras::new(&w).unwrap();
-    let block = w.objects.iter().position(|o| o.name == "blue block").unwrap();
+    let block = w
+        .objects
+        .iter()
+        .position(|o| o.name == "blue block")
+        .unwrap();
     let id = OBJECT_BODY_BASE + block as u16;
-    let ObjectShape::Block { half_extents: h } = w.objects[block].shape else { panic!() };
+    let ObjectShape::Block { half_extents: h } = w.objects[block].shape else {
+        panic!()
+    };
     for cam in ["front", "back", "wrist"] {
         let c = camera_index(&w, cam);
         let frame = cams.render(&w, c).unwrap();
@@ -34,10 +44,16 @@ fn depth_on_a_block_face_unprojects_onto_the_face() {
                 if frame.body_id[(v * frame.width + u) as usize] != id {
                     continue;
                 }
-                let Some(z) = frame.depth_m(u, v) else { continue };
-                let p = w.objects[block].pose.inverse_transform_point(&(t * k.unproject(u as f64, v as f64, z)));
+                let Some(z) = frame.depth_m(u, v) else {
+                    continue;
+                };
+                let p = w.objects[block]
+                    .pose
+                    .inverse_transform_point(&(t * k.unproject(u as f64, v as f64, z)));
                 // Distance to the box surface: the largest normalised coordinate is on a face.
-                let off = (p.x.abs() - h[0]).max(p.y.abs() - h[1]).max(p.z.abs() - h[2]);
+                let off = (p.x.abs() - h[0])
+                    .max(p.y.abs() - h[1])
+                    .max(p.z.abs() - h[2]);
                 assert!(off.abs() < 0.002, "{cam} ({u},{v}): {off} m off the face");
                 n += 1;
             }
@@ -123,7 +139,11 @@ fn recorded_body_poses_give_exact_point_tracks() {
     let mut cams = StationCameras::new(&w0).unwrap();
     let f0 = cams.render(&w0, c).unwrap();
     let poses0 = w0.body_poses();
-    let red = OBJECT_BODY_BASE + w0.objects.iter().position(|o| o.name == "red block").unwrap() as u16;
+    let red = OBJECT_BODY_BASE
+        + w0.objects
+            .iter()
+            .position(|o| o.name == "red block")
+            .unwrap() as u16;
     // A few pixels on the red block.
     let pixels: Vec<(u32, u32)> = (0..f0.body_id.len())
         .filter(|&i| f0.body_id[i] == red)
@@ -137,7 +157,9 @@ fn recorded_body_poses_give_exact_point_tracks() {
         .filter_map(|&(u, v)| body_point_at_pixel(&f0, &k, &w0.camera_pose(c), &poses0, u, v))
         .collect();
     let mut end = None;
-    let out = run_scripted(&station, Task::StackBlocks, 2, 5000, |t| end = Some(t.world.clone()));
+    let out = run_scripted(&station, Task::StackBlocks, 2, 5000, |t| {
+        end = Some(t.world.clone())
+    });
     assert!(out.success);
     let w1 = end.unwrap();
     let f1 = cams.render(&w1, c).unwrap();
@@ -151,16 +173,26 @@ fn recorded_body_poses_give_exact_point_tracks() {
         let (u, v) = (uv.x.round() as u32, uv.y.round() as u32);
         // Away from silhouette edges (pixel rounding), the camera never sees *through* the
         // tracked point: whatever it shows there is no farther.
-        let id = |du: i32, dv: i32| f1.body_id[((v as i32 + dv) as u32 * f1.width + (u as i32 + du) as u32) as usize];
+        let id = |du: i32, dv: i32| {
+            f1.body_id[((v as i32 + dv) as u32 * f1.width + (u as i32 + du) as u32) as usize]
+        };
         let interior = (-1..=1).all(|du| (-1..=1).all(|dv| id(du, dv) == id(0, 0)));
         let z = f1.depth_m(u, v).unwrap();
         if interior {
-            assert!(z < q_cam.z + 0.006, "depth {z} behind the tracked point {}", q_cam.z);
+            assert!(
+                z < q_cam.z + 0.006,
+                "depth {z} behind the tracked point {}",
+                q_cam.z
+            );
         }
         assert_ne!(f1.body_id[(v * f1.width + u) as usize], BODY_NONE);
         if f1.body_id[(v * f1.width + u) as usize] == red && (z - q_cam.z).abs() < 0.006 {
             checked += 1;
         }
     }
-    assert!(checked * 3 > points.len(), "{checked} of {} tracked points visible", points.len());
+    assert!(
+        checked * 3 > points.len(),
+        "{checked} of {} tracked points visible",
+        points.len()
+    );
 }

@@ -183,15 +183,7 @@ impl Rasterizer {
         camera: &str,
         stamp_ns: u64,
     ) -> Result<RgbdFrame, RenderError> {
-        let mut frame = RgbdFrame {
-            camera: String::new(),
-            stamp_ns: 0,
-            width: 0,
-            height: 0,
-            color: Vec::new(),
-            depth_mm: Vec::new(),
-            body_id: Vec::new(),
-        };
+        let mut frame = RgbdFrame::default();
         self.render_into(items, k, t_base_cam, camera, stamp_ns, &mut frame)?;
         Ok(frame)
     }

@@ -52,12 +52,22 @@ fn mesh_or(what: &str, m: Result<Mesh, MeshError>) -> Result<Mesh, SimCameraErro
 
 fn object_part(name: &str, shape: &ObjectShape, color: [u8; 3]) -> Result<Part, SimCameraError> {
     let (mesh, offset) = match *shape {
-        ObjectShape::Block { half_extents: h } => (Mesh::cuboid(Vector3::from(h)), Isometry3::identity()),
-        ObjectShape::Cylinder { radius, height } => (Mesh::cylinder(radius, height / 2.0, SEGMENTS), Isometry3::identity()),
-        // The cup mesh starts at its bottom; object frames sit at the centre.
-        ObjectShape::Cup { radius, height, wall } => {
-            (Mesh::cup(radius, height, wall, SEGMENTS), Isometry3::translation(0.0, 0.0, -height / 2.0))
+        ObjectShape::Block { half_extents: h } => {
+            (Mesh::cuboid(Vector3::from(h)), Isometry3::identity())
         }
+        ObjectShape::Cylinder { radius, height } => (
+            Mesh::cylinder(radius, height / 2.0, SEGMENTS),
+            Isometry3::identity(),
+        ),
+        // The cup mesh starts at its bottom; object frames sit at the centre.
+        ObjectShape::Cup {
+            radius,
+            height,
+            wall,
+        } => (
+            Mesh::cup(radius, height, wall, SEGMENTS),
+            Isometry3::translation(0.0, 0.0, -height / 2.0),
+        ),
     };
     Ok(Part {
         mesh: mesh_or(name, mesh)?,
@@ -73,7 +83,11 @@ impl StationCameras {
         let table = Part {
             mesh: mesh_or(
                 "table",
-                Mesh::cuboid(Vector3::new(t.size[0] / 2.0, t.size[1] / 2.0, t.thickness / 2.0)),
+                Mesh::cuboid(Vector3::new(
+                    t.size[0] / 2.0,
+                    t.size[1] / 2.0,
+                    t.thickness / 2.0,
+                )),
             )?,
             offset: Isometry3::identity(),
             color: t.color,
@@ -87,7 +101,9 @@ impl StationCameras {
                     let what = format!("{}/{}", arm.name, link.name);
                     let mesh = match v.shape {
                         Shape::Box { half_extents } => Mesh::cuboid(half_extents),
-                        Shape::Cylinder { radius, length } => Mesh::cylinder(radius, length / 2.0, 24),
+                        Shape::Cylinder { radius, length } => {
+                            Mesh::cylinder(radius, length / 2.0, 24)
+                        }
                         Shape::Sphere { radius } => Mesh::sphere(radius, 16),
                     };
                     parts.push(Part {
@@ -107,7 +123,11 @@ impl StationCameras {
             .collect::<Result<_, _>>()?;
         Ok(Self {
             rasterizer: Rasterizer::new(RenderSettings::default())?,
-            meshes: StationMeshes { table, links, objects },
+            meshes: StationMeshes {
+                table,
+                links,
+                objects,
+            },
         })
     }
 }
@@ -138,31 +158,36 @@ impl StationMeshes {
 impl StationCameras {
     /// Renders camera `camera` (index into the station's cameras) as the world is now.
     pub fn render(&mut self, world: &SimWorld, camera: usize) -> Result<RgbdFrame, SimCameraError> {
-        let mut frame = RgbdFrame {
-            camera: String::new(),
-            stamp_ns: 0,
-            width: 0,
-            height: 0,
-            color: Vec::new(),
-            depth_mm: Vec::new(),
-            body_id: Vec::new(),
-        };
+        let mut frame = RgbdFrame::default();
         self.render_into(world, camera, &mut frame)?;
         Ok(frame)
     }
 
     /// Like [`Self::render`], reusing `frame`'s buffers.
-    pub fn render_into(&mut self, world: &SimWorld, camera: usize, frame: &mut RgbdFrame) -> Result<(), SimCameraError> {
+    pub fn render_into(
+        &mut self,
+        world: &SimWorld,
+        camera: usize,
+        frame: &mut RgbdFrame,
+    ) -> Result<(), SimCameraError> {
         let cam = &world.station.cameras[camera];
         let t_base_cam = world.camera_pose(camera);
         let items = self.meshes.items(world);
-        self.rasterizer
-            .render_into(&items, &cam.intrinsics, &t_base_cam, &cam.name, world.time_ns, frame)?;
+        self.rasterizer.render_into(
+            &items,
+            &cam.intrinsics,
+            &t_base_cam,
+            &cam.name,
+            world.time_ns,
+            frame,
+        )?;
         Ok(())
     }
 
     /// Renders every camera.
     pub fn render_all(&mut self, world: &SimWorld) -> Result<Vec<RgbdFrame>, SimCameraError> {
-        (0..world.station.cameras.len()).map(|c| self.render(world, c)).collect()
+        (0..world.station.cameras.len())
+            .map(|c| self.render(world, c))
+            .collect()
     }
 }

@@ -76,7 +76,9 @@ pub fn camera_due(step: usize, control_hz: f64, camera_hz: f64) -> bool {
 mod tests {
     #[test]
     fn cameras_at_30_hz_take_30_of_50_ticks() {
-        let n = (1..=50).filter(|&s| super::camera_due(s, 50.0, 30.0)).count();
+        let n = (1..=50)
+            .filter(|&s| super::camera_due(s, 50.0, 30.0))
+            .count();
         assert_eq!(n, 30);
     }
 }

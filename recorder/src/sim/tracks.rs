@@ -38,5 +38,8 @@ pub fn body_point_at_pixel(
 
 /// Where `point` is (base frame) when the bodies are at `poses`.
 pub fn track(point: &BodyPoint, poses: &[BodyPose]) -> Option<Point3<f64>> {
-    poses.iter().find(|b| b.id == point.body).map(|b| b.pose * point.p_body)
+    poses
+        .iter()
+        .find(|b| b.id == point.body)
+        .map(|b| b.pose * point.p_body)
 }
