@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use geomvla_recorder::camera::CameraIntrinsics;
 use geomvla_recorder::frame::RgbdFrame;
-use geomvla_recorder::render::{Mesh, depth_colormap, Rasterizer, RenderItem, RenderSettings};
+use geomvla_recorder::render::{Mesh, Rasterizer, RenderItem, RenderSettings, depth_colormap};
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>) -> Isometry3<f64> {
@@ -207,7 +207,10 @@ fn main() {
             let (m, p) = stats(&cpu[c]);
             format!("on-CPU mean {m:6.3} ms  p99 {p:6.3} ms")
         };
-        println!("  {:5}: wall mean {mean:6.3} ms  p99 {p99:6.3} ms | {cpu_text}", cam.0);
+        println!(
+            "  {:5}: wall mean {mean:6.3} ms  p99 {p99:6.3} ms | {cpu_text}",
+            cam.0
+        );
     }
     let all_wall: Vec<f64> = wall.concat();
     let all_cpu: Vec<f64> = cpu.concat();

@@ -341,7 +341,10 @@ fn depth_outside_the_sensor_range_is_invalid_but_still_drawn() {
     }
 }
 
-fn station_scene() -> (Vec<Mesh>, Vec<(usize, Isometry3<f64>, [u8; 3], u16)>) {
+/// A mesh index, pose, colour and body id.
+type Placement = (usize, Isometry3<f64>, [u8; 3], u16);
+
+fn station_scene() -> (Vec<Mesh>, Vec<Placement>) {
     let meshes = vec![
         Mesh::cuboid(Vector3::new(0.5, 0.3, 0.02)).unwrap(),
         Mesh::cup(0.04, 0.1, 0.004, 32).unwrap(),

@@ -237,7 +237,13 @@ mod tests {
                 } else {
                     (0, 0)
                 };
-                let mut snap = |c: i64| if inner && rng.random_bool(0.3) { c - c % SUBPIXEL } else { c };
+                let mut snap = |c: i64| {
+                    if inner && rng.random_bool(0.3) {
+                        c - c % SUBPIXEL
+                    } else {
+                        c
+                    }
+                };
                 grid[j * (n + 1) + i] = [snap(x + jx), snap(y + jy)];
             }
         }
@@ -254,7 +260,11 @@ mod tests {
                     [[a, b, d], [b, c, d]]
                 };
                 for t in pair {
-                    tris.push(if rng.random_bool(0.5) { t } else { [t[0], t[2], t[1]] });
+                    tris.push(if rng.random_bool(0.5) {
+                        t
+                    } else {
+                        [t[0], t[2], t[1]]
+                    });
                 }
             }
         }

@@ -233,7 +233,13 @@ impl Mesh {
         let profile: Vec<(f64, f64)> = (0..=rings)
             .map(|i| {
                 let a = std::f64::consts::PI * i as f64 / rings as f64;
-                (radius * a.sin(), -radius * a.cos())
+                // Poles exactly on the axis (sin π is not exactly 0), so the mesh is closed.
+                let r = if i == 0 || i == rings {
+                    0.0
+                } else {
+                    radius * a.sin()
+                };
+                (r, -radius * a.cos())
             })
             .collect();
         revolve(&profile, segments)
@@ -253,7 +259,8 @@ impl Mesh {
         }
         for i in 0..=quarter {
             let a = std::f64::consts::FRAC_PI_2 * i as f64 / quarter as f64;
-            profile.push((radius * a.cos(), half_length + radius * a.sin()));
+            let r = if i == quarter { 0.0 } else { radius * a.cos() };
+            profile.push((r, half_length + radius * a.sin()));
         }
         revolve(&profile, segments)
     }
