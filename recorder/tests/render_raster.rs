@@ -102,6 +102,7 @@ fn box_depth_matches_ray_cast_and_unprojects_onto_the_box() {
                 let Some(z) = expected else {
                     assert_eq!(frame.body_id[i], 0);
                     assert_eq!(frame.depth_mm[i], 0);
+                    assert_eq!(&frame.color[3 * i..3 * i + 3], &[32, 32, 40]);
                     continue;
                 };
                 let d = frame.depth_m(u, v).expect("box pixel without depth");
@@ -502,4 +503,30 @@ fn bad_cameras_are_rejected_with_a_reason() {
         ..RenderSettings::default()
     };
     assert!(Rasterizer::new(bad).is_err());
+}
+
+#[test]
+fn cup_is_open_at_the_top_and_solid_from_the_side() {
+    let k = intrinsics();
+    let cup = Mesh::cup(0.04, 0.1, 0.005, 32).unwrap();
+    let item = RenderItem {
+        mesh: &cup,
+        t_base_body: Isometry3::identity(),
+        color: [200, 200, 200],
+        body_id: 3,
+    };
+    let mut raster = Rasterizer::default();
+    let centre = 240 * 640 + 320;
+    // From 0.3 m above the origin the centre ray goes through the opening to the floor.
+    let above = look_at(Point3::new(0.0, 0.0, 0.3), Point3::origin(), Vector3::y());
+    let f = raster.render(&[item], &k, &above, "wrist", 0).unwrap();
+    assert_eq!((f.body_id[centre], f.depth_mm[centre]), (3, 295));
+    // From the side at mid height it meets the outer wall at a vertex line (x = 0.04).
+    let side = look_at(
+        Point3::new(0.5, 0.0, 0.05),
+        Point3::new(0.0, 0.0, 0.05),
+        Vector3::z(),
+    );
+    let f = raster.render(&[item], &k, &side, "front", 0).unwrap();
+    assert_eq!((f.body_id[centre], f.depth_mm[centre]), (3, 460));
 }

@@ -135,6 +135,13 @@ impl View {
     }
 }
 
+impl Default for Rasterizer {
+    /// A rasteriser with [`RenderSettings::default`].
+    fn default() -> Self {
+        Self::new(RenderSettings::default()).expect("default render settings are valid")
+    }
+}
+
 impl Rasterizer {
     /// A rasteriser with the given settings; fails on settings out of range.
     pub fn new(settings: RenderSettings) -> Result<Self, RenderError> {
@@ -174,7 +181,10 @@ impl Rasterizer {
     }
 
     /// Renders `items` seen by a camera with intrinsics `k` at pose `t_base_cam` (optical
-    /// frame) into a new frame named `camera`, stamped `stamp_ns`.
+    /// frame) into a new frame named `camera`, stamped `stamp_ns`. Depth is the camera-frame z
+    /// in mm, rounded, 0 outside `[depth_min, depth_max]` or where no body is seen; body id 0
+    /// and the background colour where no body is seen. The result does not depend on the
+    /// order of `items` except between surfaces at exactly equal depth.
     pub fn render(
         &mut self,
         items: &[RenderItem<'_>],
