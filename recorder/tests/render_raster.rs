@@ -530,3 +530,62 @@ fn cup_is_open_at_the_top_and_solid_from_the_side() {
     let f = raster.render(&[item], &k, &side, "front", 0).unwrap();
     assert_eq!((f.body_id[centre], f.depth_mm[centre]), (3, 460));
 }
+
+#[test]
+fn random_scenes_around_and_through_the_camera_render_without_panics() {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    let mut rng = ChaCha8Rng::seed_from_u64(2024);
+    let k = CameraIntrinsics {
+        fx: 110.0,
+        fy: 110.0,
+        cx: 79.5,
+        cy: 59.5,
+        width: 160,
+        height: 120,
+        depth_min: 0.05,
+        depth_max: 4.0,
+    };
+    let meshes = [
+        Mesh::cuboid(Vector3::new(0.05, 0.3, 0.02)).unwrap(),
+        Mesh::cuboid(Vector3::new(40.0, 30.0, 0.5)).unwrap(),
+        Mesh::cup(0.04, 0.1, 0.004, 16).unwrap(),
+        Mesh::capsule(0.02, 0.3, 12).unwrap().with_two_sided(true),
+    ];
+    let mut raster = Rasterizer::default();
+    for round in 0..150 {
+        let items: Vec<RenderItem> = (0..6)
+            .map(|i| {
+                // Bodies from 1 mm to 30 m away in all directions, some around the camera.
+                let scale = 10f64.powf(rng.random_range(-3.0..1.5));
+                let t = Vector3::new(
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                ) * scale;
+                let r = Vector3::new(
+                    rng.random_range(-3.0..3.0),
+                    rng.random_range(-3.0..3.0),
+                    rng.random_range(-3.0..3.0),
+                );
+                RenderItem {
+                    mesh: &meshes[rng.random_range(0..meshes.len())],
+                    t_base_body: Isometry3::new(t, r),
+                    color: [200, 100, 50],
+                    body_id: i + 1,
+                }
+            })
+            .collect();
+        let f = raster
+            .render(&items, &k, &Isometry3::identity(), "c", round)
+            .unwrap();
+        // Every drawn pixel names a body; depth is only where a body is.
+        for (&id, &d) in f.body_id.iter().zip(&f.depth_mm) {
+            assert!(id <= 6);
+            assert!(
+                d == 0 || (id != 0 && (50..=4000).contains(&d)),
+                "id {id} depth {d}"
+            );
+        }
+    }
+}
