@@ -66,10 +66,12 @@ pub fn run_scripted(
 }
 
 /// Whether a camera running at `camera_hz` takes a frame at control tick `step` (1-based) of a
-/// loop at `control_hz`: on the ticks where `⌊t·camera_hz⌋` advances (30 of every 50 ticks).
+/// loop at `control_hz`: tick `s` covers `t = (s-1)/control_hz`, and a frame is due where
+/// `⌊t·camera_hz⌋` advances, starting with the first tick (30 of every 50 ticks at 30/50 Hz).
 pub fn camera_due(step: usize, control_hz: f64, camera_hz: f64) -> bool {
-    let frames = |s: usize| ((s as f64 / control_hz) * camera_hz + 1e-9).floor() as u64;
-    step == 1 || frames(step) > frames(step - 1)
+    let frame_index =
+        |s: usize| ((s.saturating_sub(1) as f64 / control_hz) * camera_hz + 1e-9).floor() as u64;
+    step <= 1 || frame_index(step) > frame_index(step - 1)
 }
 
 #[cfg(test)]

@@ -480,3 +480,20 @@ impl Placer {
         best.0
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_unknown_names_list_the_known_ones() {
+        for t in Task::ALL {
+            assert_eq!(Task::from_name(t.name()).unwrap(), t);
+        }
+        let err = Task::from_name("stack").unwrap_err().to_string();
+        assert!(
+            err.starts_with("unknown task `stack`; known tasks: insert_marker, stack_blocks"),
+            "{err}"
+        );
+    }
+}
