@@ -1,0 +1,45 @@
+//! The geometry-aware transformer block shared by the action and joint-angle denoisers:
+//! `x += CrossAttn3D(LN(x), ctx)`, `x += SelfAttn3D(LN(x))`, `x = adaLN-FFN(x; c)`.
+
+use candle_core::{Module, Result, Tensor};
+use candle_nn::VarBuilder;
+
+use super::{AdaLnFfn, Attention3d, KeyValues, LayerNorm, layer_norm};
+use crate::rope3d::RopeTables;
+
+/// One cross-attention / self-attention / adaLN-FFN block with 3D RoPE.
+#[derive(Clone, Debug)]
+pub struct GeometricBlock {
+    cross_norm: LayerNorm,
+    cross: Attention3d,
+    self_norm: LayerNorm,
+    self_attn: Attention3d,
+    ffn: AdaLnFfn,
+}
+
+impl GeometricBlock {
+    /// Tokens of width `dim` attending to context tokens of width `dim`; FFN width `ffn_dim`,
+    /// conditioning width `cond_dim`.
+    pub fn new(dim: usize, heads: usize, ffn_dim: usize, cond_dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            cross_norm: layer_norm(dim, 1e-6, vb.pp("cross_norm"))?,
+            cross: Attention3d::new(dim, dim, heads, vb.pp("cross"))?,
+            self_norm: layer_norm(dim, 1e-6, vb.pp("self_norm"))?,
+            self_attn: Attention3d::new(dim, dim, heads, vb.pp("self_attn"))?,
+            ffn: AdaLnFfn::new(dim, cond_dim, ffn_dim, vb.pp("ffn"))?,
+        })
+    }
+
+    /// Keys/values of the context for this block's cross-attention.
+    pub fn context(&self, ctx: &Tensor, tables: &RopeTables) -> Result<KeyValues> {
+        self.cross.key_values(ctx, tables)
+    }
+
+    /// Runs the block on `x: (B, T, dim)` placed by `tables`, conditioned on `cond: (B, cond)`.
+    pub fn forward(&self, x: &Tensor, tables: &RopeTables, kv: &KeyValues, cond: &Tensor) -> Result<Tensor> {
+        let x = (x + self.cross.attend(&self.cross_norm.forward(x)?, tables, kv)?)?;
+        let n = self.self_norm.forward(&x)?;
+        let x = (&x + self.self_attn.forward(&n, tables, &n, tables)?)?;
+        self.ffn.forward(&x, cond)
+    }
+}
