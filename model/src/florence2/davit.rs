@@ -1,0 +1,422 @@
+//! DaViT, Florence-2's vision tower: four stages of a strided convolutional embedding followed by
+//! pairs of spatial-window-attention and channel-attention blocks.
+//!
+//! Tokens stay channel-last, `(B, H, W, C)`, between blocks. Weight names follow the original
+//! `microsoft/Florence-2-*` checkpoints (`convs.{i}.proj`, `blocks.{i}.{j}.spatial_block
+//! .window_attn.fn.qkv`, …). Every op here has a backward pass in candle 0.11.
+
+use candle_core::{Module, Result, Tensor};
+use candle_nn::{Linear, VarBuilder, linear};
+
+use super::config::DavitConfig;
+use crate::layers::{LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention};
+
+/// Depthwise `k×k` convolution with zero padding `k/2`, applied to channel-last tokens as a sum
+/// of shifted, per-channel-scaled copies (candle's grouped conv2d runs one conv per channel).
+#[derive(Clone, Debug)]
+struct DepthwiseConv {
+    /// `(C, 1, k, k)` as in PyTorch's `Conv2d(groups=C)`.
+    weight: Tensor,
+    bias: Tensor,
+    kernel: usize,
+}
+
+impl DepthwiseConv {
+    fn new(dim: usize, kernel: usize, vb: VarBuilder) -> Result<Self> {
+        let bound = 1.0 / ((kernel * kernel) as f64).sqrt();
+        let init = candle_nn::Init::Uniform {
+            lo: -bound,
+            up: bound,
+        };
+        let weight = vb.get_with_hints((dim, 1, kernel, kernel), "weight", init)?;
+        let bias = vb.get_with_hints(dim, "bias", init)?;
+        Ok(Self {
+            weight,
+            bias,
+            kernel,
+        })
+    }
+
+    /// `(B, H, W, C)` → `(B, H, W, C)`.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (_, h, w, c) = x.dims4()?;
+        let k = self.kernel;
+        let pad = k / 2;
+        let padded = x.pad_with_zeros(1, pad, pad)?.pad_with_zeros(2, pad, pad)?;
+        // (k·k, C): one row of channel weights per tap.
+        let taps = self.weight.reshape((c, k * k))?.t()?.contiguous()?;
+        let mut acc = self.bias.broadcast_as(x.shape())?.contiguous()?;
+        for dy in 0..k {
+            for dx in 0..k {
+                let tap = taps.get(dy * k + dx)?;
+                let shifted = padded.narrow(1, dy, h)?.narrow(2, dx, w)?;
+                acc = (acc + shifted.broadcast_mul(&tap)?)?;
+            }
+        }
+        Ok(acc)
+    }
+}
+
+/// Two-layer GELU MLP (`ffn.fn.net.fc1` / `fc2`).
+#[derive(Clone, Debug)]
+struct Mlp {
+    fc1: Linear,
+    fc2: Linear,
+}
+
+impl Mlp {
+    fn new(dim: usize, hidden: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            fc1: linear(dim, hidden, vb.pp("fc1"))?,
+            fc2: linear(hidden, dim, vb.pp("fc2"))?,
+        })
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.fc2.forward(&self.fc1.forward(x)?.gelu_erf()?)
+    }
+}
+
+/// Multi-head self-attention inside non-overlapping `window×window` token windows. The grid is
+/// zero-padded on the right/bottom to a multiple of the window and, as in the reference, the
+/// padded tokens take part in the attention unmasked.
+#[derive(Clone, Debug)]
+struct WindowAttention {
+    qkv: Linear,
+    proj: Linear,
+    heads: usize,
+    window: usize,
+}
+
+impl WindowAttention {
+    fn new(dim: usize, heads: usize, window: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            qkv: linear(dim, 3 * dim, vb.pp("qkv"))?,
+            proj: linear(dim, dim, vb.pp("proj"))?,
+            heads,
+            window,
+        })
+    }
+
+    /// `(B, H, W, C)` → `(B, H, W, C)`.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, h, w, c) = x.dims4()?;
+        let ws = self.window;
+        let pad_b = (ws - h % ws) % ws;
+        let pad_r = (ws - w % ws) % ws;
+        let x = x.pad_with_zeros(1, 0, pad_b)?.pad_with_zeros(2, 0, pad_r)?;
+        let (hp, wp) = (h + pad_b, w + pad_r);
+        let (nh, nw) = (hp / ws, wp / ws);
+        let windows = x
+            .reshape((b, nh, ws, nw, ws, c))?
+            .permute((0, 1, 3, 2, 4, 5))?
+            .contiguous()?
+            .reshape((b * nh * nw, ws * ws, c))?;
+        let n = ws * ws;
+        let hd = c / self.heads;
+        let qkv = self
+            .qkv
+            .forward(&windows)?
+            .reshape((b * nh * nw, n, 3, self.heads, hd))?
+            .permute((2, 0, 3, 1, 4))?
+            .contiguous()?;
+        let (q, k, v) = (qkv.get(0)?, qkv.get(1)?, qkv.get(2)?);
+        let out = scaled_dot_product_attention(&q, &k, &v, None, (hd as f64).powf(-0.5))?;
+        let out = self.proj.forward(&merge_heads(&out)?)?;
+        out.reshape((b, nh, nw, ws, ws, c))?
+            .permute((0, 1, 3, 2, 4, 5))?
+            .contiguous()?
+            .reshape((b, hp, wp, c))?
+            .narrow(1, 0, h)?
+            .narrow(2, 0, w)?
+            .contiguous()
+    }
+}
+
+/// DaViT channel attention: every group of `C/G` channels attends over channels, with the
+/// token axis as the feature axis (scale `N^-1/2`).
+#[derive(Clone, Debug)]
+struct ChannelAttention {
+    qkv: Linear,
+    proj: Linear,
+    groups: usize,
+}
+
+impl ChannelAttention {
+    fn new(dim: usize, groups: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            qkv: linear(dim, 3 * dim, vb.pp("qkv"))?,
+            proj: linear(dim, dim, vb.pp("proj"))?,
+            groups,
+        })
+    }
+
+    /// `(B, N, C)` → `(B, N, C)`.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, n, c) = x.dims3()?;
+        let g = self.groups;
+        // (3, B, G, C/G, N): channels are the "tokens", spatial positions the features.
+        let qkv = self
+            .qkv
+            .forward(x)?
+            .reshape((b, n, 3, g, c / g))?
+            .permute((2, 0, 3, 4, 1))?
+            .contiguous()?;
+        let (q, k, v) = (qkv.get(0)?, qkv.get(1)?, qkv.get(2)?);
+        let out = scaled_dot_product_attention(&q, &k, &v, None, (n as f64).powf(-0.5))?;
+        let out = out
+            .permute((0, 3, 1, 2))?
+            .contiguous()?
+            .reshape((b, n, c))?;
+        self.proj.forward(&out)
+    }
+}
+
+/// Which attention a [`DavitBlock`] half uses.
+#[derive(Clone, Debug)]
+enum Mixer {
+    Window(WindowAttention),
+    Channel(ChannelAttention),
+}
+
+/// One half of a DaViT block: `x += dw(x); x += attn(norm(x)); x += dw(x); x += ffn(norm(x))`.
+#[derive(Clone, Debug)]
+struct DavitBlock {
+    conv1: DepthwiseConv,
+    norm1: LayerNorm,
+    mixer: Mixer,
+    conv2: DepthwiseConv,
+    norm2: LayerNorm,
+    ffn: Mlp,
+}
+
+impl DavitBlock {
+    /// `vb` at `blocks.{i}.{j}.spatial_block` / `channel_block`; `attn` is `window_attn` or
+    /// `channel_attn`.
+    fn new(
+        cfg: &DavitConfig,
+        stage: usize,
+        spatial: bool,
+        eps: f64,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let dim = cfg.dim_embed[stage];
+        let attn = if spatial {
+            "window_attn"
+        } else {
+            "channel_attn"
+        };
+        let mixer = if spatial {
+            Mixer::Window(WindowAttention::new(
+                dim,
+                cfg.num_heads[stage],
+                cfg.window_size,
+                vb.pp(attn).pp("fn"),
+            )?)
+        } else {
+            Mixer::Channel(ChannelAttention::new(
+                dim,
+                cfg.num_groups[stage],
+                vb.pp(attn).pp("fn"),
+            )?)
+        };
+        let hidden = (dim as f64 * cfg.mlp_ratio) as usize;
+        Ok(Self {
+            conv1: DepthwiseConv::new(dim, 3, vb.pp("conv1").pp("fn").pp("dw"))?,
+            norm1: layer_norm(dim, eps, vb.pp(attn).pp("norm"))?,
+            mixer,
+            conv2: DepthwiseConv::new(dim, 3, vb.pp("conv2").pp("fn").pp("dw"))?,
+            norm2: layer_norm(dim, eps, vb.pp("ffn").pp("norm"))?,
+            ffn: Mlp::new(dim, hidden, vb.pp("ffn").pp("fn").pp("net"))?,
+        })
+    }
+
+    /// `(B, H, W, C)` → `(B, H, W, C)`.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, h, w, c) = x.dims4()?;
+        let x = (x + self.conv1.forward(x)?)?;
+        let normed = self.norm1.forward(&x)?;
+        let mixed = match &self.mixer {
+            Mixer::Window(a) => a.forward(&normed)?,
+            Mixer::Channel(a) => a
+                .forward(&normed.reshape((b, h * w, c))?)?
+                .reshape((b, h, w, c))?,
+        };
+        let x = (x + mixed)?;
+        let x = (&x + self.conv2.forward(&x)?)?;
+        &x + self.ffn.forward(&self.norm2.forward(&x)?)?
+    }
+}
+
+/// Strided convolutional embedding opening each stage, with its LayerNorm before (stages 1–3)
+/// or after (stage 0) the convolution.
+#[derive(Clone, Debug)]
+struct ConvEmbed {
+    weight: Tensor,
+    bias: Tensor,
+    norm: LayerNorm,
+    pre_norm: bool,
+    stride: usize,
+    padding: usize,
+}
+
+impl ConvEmbed {
+    fn new(cfg: &DavitConfig, stage: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
+        let c_in = if stage == 0 {
+            cfg.in_chans
+        } else {
+            cfg.dim_embed[stage - 1]
+        };
+        let c_out = cfg.dim_embed[stage];
+        let k = cfg.patch_size[stage];
+        let bound = 1.0 / ((c_in * k * k) as f64).sqrt();
+        let init = candle_nn::Init::Uniform {
+            lo: -bound,
+            up: bound,
+        };
+        let proj = vb.pp("proj");
+        let weight = proj.get_with_hints((c_out, c_in, k, k), "weight", init)?;
+        let bias = proj.get_with_hints(c_out, "bias", init)?;
+        let pre_norm = cfg.patch_prenorm[stage];
+        let norm_dim = if pre_norm { c_in } else { c_out };
+        Ok(Self {
+            weight,
+            bias,
+            norm: layer_norm(norm_dim, eps, vb.pp("norm"))?,
+            pre_norm,
+            stride: cfg.patch_stride[stage],
+            padding: cfg.patch_padding[stage],
+        })
+    }
+
+    /// `(B, H, W, C_in)` → `(B, H', W', C_out)`.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let x = if self.pre_norm {
+            self.norm.forward(x)?
+        } else {
+            x.clone()
+        };
+        let y = x
+            .permute((0, 3, 1, 2))?
+            .contiguous()?
+            .conv2d(&self.weight, self.padding, self.stride, 1, 1)?
+            .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)?
+            .permute((0, 2, 3, 1))?
+            .contiguous()?;
+        if self.pre_norm {
+            Ok(y)
+        } else {
+            self.norm.forward(&y)
+        }
+    }
+}
+
+/// The DaViT vision tower (`vision_tower.*`), without its unused classification norm/head.
+#[derive(Clone, Debug)]
+pub struct Davit {
+    convs: Vec<ConvEmbed>,
+    blocks: Vec<Vec<(DavitBlock, DavitBlock)>>,
+}
+
+impl Davit {
+    /// Builds the tower reading weights under `vb` (the `vision_tower` prefix).
+    pub fn new(cfg: &DavitConfig, eps: f64, vb: VarBuilder) -> Result<Self> {
+        let mut convs = Vec::new();
+        let mut blocks = Vec::new();
+        for stage in 0..cfg.dim_embed.len() {
+            convs.push(ConvEmbed::new(cfg, stage, eps, vb.pp("convs").pp(stage))?);
+            let stage_vb = vb.pp("blocks").pp(stage);
+            let pairs = (0..cfg.depths[stage])
+                .map(|j| {
+                    let vb = stage_vb.pp(j);
+                    Ok((
+                        DavitBlock::new(cfg, stage, true, eps, vb.pp("spatial_block"))?,
+                        DavitBlock::new(cfg, stage, false, eps, vb.pp("channel_block"))?,
+                    ))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            blocks.push(pairs);
+        }
+        Ok(Self { convs, blocks })
+    }
+
+    /// `(B, 3, S, S)` normalised pixels → `(B, G, G, C_last)` final-stage features.
+    pub fn forward(&self, pixel_values: &Tensor) -> Result<Tensor> {
+        let mut x = pixel_values.permute((0, 2, 3, 1))?.contiguous()?;
+        for (conv, pairs) in self.convs.iter().zip(&self.blocks) {
+            x = conv.forward(&x)?;
+            for (spatial, channel) in pairs {
+                x = channel.forward(&spatial.forward(&x)?)?;
+            }
+        }
+        Ok(x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device, Var};
+    use candle_nn::VarMap;
+
+    #[test]
+    fn depthwise_conv_matches_grouped_conv2d() -> Result<()> {
+        let dev = Device::Cpu;
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+        let conv = DepthwiseConv::new(5, 3, vb)?;
+        let x = Tensor::arange(0f32, 2.0 * 4.0 * 6.0 * 5.0, &dev)?
+            .reshape((2, 4, 6, 5))?
+            .sin()?;
+        let ours = conv.forward(&x)?;
+        let reference = x
+            .permute((0, 3, 1, 2))?
+            .contiguous()?
+            .conv2d(&conv.weight, 1, 1, 1, 5)?
+            .broadcast_add(&conv.bias.reshape((1, 5, 1, 1))?)?
+            .permute((0, 2, 3, 1))?;
+        let diff = (ours - reference)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        assert!(diff < 1e-5, "diff {diff}");
+        Ok(())
+    }
+
+    #[test]
+    fn window_attention_keeps_windows_independent_and_passes_gradients() -> Result<()> {
+        let dev = Device::Cpu;
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+        let attn = WindowAttention::new(4, 2, 2, vb)?;
+        let x = Var::from_tensor(
+            &Tensor::arange(0f32, 4.0 * 4.0 * 4.0, &dev)?
+                .reshape((1, 4, 4, 4))?
+                .cos()?,
+        )?;
+        let out = attn.forward(x.as_tensor())?;
+        // Changing a token in the top-left window leaves the bottom-right window unchanged.
+        let bumped = x.as_tensor().slice_assign(
+            &[0..1, 0..1, 0..1, 0..4],
+            &Tensor::full(5f32, (1, 1, 1, 4), &dev)?,
+        )?;
+        let out2 = attn.forward(&bumped)?;
+        let br = |t: &Tensor| {
+            t.narrow(1, 2, 2)?
+                .narrow(2, 2, 2)?
+                .flatten_all()?
+                .to_vec1::<f32>()
+        };
+        assert_eq!(br(&out)?, br(&out2)?);
+        let tl = |t: &Tensor| {
+            t.narrow(1, 0, 2)?
+                .narrow(2, 0, 2)?
+                .flatten_all()?
+                .to_vec1::<f32>()
+        };
+        assert_ne!(tl(&out)?, tl(&out2)?);
+        let grads = out.sqr()?.sum_all()?.backward()?;
+        let g = grads.get(x.as_tensor()).expect("input gradient");
+        assert!(g.abs()?.sum_all()?.to_scalar::<f32>()? > 1e-4);
+        Ok(())
+    }
+}
