@@ -138,7 +138,7 @@ impl Florence2Config {
                 ..Self::davit([8, 16, 24, 32], [1, 2, 3, 4], 32)
             },
             text: BartEncoderConfig {
-                vocab_size: 64,
+                vocab_size: 320,
                 d_model: 32,
                 encoder_layers: 2,
                 encoder_attention_heads: 4,

@@ -134,7 +134,7 @@ mod tests {
         let px = Tensor::zeros((1, 3, 64, 64), DType::F32, &dev)?;
         let err = enc.encode_image(&px).unwrap_err().to_string();
         assert!(err.contains("192"), "{err}");
-        let ids = Tensor::new(&[[64u32]], &dev)?;
+        let ids = Tensor::new(&[[320u32]], &dev)?;
         let err = enc.embed_text(&ids).unwrap_err().to_string();
         assert!(err.contains("vocabulary"), "{err}");
         Ok(())

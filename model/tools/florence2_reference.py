@@ -1,0 +1,166 @@
+"""Writes the Florence-2 parity fixtures for model/tests/florence2_*.rs from the reference
+implementation in `transformers` (native `Florence2Model`, versions in requirements.txt).
+
+  /var/tmp/geomvla-venv/bin/python model/tools/florence2_reference.py model/tests/fixtures
+
+Outputs (all seeded, no download):
+  florence2_tiny.safetensors     random tiny Florence-2 (f16-exact values stored as f16) under the
+                                 original microsoft checkpoint names, decoder included
+  florence2_tiny_io.safetensors  input image (u8), processor pixels, token ids, vision features
+                                 (B,H,W,C), image tokens, text embeddings, encoder output
+  florence2_tokenizer.json       a small byte-level BPE tokenizer in BART's tokenizer.json layout
+  florence2_tiny_io.json         instruction text and the reference token ids
+  florence2_names.json           name → shape of every encoder-side tensor of the base and large
+                                 checkpoints (meta-device models with the released configs)
+"""
+
+import json
+import os
+import sys
+
+import numpy as np
+import torch
+from safetensors.torch import save_file
+from tokenizers import Tokenizer, decoders, models, pre_tokenizers, processors, trainers
+from transformers import CLIPImageProcessor, Florence2Model
+
+from florence2_common import IMAGE_SIZE, config, microsoft_state
+
+SEED = 20261213
+INSTRUCTION = "pick up the red cube and place it in the blue bowl"
+CORPUS = [
+    INSTRUCTION,
+    "open the drawer and put the cup inside",
+    "stack the green block on the red block",
+    "fold the towel then push it to the left",
+    "pour the water from the bottle into the glass",
+]
+
+
+def encoder_side(name):
+    return not name.startswith("language_model.model.decoder.")
+
+
+def names_fixture():
+    out = {}
+    for which in ["base", "large"]:
+        cfg = config(which)
+        with torch.device("meta"):
+            model = Florence2Model(cfg)
+        state = microsoft_state(model.state_dict())
+        out[which] = {k: list(v.shape) for k, v in sorted(state.items()) if encoder_side(k)}
+    return out
+
+
+def tokenizer():
+    tok = Tokenizer(models.BPE())
+    tok.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
+    tok.decoder = decoders.ByteLevel()
+    special = ["<s>", "<pad>", "</s>", "<unk>"]
+    trainer = trainers.BpeTrainer(
+        vocab_size=320, special_tokens=special, initial_alphabet=pre_tokenizers.ByteLevel.alphabet()
+    )
+    tok.train_from_iterator(CORPUS, trainer)
+    tok.post_processor = processors.RobertaProcessing(sep=("</s>", 2), cls=("<s>", 0))
+    return tok
+
+
+def randomise(model, gen):
+    """Weights of order one so every path matters, rounded to f16 so the f16 file is exact."""
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if "norm" in name and name.endswith("weight"):
+                v = 1.0 + 0.2 * (torch.rand(p.shape, generator=gen) - 0.5)
+            elif name.endswith("bias"):
+                v = 0.2 * (torch.rand(p.shape, generator=gen) - 0.5)
+            elif "embed" in name or "shared" in name:
+                v = 2.0 * torch.rand(p.shape, generator=gen) - 1.0
+            else:
+                fan_in = p[0].numel()
+                v = (2.0 * torch.rand(p.shape, generator=gen) - 1.0) * (3.0 / fan_in) ** 0.5
+            p.copy_(v.half().float())
+
+
+def main(out_dir):
+    os.makedirs(out_dir, exist_ok=True)
+    gen = torch.Generator().manual_seed(SEED)
+    torch.manual_seed(SEED)
+
+    cfg = config("tiny")
+    model = Florence2Model(cfg).eval()
+    randomise(model, gen)
+    state = {k: v.contiguous().half() for k, v in microsoft_state(model.state_dict()).items()}
+    save_file(state, os.path.join(out_dir, "florence2_tiny.safetensors"))
+
+    tok = tokenizer()
+    tok.save(os.path.join(out_dir, "florence2_tokenizer.json"))
+    ids = tok.encode(INSTRUCTION).ids
+
+    # A smooth, non-square RGB8 image: shrinks horizontally and grows vertically to 192×192.
+    h, w = 170, 250
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    rng = np.random.default_rng(SEED)
+    noise = rng.integers(0, 40, size=(h, w, 3))
+    base = np.stack(
+        [
+            127 + 100 * np.sin(xx / 13.0 + yy / 29.0),
+            127 + 100 * np.cos(xx / 7.0 - yy / 11.0),
+            (xx + 2 * yy) % 256,
+        ],
+        axis=-1,
+    )
+    image = np.clip(base + noise - 20, 0, 255).astype(np.uint8)
+    s = IMAGE_SIZE["tiny"]
+    processor = CLIPImageProcessor(
+        do_resize=True,
+        size={"height": s, "width": s},
+        resample=3,
+        do_center_crop=False,
+        do_rescale=True,
+        rescale_factor=1 / 255,
+        do_normalize=True,
+        image_mean=[0.485, 0.456, 0.406],
+        image_std=[0.229, 0.224, 0.225],
+        do_convert_rgb=True,
+    )
+    pixels = processor(images=image, return_tensors="pt")["pixel_values"].float()
+
+    with torch.no_grad():
+        features = model.vision_tower(pixels)  # (B, C, H, W)
+        image_tokens = model.multi_modal_projector(features)
+        input_ids = torch.tensor([ids], dtype=torch.long)
+        text_embeds = model.get_input_embeddings()(input_ids)
+        joint = torch.cat([image_tokens, text_embeds], dim=1)
+        encoded = model.language_model.encoder(inputs_embeds=joint).last_hidden_state
+
+    io = {
+        "image_rgb8": torch.from_numpy(image.copy()),
+        "pixel_values": pixels.contiguous(),
+        "input_ids": input_ids.to(torch.int64),
+        "vision_features": features.permute(0, 2, 3, 1).contiguous(),
+        "image_tokens": image_tokens.contiguous(),
+        "text_embeds": text_embeds.contiguous(),
+        "encoder_output": encoded.contiguous(),
+    }
+    save_file(io, os.path.join(out_dir, "florence2_tiny_io.safetensors"))
+    meta = {
+        "instruction": INSTRUCTION,
+        "input_ids": ids,
+        "image_height": h,
+        "image_width": w,
+        "seed": SEED,
+        "torch": torch.__version__,
+        "transformers": __import__("transformers").__version__,
+    }
+    with open(os.path.join(out_dir, "florence2_tiny_io.json"), "w") as f:
+        json.dump(meta, f, indent=1)
+        f.write("\n")
+    with open(os.path.join(out_dir, "florence2_names.json"), "w") as f:
+        json.dump(names_fixture(), f, indent=0, sort_keys=True)
+        f.write("\n")
+    for k, v in io.items():
+        print(f"{k:16} {tuple(v.shape)} {v.dtype}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else "model/tests/fixtures")
