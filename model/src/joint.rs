@@ -93,11 +93,16 @@ impl JointDenoiser {
     ) -> Result<Self> {
         let h = cfg.hidden_dim;
         if cfg.heads == 0 || h % cfg.heads != 0 || h / cfg.heads < 6 {
-            candle_core::bail!("joint hidden_dim {h} must split into {} heads of ≥ 6", cfg.heads);
+            candle_core::bail!(
+                "joint hidden_dim {h} must split into {} heads of ≥ 6",
+                cfg.heads
+            );
         }
         let tokens = arms * horizon;
         let blocks = (0..cfg.layers)
-            .map(|i| GeometricBlock::new(h, cfg.heads, cfg.ffn_dim, h, vb.pp(format!("blocks.{i}"))))
+            .map(|i| {
+                GeometricBlock::new(h, cfg.heads, cfg.ffn_dim, h, vb.pp(format!("blocks.{i}")))
+            })
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             scene_norm: layer_norm(context_dim, 1e-6, vb.pp("scene_norm"))?,
@@ -110,7 +115,10 @@ impl JointDenoiser {
             step_embed: vb.get_with_hints(
                 (tokens, h),
                 "step_embed",
-                Init::Randn { mean: 0.0, stdev: 0.02 },
+                Init::Randn {
+                    mean: 0.0,
+                    stdev: 0.02,
+                },
             )?,
             blocks,
             out_norm: layer_norm(h, 1e-6, vb.pp("out_norm"))?,
@@ -131,8 +139,12 @@ impl JointDenoiser {
     pub fn prepare(&self, c: JointConditioning) -> Result<JointContext> {
         let b = c.scene.dim(0)?;
         let (dtype, dev) = (c.scene.dtype(), c.scene.device());
-        let scene = self.scene_proj.forward(&self.scene_norm.forward(c.scene)?)?;
-        let lang = self.scene_proj.forward(&self.scene_norm.forward(c.language)?)?;
+        let scene = self
+            .scene_proj
+            .forward(&self.scene_norm.forward(c.scene)?)?;
+        let lang = self
+            .scene_proj
+            .forward(&self.scene_norm.forward(c.language)?)?;
         let action = self
             .action_proj
             .forward(&self.action_norm.forward(&c.action.features)?)?;
@@ -151,7 +163,11 @@ impl JointDenoiser {
         let cond = self
             .proprio_cond
             .forward(&c.proprio.reshape((b, self.arms * PROPRIO_DIM))?)?;
-        Ok(JointContext { kv, cond, positions })
+        Ok(JointContext {
+            kv,
+            cond,
+            positions,
+        })
     }
 
     /// Velocity of normalised joints `x: (B, T, 7)` at flow times `tau: (B,)`.
@@ -178,7 +194,13 @@ impl JointDenoiser {
     }
 
     /// Rectified-flow loss `‖v_θ - v*‖²` for normalised target joints `(B, T, 7)`.
-    pub fn loss(&self, target: &Tensor, noise: &Tensor, tau: &Tensor, ctx: &JointContext) -> Result<Tensor> {
+    pub fn loss(
+        &self,
+        target: &Tensor,
+        noise: &Tensor,
+        tau: &Tensor,
+        ctx: &JointContext,
+    ) -> Result<Tensor> {
         let x = flow::interpolate(noise, target, tau)?;
         let v = self.velocity(&x, tau, ctx)?;
         (v - flow::target_velocity(noise, target)?)?

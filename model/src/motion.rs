@@ -10,7 +10,9 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder, linear};
 
-use crate::layers::{Attention3d, LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention, split_heads};
+use crate::layers::{
+    Attention3d, LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention, split_heads,
+};
 
 /// Temporal query pooling and the geometry-aware motion→scene fusion.
 #[derive(Clone, Debug)]
@@ -45,7 +47,10 @@ impl MotionFusion {
             pool_query: vb.get_with_hints(
                 (1, traj_dim),
                 "pool_query",
-                Init::Randn { mean: 0.0, stdev: 0.02 },
+                Init::Randn {
+                    mean: 0.0,
+                    stdev: 0.02,
+                },
             )?,
             pool_k: linear(traj_dim, traj_dim, vb.pp("pool_k"))?,
             pool_v: linear(traj_dim, traj_dim, vb.pp("pool_v"))?,
@@ -70,7 +75,11 @@ impl MotionFusion {
         let k = split_heads(&self.pool_k.forward(&x)?, self.pool_heads)?;
         let v = split_heads(&self.pool_v.forward(&x)?, self.pool_heads)?;
         let q = split_heads(
-            &self.pool_query.unsqueeze(0)?.broadcast_as((b * n, 1, c))?.contiguous()?,
+            &self
+                .pool_query
+                .unsqueeze(0)?
+                .broadcast_as((b * n, 1, c))?
+                .contiguous()?,
             self.pool_heads,
         )?;
         let d = c / self.pool_heads;
@@ -127,19 +136,31 @@ mod tests {
     fn fusion_is_the_identity_at_initialisation_but_trainable() -> Result<()> {
         let dev = Device::Cpu;
         let vm = VarMap::new();
-        let m = MotionFusion::new(16, 24, 4, true, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
-        let dec = Tensor::arange(0f32, (2 * 5 * 3 * 16) as f32, &dev)?.reshape((2, 5, 3, 16))?.sin()?;
+        let m = MotionFusion::new(
+            16,
+            24,
+            4,
+            true,
+            VarBuilder::from_varmap(&vm, DType::F32, &dev),
+        )?;
+        let dec = Tensor::arange(0f32, (2 * 5 * 3 * 16) as f32, &dev)?
+            .reshape((2, 5, 3, 16))?
+            .sin()?;
         let motion = m.pool(&dec)?;
         assert_eq!(motion.dims(), &[2, 5, 24]);
         let trace = m.embed_trace(&Tensor::zeros((2, 5, 3, 3), DType::F32, &dev)?)?;
         assert_eq!(trace.dims(), &[2, 5, 3, 16]);
         let anchors = (Tensor::arange(0f32, 30.0, &dev)?.reshape((2, 5, 3))? * 0.1)?;
-        let scene = Tensor::arange(0f32, (2 * 7 * 24) as f32, &dev)?.reshape((2, 7, 24))?.cos()?;
+        let scene = Tensor::arange(0f32, (2 * 7 * 24) as f32, &dev)?
+            .reshape((2, 7, 24))?
+            .cos()?;
         let spos = (Tensor::arange(0f32, 42.0, &dev)?.reshape((2, 7, 3))? * 0.05)?;
         let fused = m.fuse(&scene, &spos, &motion, &anchors)?;
         assert_eq!(fused.to_vec3::<f32>()?, scene.to_vec3::<f32>()?);
         let grads = fused.sqr()?.sum_all()?.backward()?;
-        let g = grads.get(m.residual_scale()).expect("α receives a gradient");
+        let g = grads
+            .get(m.residual_scale())
+            .expect("α receives a gradient");
         assert!(g.abs()?.sum_all()?.to_scalar::<f32>()? > 0.0);
         Ok(())
     }

@@ -64,7 +64,10 @@ impl Rope3d {
     pub fn tables(&self, positions: &Tensor) -> Result<RopeTables> {
         let (b, n, three) = positions.dims3()?;
         if three != 3 {
-            candle_core::bail!("3D RoPE positions must be (B, N, 3), got {:?}", positions.dims());
+            candle_core::bail!(
+                "3D RoPE positions must be (B, N, 3), got {:?}",
+                positions.dims()
+            );
         }
         let dev = positions.device();
         let [dx, dy, dz] = self.axis_dims();
@@ -190,11 +193,17 @@ mod tests {
                 &pk.broadcast_add(&shift)?,
             )?;
             let err = (&a - &b)?.abs()?.max_all()?.to_scalar::<f32>()?;
-            assert!(err < 1e-4, "head dim {d}: translation changed scores by {err}");
+            assert!(
+                err < 1e-4,
+                "head dim {d}: translation changed scores by {err}"
+            );
             // Not a no-op: moving only the keys changes the scores.
             let c = scores(&rope, &q, &k, &pq, &pk.broadcast_add(&shift)?)?;
             let moved = (&a - &c)?.abs()?.max_all()?.to_scalar::<f32>()?;
-            assert!(moved > 1e-2, "head dim {d}: RoPE did not depend on position");
+            assert!(
+                moved > 1e-2,
+                "head dim {d}: RoPE did not depend on position"
+            );
         }
         Ok(())
     }
@@ -203,8 +212,20 @@ mod tests {
     fn rotation_preserves_norms_identity_tables_are_a_no_op_and_gradients_flow() -> Result<()> {
         let dev = Device::Cpu;
         let rope = Rope3d::new(12)?;
-        let x = Var::from_tensor(&Tensor::arange(0f32, 48.0, &dev)?.reshape((1, 1, 4, 12))?.sin()?)?;
-        let p = Tensor::new(&[[[0.1f32, 0.2, 0.3], [1.0, -2.0, 0.5], [0.0, 0.0, 0.0], [3.0, 1.0, -1.0]]], &dev)?;
+        let x = Var::from_tensor(
+            &Tensor::arange(0f32, 48.0, &dev)?
+                .reshape((1, 1, 4, 12))?
+                .sin()?,
+        )?;
+        let p = Tensor::new(
+            &[[
+                [0.1f32, 0.2, 0.3],
+                [1.0, -2.0, 0.5],
+                [0.0, 0.0, 0.0],
+                [3.0, 1.0, -1.0],
+            ]],
+            &dev,
+        )?;
         let y = rope.apply(x.as_tensor(), &rope.tables(&p)?)?;
         let n0 = x.as_tensor().sqr()?.sum(D::Minus1)?;
         let n1 = y.sqr()?.sum(D::Minus1)?;
@@ -212,7 +233,10 @@ mod tests {
         assert!(err < 1e-4);
         let id = rope.identity_tables(1, 4, DType::F32, &dev)?;
         let same = rope.apply(x.as_tensor(), &id)?;
-        let err = (same - x.as_tensor())?.abs()?.max_all()?.to_scalar::<f32>()?;
+        let err = (same - x.as_tensor())?
+            .abs()?
+            .max_all()?
+            .to_scalar::<f32>()?;
         assert_eq!(err, 0.0);
         let grads = (y * 3.0)?.sum_all()?.backward()?;
         let g = grads.get(x.as_tensor()).expect("gradient reaches x");

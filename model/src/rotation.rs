@@ -36,7 +36,14 @@ impl RotationFormat {
             RotationFormat::AxisAngle => r.scaled_axis().as_slice().to_vec(),
             RotationFormat::SixD => {
                 let m = r.matrix();
-                vec![m[(0, 0)], m[(1, 0)], m[(2, 0)], m[(0, 1)], m[(1, 1)], m[(2, 1)]]
+                vec![
+                    m[(0, 0)],
+                    m[(1, 0)],
+                    m[(2, 0)],
+                    m[(0, 1)],
+                    m[(1, 1)],
+                    m[(2, 1)],
+                ]
             }
         }
     }
@@ -48,7 +55,9 @@ impl RotationFormat {
         assert_eq!(v.len(), self.dim(), "rotation vector length");
         match self {
             RotationFormat::Euler => Rotation3::from_euler_angles(v[0], v[1], v[2]),
-            RotationFormat::AxisAngle => Rotation3::from_scaled_axis(Vector3::new(v[0], v[1], v[2])),
+            RotationFormat::AxisAngle => {
+                Rotation3::from_scaled_axis(Vector3::new(v[0], v[1], v[2]))
+            }
             RotationFormat::SixD => sixd_to_rotation(v),
         }
     }
@@ -85,13 +94,17 @@ mod tests {
 
     #[test]
     fn every_format_round_trips() {
-        for fmt in [RotationFormat::Euler, RotationFormat::AxisAngle, RotationFormat::SixD] {
+        for fmt in [
+            RotationFormat::Euler,
+            RotationFormat::AxisAngle,
+            RotationFormat::SixD,
+        ] {
             for r in samples() {
                 let v = fmt.encode(&r);
                 assert_eq!(v.len(), fmt.dim());
                 let back = fmt.decode(&v);
-                let err = r.angle_to(&back);
-                assert!(err < 1e-9, "{fmt:?}: {err}");
+                let err = (r.matrix() - back.matrix()).norm();
+                assert!(err < 1e-12, "{fmt:?}: {err}");
             }
         }
     }

@@ -38,7 +38,9 @@ pub fn proprio_features(ee_pose_base: &Isometry3<f64>, gripper_open: f64) -> [f3
 /// Numerically stable `BCE(σ(x), y) = max(x,0) - x·y + log(1 + e^{-|x|})`, averaged.
 pub fn bce_with_logits(logits: &Tensor, targets: &Tensor) -> Result<Tensor> {
     let softplus = (logits.abs()?.neg()?.exp()? + 1.0)?.log()?;
-    (logits.relu()? - (logits * targets)?)?.add(&softplus)?.mean_all()
+    (logits.relu()? - (logits * targets)?)?
+        .add(&softplus)?
+        .mean_all()
 }
 
 /// Inputs the denoiser attends to, shared by every flow step of one policy query.
@@ -158,7 +160,10 @@ impl ActionDenoiser {
             step_embed: vb.get_with_hints(
                 (cfg.tokens(), h),
                 "step_embed",
-                Init::Randn { mean: 0.0, stdev: 0.02 },
+                Init::Randn {
+                    mean: 0.0,
+                    stdev: 0.02,
+                },
             )?,
             blocks,
             out_norm: layer_norm(h, 1e-6, vb.pp("out_norm"))?,
@@ -233,7 +238,12 @@ impl ActionDenoiser {
     }
 
     /// One evaluation of the velocity field at noisy actions `x: (B, T, 3 + r)`, times `(B,)`.
-    pub fn velocity(&self, x: &Tensor, tau: &Tensor, ctx: &ActionContext) -> Result<VelocityOutput> {
+    pub fn velocity(
+        &self,
+        x: &Tensor,
+        tau: &Tensor,
+        ctx: &ActionContext,
+    ) -> Result<VelocityOutput> {
         let (_, t, c) = x.dims3()?;
         if t != self.cfg.tokens() || c != self.cfg.action_dim() {
             candle_core::bail!(
@@ -287,7 +297,12 @@ impl ActionDenoiser {
     }
 
     /// Euler-samples a chunk from `noise: (B, T, 3 + r)` in `steps` steps.
-    pub fn sample(&self, noise: &Tensor, ctx: &ActionContext, steps: usize) -> Result<ActionSample> {
+    pub fn sample(
+        &self,
+        noise: &Tensor,
+        ctx: &ActionContext,
+        steps: usize,
+    ) -> Result<ActionSample> {
         let mut first: Option<VelocityOutput> = None;
         let mut last_logit: Option<Tensor> = None;
         let actions = flow::euler_sample(noise, steps, |x, tau| {

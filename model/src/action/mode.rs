@@ -106,7 +106,11 @@ impl ActionCodec {
     }
 
     /// Poses relative to the mode's references (identity mode: unchanged).
-    pub fn to_mode(&self, current: &Isometry3<f64>, poses: &[Isometry3<f64>]) -> Vec<Isometry3<f64>> {
+    pub fn to_mode(
+        &self,
+        current: &Isometry3<f64>,
+        poses: &[Isometry3<f64>],
+    ) -> Vec<Isometry3<f64>> {
         let mut reference = *current;
         poses
             .iter()
@@ -124,7 +128,11 @@ impl ActionCodec {
     }
 
     /// Inverse of [`ActionCodec::to_mode`].
-    pub fn from_mode(&self, current: &Isometry3<f64>, deltas: &[Isometry3<f64>]) -> Vec<Isometry3<f64>> {
+    pub fn from_mode(
+        &self,
+        current: &Isometry3<f64>,
+        deltas: &[Isometry3<f64>],
+    ) -> Vec<Isometry3<f64>> {
         let mut reference = *current;
         deltas
             .iter()
@@ -146,7 +154,11 @@ impl ActionCodec {
         self.to_mode(current, poses)
             .iter()
             .map(|d| {
-                let mut v = self.normalizer.normalise(&d.translation.vector).as_slice().to_vec();
+                let mut v = self
+                    .normalizer
+                    .normalise(&d.translation.vector)
+                    .as_slice()
+                    .to_vec();
                 v.extend(self.rotation.encode(&d.rotation.to_rotation_matrix()));
                 v
             })
@@ -160,7 +172,10 @@ impl ActionCodec {
             .map(|a| {
                 let t = self.normalizer.denormalise(&Vector3::new(a[0], a[1], a[2]));
                 let r = self.rotation.decode(&a[3..3 + self.rotation.dim()]);
-                Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&r))
+                Isometry3::from_parts(
+                    Translation3::from(t),
+                    UnitQuaternion::from_rotation_matrix(&r),
+                )
             })
             .collect();
         self.from_mode(current, &deltas)

@@ -56,7 +56,9 @@ impl Attention3d {
 
     /// Attends `(B, Nq, dim)` queries with their tables to precomputed keys/values.
     pub fn attend(&self, x: &Tensor, tables: &RopeTables, kv: &KeyValues) -> Result<Tensor> {
-        let q = self.rope.apply(&split_heads(&self.q.forward(x)?, self.heads)?, tables)?;
+        let q = self
+            .rope
+            .apply(&split_heads(&self.q.forward(x)?, self.heads)?, tables)?;
         let d = q.dims()[3];
         let out = scaled_dot_product_attention(&q, &kv.k, &kv.v, None, 1.0 / (d as f64).sqrt())?;
         self.o.forward(&merge_heads(&out)?)

@@ -20,7 +20,13 @@ pub struct GeometricBlock {
 impl GeometricBlock {
     /// Tokens of width `dim` attending to context tokens of width `dim`; FFN width `ffn_dim`,
     /// conditioning width `cond_dim`.
-    pub fn new(dim: usize, heads: usize, ffn_dim: usize, cond_dim: usize, vb: VarBuilder) -> Result<Self> {
+    pub fn new(
+        dim: usize,
+        heads: usize,
+        ffn_dim: usize,
+        cond_dim: usize,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         Ok(Self {
             cross_norm: layer_norm(dim, 1e-6, vb.pp("cross_norm"))?,
             cross: Attention3d::new(dim, dim, heads, vb.pp("cross"))?,
@@ -36,8 +42,16 @@ impl GeometricBlock {
     }
 
     /// Runs the block on `x: (B, T, dim)` placed by `tables`, conditioned on `cond: (B, cond)`.
-    pub fn forward(&self, x: &Tensor, tables: &RopeTables, kv: &KeyValues, cond: &Tensor) -> Result<Tensor> {
-        let x = (x + self.cross.attend(&self.cross_norm.forward(x)?, tables, kv)?)?;
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        tables: &RopeTables,
+        kv: &KeyValues,
+        cond: &Tensor,
+    ) -> Result<Tensor> {
+        let x = (x + self
+            .cross
+            .attend(&self.cross_norm.forward(x)?, tables, kv)?)?;
         let n = self.self_norm.forward(&x)?;
         let x = (&x + self.self_attn.forward(&n, tables, &n, tables)?)?;
         self.ffn.forward(&x, cond)
