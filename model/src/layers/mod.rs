@@ -4,7 +4,9 @@
 //! everything here is composed of basic tensor ops that carry gradients.
 
 pub mod attention;
+pub mod mlp;
 pub mod norm;
 
 pub use attention::{merge_heads, scaled_dot_product_attention, split_heads};
+pub use mlp::Mlp;
 pub use norm::{LayerNorm, layer_norm};

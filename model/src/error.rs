@@ -1,0 +1,28 @@
+//! The model crate's error type.
+
+use thiserror::Error;
+
+/// Errors of the GeomVLA model: invalid observations, configurations and tensor failures.
+#[derive(Debug, Error)]
+pub enum ModelError {
+    /// An observation failed validation (what and why in the message).
+    #[error("invalid observation: {0}")]
+    InvalidObservation(String),
+    /// A camera view cannot be lifted into 3D.
+    #[error("cannot lift camera view `{view}`: {reason}")]
+    Lifting {
+        /// Name of the camera view.
+        view: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// A configuration value is out of range.
+    #[error("invalid configuration: {0}")]
+    InvalidConfig(String),
+    /// A tensor operation failed.
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+/// Result alias of the model crate.
+pub type ModelResult<T> = std::result::Result<T, ModelError>;

@@ -1,0 +1,27 @@
+//! Two-layer perceptron `Linear → GELU → Linear` (all ops differentiable).
+
+use candle_core::{Module, Result, Tensor};
+use candle_nn::{Linear, VarBuilder, linear};
+
+/// `fc2(gelu(fc1(x)))` over the last dimension.
+#[derive(Clone, Debug)]
+pub struct Mlp {
+    fc1: Linear,
+    fc2: Linear,
+}
+
+impl Mlp {
+    /// `in_dim → hidden → out_dim`, parameters under `fc1` and `fc2`.
+    pub fn new(in_dim: usize, hidden: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            fc1: linear(in_dim, hidden, vb.pp("fc1"))?,
+            fc2: linear(hidden, out_dim, vb.pp("fc2"))?,
+        })
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.fc2.forward(&self.fc1.forward(x)?.gelu()?)
+    }
+}
