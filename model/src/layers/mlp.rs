@@ -1,9 +1,9 @@
-//! Two-layer perceptron with a GELU in between (the transformer feed-forward).
+//! Two-layer perceptron `Linear → GELU → Linear` (all ops differentiable).
 
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 
-/// `fc2(gelu(fc1(x)))`, widths `dim → hidden → out`.
+/// `fc2(gelu(fc1(x)))` over the last dimension.
 #[derive(Clone, Debug)]
 pub struct Mlp {
     fc1: Linear,
@@ -11,11 +11,11 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    /// Reads `fc1` and `fc2` from `vb`.
-    pub fn new(dim: usize, hidden: usize, out: usize, vb: VarBuilder) -> Result<Self> {
+    /// `in_dim → hidden → out_dim`, parameters under `fc1` and `fc2`.
+    pub fn new(in_dim: usize, hidden: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
-            fc1: linear(dim, hidden, vb.pp("fc1"))?,
-            fc2: linear(hidden, out, vb.pp("fc2"))?,
+            fc1: linear(in_dim, hidden, vb.pp("fc1"))?,
+            fc2: linear(hidden, out_dim, vb.pp("fc2"))?,
         })
     }
 }
