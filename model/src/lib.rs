@@ -1,6 +1,7 @@
 //! geomvla-model: GeomVLA (Florence-2 + 3D scene trajectory denoiser + 3D action denoiser) in candle.
 
 pub mod action;
+pub mod checkpoint;
 pub mod config;
 pub mod error;
 pub mod florence2;
@@ -11,6 +12,7 @@ pub mod lifting;
 pub mod morton;
 pub mod motion;
 pub mod observation;
+pub mod policy;
 pub mod rope3d;
 pub mod rotation;
 pub mod trajectory;

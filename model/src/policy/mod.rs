@@ -1,0 +1,606 @@
+//! `GeomVla`: the whole policy, one [`GeomVla::step`] per policy query.
+//!
+//! Per step: Florence-2 encodes every view together with the instruction; the patch tokens are
+//! lifted into the base frame with depth and calibration; the front view's 20×20 anchor grid is
+//! lifted; the 3D scene trajectory denoiser is evaluated once at `τ = 0` on seeded noise (or as
+//! the ablation says) and its decoder features become motion tokens fused into the scene
+//! tokens; the 3D action denoiser Euler-samples the action chunk. The trajectories shown to the
+//! user are fully denoised separately (`display_ms`).
+
+mod params;
+mod prediction;
+mod text;
+
+use std::time::Instant;
+
+use candle_core::{D, DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use thiserror::Error;
+
+pub use params::parameter_counts;
+pub use prediction::{ActionStep, Prediction, SceneToken, StepTimings};
+pub use text::TextTokenizer;
+
+use crate::action::{ActionConditioning, ActionDenoiser, PROPRIO_DIM, proprio_features};
+use crate::config::{Ablation, ConfigError, GeomVlaConfig};
+use crate::error::ModelError;
+use crate::florence2::{Florence2Encoder, preprocess_image};
+use crate::flow;
+use crate::joint::{JOINT_SCALE, JOINTS_PER_ARM, JointConditioning, JointDenoiser};
+use crate::lifting::{LiftedGrid, lift_anchors, lift_grid, project, unproject};
+use crate::motion::MotionFusion;
+use crate::observation::{CameraView, Observation};
+use crate::trajectory::{TrajectoryDenoiser, integrate_trajectories};
+
+/// Errors of building or running the policy.
+#[derive(Debug, Error)]
+pub enum PolicyError {
+    /// The observation has another number of camera views than the model was built for.
+    #[error("observation has {got} camera views, the `{preset}` model expects {expected}: {names}")]
+    ViewCount {
+        /// Views in the observation.
+        got: usize,
+        /// Views the model expects.
+        expected: usize,
+        /// Expected names, in order (the first is the front view).
+        names: String,
+        /// Preset name.
+        preset: String,
+    },
+    /// The observation has another number of arms than the model controls.
+    #[error(
+        "observation has proprioception for {got} arms, the `{preset}` model controls {expected}"
+    )]
+    ArmCount {
+        /// Arms in the observation.
+        got: usize,
+        /// Arms the model controls.
+        expected: usize,
+        /// Preset name.
+        preset: String,
+    },
+    /// An image is too small for the patch or anchor grid.
+    #[error(
+        "camera view `{view}` is {width}x{height} pixels, smaller than the {grid}x{grid} grid it is lifted on"
+    )]
+    ImageTooSmall {
+        /// View name.
+        view: String,
+        /// Image width.
+        width: u32,
+        /// Image height.
+        height: u32,
+        /// Grid side.
+        grid: usize,
+    },
+    /// The observation is invalid (buffers, calibration, poses).
+    #[error(transparent)]
+    Observation(#[from] ModelError),
+    /// The instruction cannot be tokenised.
+    #[error("instruction: {0}")]
+    Tokenizer(String),
+    /// The configuration is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A tensor operation failed (or a weight is missing / mis-shaped).
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+/// The GeomVLA policy.
+#[derive(Clone, Debug)]
+pub struct GeomVla {
+    cfg: GeomVlaConfig,
+    device: Device,
+    florence: Florence2Encoder,
+    trajectory: Option<TrajectoryDenoiser>,
+    motion: Option<MotionFusion>,
+    action: ActionDenoiser,
+    joint: Option<JointDenoiser>,
+    tokenizer: TextTokenizer,
+}
+
+/// Seeded standard-normal tensor (f32) drawn from `rng` in row-major order.
+fn normal(rng: &mut ChaCha8Rng, dims: &[usize], device: &Device) -> candle_core::Result<Tensor> {
+    let n: usize = dims.iter().product();
+    let v: Vec<f32> = (0..n)
+        .map(|_| rng.sample::<f32, _>(StandardNormal))
+        .collect();
+    Tensor::from_vec(v, dims, device)
+}
+
+/// `T_arb_base` of the arbitrary-frame ablation.
+pub fn arbitrary_frame(translation: [f64; 3], rpy: [f64; 3]) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(translation[0], translation[1], translation[2]),
+        UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]),
+    )
+}
+
+/// The observation with every camera extrinsic and end-effector pose re-expressed by `t`.
+pub fn transform_observation(obs: &Observation, t: &Isometry3<f64>) -> Observation {
+    let mut out = obs.clone();
+    for v in &mut out.views {
+        v.t_base_cam = t * v.t_base_cam;
+    }
+    for a in &mut out.proprio {
+        a.ee_pose_base = t * a.ee_pose_base;
+    }
+    out
+}
+
+fn ms(since: Instant) -> f64 {
+    since.elapsed().as_secs_f64() * 1e3
+}
+
+fn points_tensor(points: &[[f32; 3]], device: &Device) -> candle_core::Result<Tensor> {
+    let flat: Vec<f32> = points.iter().flatten().copied().collect();
+    Tensor::from_vec(flat, (1, points.len(), 3), device)
+}
+
+/// Output of the trajectory stage.
+struct MotionStage {
+    motion_tokens: Tensor,
+    motion_positions: Tensor,
+    /// Fully denoised metric increments `(1, N, H, 3)`, when already computed.
+    increments: Option<Tensor>,
+    anchors: LiftedGrid,
+    context: crate::trajectory::TrajectoryContext,
+    noise: Tensor,
+}
+
+impl GeomVla {
+    /// Builds the policy reading (or, with a `VarMap`, creating) weights under the prefixes
+    /// `florence2`, `trajectory`, `motion`, `action` and `joint` of `vb`. The tokenizer is the
+    /// byte-level fallback until [`GeomVla::with_tokenizer`].
+    pub fn new(cfg: &GeomVlaConfig, vb: VarBuilder) -> Result<Self, PolicyError> {
+        cfg.validate()?;
+        let d = cfg.florence2.hidden_size();
+        let florence = Florence2Encoder::new(&cfg.florence2, vb.pp("florence2"))?;
+        let (trajectory, motion) = if cfg.ablation.uses_trajectory() {
+            let t = TrajectoryDenoiser::new(&cfg.trajectory, d, vb.pp("trajectory"))?;
+            let m = MotionFusion::new(
+                cfg.trajectory.hidden_dim,
+                d,
+                cfg.motion_heads,
+                cfg.ablation == Ablation::DenoisedTrace,
+                vb.pp("motion"),
+            )?;
+            (Some(t), Some(m))
+        } else {
+            (None, None)
+        };
+        let action = ActionDenoiser::new(&cfg.action, d, vb.pp("action"))?;
+        let joint = match &cfg.joint {
+            Some(j) => Some(JointDenoiser::new(
+                j,
+                cfg.action.arms,
+                cfg.action.horizon,
+                d,
+                cfg.action.hidden_dim,
+                vb.pp("joint"),
+            )?),
+            None => None,
+        };
+        Ok(Self {
+            tokenizer: TextTokenizer::byte_level(cfg.florence2.text.vocab_size),
+            cfg: cfg.clone(),
+            device: vb.device().clone(),
+            florence,
+            trajectory,
+            motion,
+            action,
+            joint,
+        })
+    }
+
+    /// Uses `tokenizer` for instructions.
+    pub fn with_tokenizer(mut self, tokenizer: TextTokenizer) -> Self {
+        self.tokenizer = tokenizer;
+        self
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &GeomVlaConfig {
+        &self.cfg
+    }
+
+    /// The instruction tokenizer in use.
+    pub fn tokenizer(&self) -> &TextTokenizer {
+        &self.tokenizer
+    }
+
+    /// Parameter count per top-level module (`florence2`, `trajectory`, `motion`, `action`,
+    /// `joint`) of this model's configuration.
+    pub fn parameter_counts(&self) -> Result<Vec<(String, usize)>, PolicyError> {
+        parameter_counts(&self.cfg)
+    }
+
+    /// Checks the observation against the model.
+    fn check(&self, obs: &Observation) -> Result<(), PolicyError> {
+        obs.validate()?;
+        let cfg = &self.cfg;
+        if obs.views.len() != cfg.views.len() {
+            return Err(PolicyError::ViewCount {
+                got: obs.views.len(),
+                expected: cfg.views.len(),
+                names: cfg.views.join(", "),
+                preset: cfg.preset.clone(),
+            });
+        }
+        if obs.proprio.len() != cfg.action.arms {
+            return Err(PolicyError::ArmCount {
+                got: obs.proprio.len(),
+                expected: cfg.action.arms,
+                preset: cfg.preset.clone(),
+            });
+        }
+        let grid = self.florence.config().patch_grid();
+        for (i, v) in obs.views.iter().enumerate() {
+            let g = if i == 0 {
+                grid.max(cfg.trajectory.anchor_grid)
+            } else {
+                grid
+            };
+            if (v.width as usize) < g || (v.height as usize) < g {
+                return Err(PolicyError::ImageTooSmall {
+                    view: v.name.clone(),
+                    width: v.width,
+                    height: v.height,
+                    grid: g,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// One policy query: the action chunk for `obs`, with everything needed to draw it.
+    /// Deterministic for a fixed `seed` (all flow noise comes from `ChaCha8Rng(seed)`).
+    pub fn step(&self, obs: &Observation, seed: u64) -> Result<Prediction, PolicyError> {
+        if let Ablation::ArbitraryFrame { translation, rpy } = self.cfg.ablation {
+            self.check(obs)?;
+            let t_arb_base = arbitrary_frame(translation, rpy);
+            let moved = transform_observation(obs, &t_arb_base);
+            return Ok(self.run(&moved, seed)?.map_frame(&t_arb_base.inverse()));
+        }
+        self.run(obs, seed)
+    }
+
+    fn run(&self, obs: &Observation, seed: u64) -> Result<Prediction, PolicyError> {
+        self.check(obs)?;
+        let start = Instant::now();
+        let dev = &self.device;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut timings = StepTimings::default();
+
+        // --- VLM: Florence-2 over every view with the instruction.
+        let t0 = Instant::now();
+        let fcfg = self.florence.config();
+        let (s, grid, d) = (fcfg.image_size(), fcfg.patch_grid(), fcfg.hidden_size());
+        let views = obs.views.len();
+        let pixels = obs
+            .views
+            .iter()
+            .map(|v| preprocess_image(&v.rgb, v.width, v.height, s, dev))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let image = self.florence.encode_image(&Tensor::stack(&pixels, 0)?)?;
+        let n_img = image.dim(1)?;
+        let max_text = fcfg.text.max_position_embeddings.saturating_sub(n_img);
+        let ids = self
+            .tokenizer
+            .encode(&obs.instruction, max_text)
+            .map_err(PolicyError::Tokenizer)?;
+        let l = ids.len();
+        let ids = Tensor::new(ids.as_slice(), dev)?.unsqueeze(0)?;
+        let text = self
+            .florence
+            .embed_text(&ids)?
+            .broadcast_as((views, l, d))?
+            .contiguous()?;
+        let encoded = self.florence.encode(&image, &text)?;
+        let language = encoded.narrow(0, 0, 1)?.narrow(1, n_img, l)?.contiguous()?;
+        let pooled_front = encoded.narrow(0, 0, 1)?.narrow(1, 0, 1)?;
+        let patches = encoded.narrow(1, 1, grid * grid)?; // (V, P, D)
+        timings.vlm_ms = ms(t0);
+
+        // --- Lifted scene tokens.
+        let t1 = Instant::now();
+        let lifted = obs
+            .views
+            .iter()
+            .map(|v| lift_grid(v, grid))
+            .collect::<Result<Vec<_>, _>>()?;
+        let scene_points: Vec<[f32; 3]> = lifted.iter().flat_map(|g| g.positions.clone()).collect();
+        let scene_positions = points_tensor(&scene_points, dev)?;
+        let scene = patches.reshape((1, views * grid * grid, d))?;
+
+        // --- Trajectory field → motion tokens.
+        let stage = match (&self.trajectory, &self.motion) {
+            (Some(traj), Some(motion)) => Some(self.motion_stage(
+                traj,
+                motion,
+                &obs.views[0],
+                &patches,
+                &pooled_front,
+                &language,
+                &mut rng,
+            )?),
+            _ => None,
+        };
+        timings.trajectory_ms = ms(t1);
+
+        // --- Fusion and the action chunk.
+        let t2 = Instant::now();
+        let scene_mot = match (&stage, &self.motion) {
+            (Some(st), Some(motion)) => motion.fuse(
+                &scene,
+                &scene_positions,
+                &st.motion_tokens,
+                &st.motion_positions,
+            )?,
+            _ => scene.clone(),
+        };
+        let acfg = &self.cfg.action;
+        let proprio: Vec<f32> = obs
+            .proprio
+            .iter()
+            .flat_map(|a| proprio_features(&a.ee_pose_base, a.gripper_open))
+            .collect();
+        let proprio = Tensor::from_vec(proprio, (1, acfg.arms, PROPRIO_DIM), dev)?;
+        let actx = self.action.prepare(ActionConditioning {
+            scene: &scene_mot,
+            scene_positions: &scene_positions,
+            language: &language,
+            proprio: &proprio,
+        })?;
+        let noise = normal(&mut rng, &[1, acfg.tokens(), acfg.action_dim()], dev)?;
+        let sample = self.action.sample(&noise, &actx, acfg.inference_steps)?;
+        let values = sample
+            .actions
+            .squeeze(0)?
+            .to_dtype(DType::F64)?
+            .to_vec2::<f64>()?;
+        let logits = sample
+            .gripper_logit
+            .squeeze(0)?
+            .to_dtype(DType::F64)?
+            .to_vec1::<f64>()?;
+        let codec = acfg.codec();
+        let h = acfg.horizon;
+        let mut actions = Vec::with_capacity(acfg.arms);
+        for (arm, p) in obs.proprio.iter().enumerate() {
+            let rows = &values[arm * h..(arm + 1) * h];
+            let poses = codec.decode(&p.ee_pose_base, rows);
+            actions.push(
+                poses
+                    .into_iter()
+                    .zip(&logits[arm * h..(arm + 1) * h])
+                    .map(|(pose, &lg)| ActionStep {
+                        ee_pose_base: pose,
+                        gripper_open: 1.0 / (1.0 + (-lg).exp()),
+                    })
+                    .collect(),
+            );
+        }
+        let joint_angles = match (&self.joint, &self.cfg.joint) {
+            (Some(joint), Some(jcfg)) => {
+                let jctx = joint.prepare(JointConditioning {
+                    scene: &scene_mot,
+                    scene_positions: &scene_positions,
+                    language: &language,
+                    action: &sample.first,
+                    proprio: &proprio,
+                })?;
+                let noise = normal(&mut rng, &[1, acfg.tokens(), JOINTS_PER_ARM], dev)?;
+                let q = joint.sample(&noise, &jctx, jcfg.inference_steps)?;
+                let q = (q.squeeze(0)? * JOINT_SCALE)?
+                    .to_dtype(DType::F64)?
+                    .to_vec2::<f64>()?;
+                Some(
+                    (0..acfg.arms)
+                        .map(|arm| {
+                            q[arm * h..(arm + 1) * h]
+                                .iter()
+                                .map(|r| std::array::from_fn(|j| r[j]))
+                                .collect()
+                        })
+                        .collect(),
+                )
+            }
+            _ => None,
+        };
+        timings.action_ms = ms(t2);
+
+        // --- Fully denoised trajectories for display.
+        let t3 = Instant::now();
+        let (anchors, anchor_valid, trajectories) = match &stage {
+            Some(st) => {
+                let traj = self.trajectory.as_ref().expect("stage implies trajectory");
+                let increments = match &st.increments {
+                    Some(inc) => inc.clone(),
+                    None => traj.sample(&st.noise, &st.context, self.cfg.trajectory.flow_steps)?,
+                };
+                let tracks = self.display_tracks(&obs.views[0], &st.anchors, &increments)?;
+                let anchors = st
+                    .anchors
+                    .positions
+                    .iter()
+                    .map(|p| p.map(|v| v as f64))
+                    .collect();
+                (anchors, st.anchors.valid.clone(), tracks)
+            }
+            None => (Vec::new(), Vec::new(), Vec::new()),
+        };
+        timings.display_ms = ms(t3);
+
+        let norms = scene_mot
+            .sqr()?
+            .sum(D::Minus1)?
+            .sqrt()?
+            .squeeze(0)?
+            .to_dtype(DType::F64)?
+            .to_vec1::<f64>()?;
+        let mut scene_tokens = Vec::with_capacity(norms.len());
+        for (view, g) in lifted.iter().enumerate() {
+            for (k, (p, &valid)) in g.positions.iter().zip(&g.valid).enumerate() {
+                scene_tokens.push(SceneToken {
+                    view,
+                    position_base: p.map(|v| v as f64),
+                    feature_norm: norms[view * grid * grid + k],
+                    valid_depth: valid,
+                });
+            }
+        }
+        timings.total_ms = ms(start);
+        Ok(Prediction {
+            actions,
+            joint_angles,
+            anchors,
+            anchor_valid,
+            trajectories,
+            scene_tokens,
+            text_tokens: l,
+            tokenizer: self.tokenizer.describe().to_string(),
+            timings,
+        })
+    }
+
+    fn trajectory_context(
+        &self,
+        traj: &TrajectoryDenoiser,
+        anchors: &LiftedGrid,
+        patches: &Tensor,
+        pooled_front: &Tensor,
+        language: &Tensor,
+    ) -> Result<crate::trajectory::TrajectoryContext, PolicyError> {
+        let dev = &self.device;
+        let grid = self.florence.config().patch_grid();
+        let d = self.florence.config().hidden_size();
+        let front = patches.narrow(0, 0, 1)?.reshape((1, grid, grid, d))?;
+        let global = Tensor::cat(&[pooled_front, language], 1)?;
+        Ok(traj.encode(
+            &anchors.positions_tensor(dev)?.unsqueeze(0)?,
+            &anchors.uv_tensor(dev)?.unsqueeze(0)?,
+            &front,
+            &global,
+        )?)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn motion_stage(
+        &self,
+        traj: &TrajectoryDenoiser,
+        motion: &MotionFusion,
+        front: &CameraView,
+        patches: &Tensor,
+        pooled_front: &Tensor,
+        language: &Tensor,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<MotionStage, PolicyError> {
+        let dev = &self.device;
+        let tcfg = &self.cfg.trajectory;
+        let anchors = lift_anchors(front, tcfg.anchor_grid)?;
+        let ctx = self.trajectory_context(traj, &anchors, patches, pooled_front, language)?;
+        let n = anchors.positions.len();
+        let f0 = normal(rng, &[1, n, traj.horizon(), 3], dev)?;
+        let time = |t: f64| flow::constant_time(t, 1, dev);
+        let mut increments = None;
+        let motion_tokens = match self.cfg.ablation {
+            Ablation::EncoderOnly => motion.project_points(&ctx.scene_tokens)?,
+            Ablation::PartialDenoising { tau } => {
+                let (v0, _) = traj.velocity(&f0, &time(0.0)?, &ctx)?;
+                let f_tau = (&f0 + (v0 * tau)?)?;
+                motion.pool(&traj.velocity(&f_tau, &time(tau)?, &ctx)?.1)?
+            }
+            Ablation::DenoisedLatent => {
+                let f1 = flow::euler_sample(&f0, tcfg.flow_steps, |x, t| {
+                    Ok(traj.velocity(x, t, &ctx)?.0)
+                })?;
+                increments = Some(traj.denormalise(&f1)?);
+                motion.pool(&traj.velocity(&f1, &time(1.0)?, &ctx)?.1)?
+            }
+            Ablation::DenoisedTrace => {
+                let inc = traj.sample(&f0, &ctx, tcfg.flow_steps)?;
+                let offsets = inc.cumsum(2)?;
+                increments = Some(inc);
+                motion.pool(&motion.embed_trace(&offsets)?)?
+            }
+            Ablation::Full
+            | Ablation::ArbitraryFrame { .. }
+            | Ablation::ImageSpaceMotion
+            | Ablation::WithoutMotion => motion.pool(&traj.velocity(&f0, &time(0.0)?, &ctx)?.1)?,
+        };
+        let motion_positions = if self.cfg.ablation == Ablation::ImageSpaceMotion {
+            let pts: Vec<[f32; 3]> = anchors
+                .positions
+                .iter()
+                .zip(&anchors.uv)
+                .map(|(p, uv)| {
+                    let p = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                    let depth = project(front, &p).map_or(0.0, |q| q[2]);
+                    [uv[0], uv[1], depth as f32]
+                })
+                .collect();
+            points_tensor(&pts, dev)?
+        } else {
+            anchors.positions_tensor(dev)?.unsqueeze(0)?
+        };
+        Ok(MotionStage {
+            motion_tokens,
+            motion_positions,
+            increments,
+            anchors,
+            context: ctx,
+            noise: f0,
+        })
+    }
+
+    /// Metric increments `(1, N, H, 3)` → base-frame tracks. In the image-space-motion
+    /// ablation the increments are `(Δu, Δv, Δdepth)` of the front view and are unprojected.
+    fn display_tracks(
+        &self,
+        front: &CameraView,
+        anchors: &LiftedGrid,
+        increments: &Tensor,
+    ) -> Result<Vec<Vec<[f64; 3]>>, PolicyError> {
+        let dev = &self.device;
+        if self.cfg.ablation == Ablation::ImageSpaceMotion {
+            let steps = increments
+                .cumsum(2)?
+                .squeeze(0)?
+                .to_dtype(DType::F64)?
+                .to_vec3::<f64>()?;
+            let (w, h) = (front.width as f64, front.height as f64);
+            return Ok(steps
+                .iter()
+                .zip(anchors.positions.iter().zip(&anchors.uv))
+                .map(|(track, (p, uv))| {
+                    let p0 = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                    let d0 = project(front, &p0).map_or(0.0, |q| q[2]);
+                    track
+                        .iter()
+                        .map(|s| {
+                            let u = (uv[0] as f64 + s[0]) * w - 0.5;
+                            let v = (uv[1] as f64 + s[1]) * h - 0.5;
+                            let q = unproject(front, u, v, d0 + s[2]);
+                            [q.x, q.y, q.z]
+                        })
+                        .collect()
+                })
+                .collect());
+        }
+        let anchors_t = anchors.positions_tensor(dev)?.unsqueeze(0)?;
+        let tracks = integrate_trajectories(&anchors_t, increments)?
+            .squeeze(0)?
+            .to_dtype(DType::F64)?
+            .to_vec3::<f64>()?;
+        Ok(tracks
+            .into_iter()
+            .map(|t| t.into_iter().map(|p| [p[0], p[1], p[2]]).collect())
+            .collect())
+    }
+}
