@@ -261,7 +261,10 @@ impl GeomVlaConfig {
             .validate()
             .map_err(|e| ConfigError::Invalid(format!("action: {e}")))?;
         let d = self.florence2.hidden_size();
-        if self.motion_heads == 0 || d % self.motion_heads != 0 || d / self.motion_heads < 6 {
+        if self.motion_heads == 0
+            || !d.is_multiple_of(self.motion_heads)
+            || d / self.motion_heads < 6
+        {
             return bad(format!(
                 "motion_heads {} must split the VLM width {d} into heads of at least 6",
                 self.motion_heads

@@ -92,7 +92,7 @@ impl JointDenoiser {
         vb: VarBuilder,
     ) -> Result<Self> {
         let h = cfg.hidden_dim;
-        if cfg.heads == 0 || h % cfg.heads != 0 || h / cfg.heads < 6 {
+        if cfg.heads == 0 || !h.is_multiple_of(cfg.heads) || h / cfg.heads < 6 {
             candle_core::bail!(
                 "joint hidden_dim {h} must split into {} heads of ≥ 6",
                 cfg.heads

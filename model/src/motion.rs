@@ -41,7 +41,11 @@ impl MotionFusion {
         trace_embed: bool,
         vb: VarBuilder,
     ) -> Result<Self> {
-        let pool_heads = if traj_dim % heads == 0 { heads } else { 1 };
+        let pool_heads = if traj_dim.is_multiple_of(heads) {
+            heads
+        } else {
+            1
+        };
         Ok(Self {
             pool_norm: layer_norm(traj_dim, 1e-6, vb.pp("pool_norm"))?,
             pool_query: vb.get_with_hints(

@@ -52,7 +52,7 @@ impl ActionConfig {
 
     /// Error text for an inconsistent configuration.
     pub fn validate(&self) -> Result<(), String> {
-        if self.heads == 0 || self.hidden_dim % self.heads != 0 {
+        if self.heads == 0 || !self.hidden_dim.is_multiple_of(self.heads) {
             return Err(format!(
                 "action hidden_dim {} is not divisible by {} heads",
                 self.hidden_dim, self.heads

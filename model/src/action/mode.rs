@@ -77,7 +77,8 @@ impl ActionNormalizer {
     /// Error text if any axis is empty or inverted.
     pub fn validate(&self) -> Result<(), String> {
         for i in 0..3 {
-            if !(self.hi[i] - self.lo[i] > 1e-9) {
+            if self.hi[i] - self.lo[i] <= 1e-9 || !self.hi[i].is_finite() || !self.lo[i].is_finite()
+            {
                 return Err(format!(
                     "translation bounds axis {i}: hi {} must exceed lo {}",
                     self.hi[i], self.lo[i]

@@ -27,7 +27,7 @@ pub struct KeyValues {
 impl Attention3d {
     /// Queries of width `dim`, keys/values read from tokens of width `kv_dim`, `heads` heads.
     pub fn new(dim: usize, kv_dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
-        if heads == 0 || dim % heads != 0 {
+        if heads == 0 || !dim.is_multiple_of(heads) {
             candle_core::bail!("attention width {dim} is not divisible by {heads} heads");
         }
         Ok(Self {
