@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::config::GeomVlaConfig;
-use crate::florence2::load_tokenizer;
+use crate::florence2::{encoder_tensor_names, load_tokenizer};
 use crate::policy::{GeomVla, PolicyError, TextTokenizer};
 
 /// The configuration file of a checkpoint directory.
@@ -283,6 +283,56 @@ pub fn init_random_config(
 ) -> Result<(), CheckpointError> {
     let (_, tensors) = random_weights(cfg, seed, &Device::Cpu)?;
     save(dir, cfg, &tensors, false)
+}
+
+/// Writes an untrained GeomVLA checkpoint (`trained: false`) of `cfg` into `dir` whose
+/// Florence-2 encoder comes from a Hugging Face `microsoft/Florence-2-*` `model.safetensors`
+/// (any float dtype; decoder and LM head ignored) and whose other modules are seeded random.
+/// The Florence-2 `tokenizer.json`, if given, is copied beside it.
+pub fn init_with_florence2(
+    cfg: &GeomVlaConfig,
+    seed: u64,
+    florence2_weights: &Path,
+    tokenizer: Option<&Path>,
+    dir: &Path,
+) -> Result<(), CheckpointError> {
+    let (_, mut tensors) = random_weights(cfg, seed, &Device::Cpu)?;
+    let err = |message: String| CheckpointError::Weights {
+        path: florence2_weights.to_path_buf(),
+        message,
+    };
+    // SAFETY: read-only mapping, dropped before returning; the file is not modified meanwhile.
+    let st = unsafe { candle_core::safetensors::MmapedSafetensors::new(florence2_weights) }
+        .map_err(|e| err(format!("cannot read safetensors: {e}")))?;
+    const SHARED: &str = "language_model.model.shared.weight";
+    const SHARED_ALIAS: &str = "language_model.model.encoder.embed_tokens.weight";
+    for (name, expected) in encoder_tensor_names(&cfg.florence2) {
+        let stored = if name == SHARED && st.get(SHARED).is_err() {
+            SHARED_ALIAS
+        } else {
+            name.as_str()
+        };
+        let t = st
+            .load(stored, &Device::Cpu)
+            .map_err(|_| err(format!("missing Florence-2 tensor {name} (expected shape {expected:?})")))?;
+        if t.dims() != expected.as_slice() {
+            return Err(err(format!(
+                "Florence-2 tensor {name} has shape {:?}, the `{}` preset expects {expected:?}",
+                t.dims(),
+                cfg.preset
+            )));
+        }
+        let t = t
+            .to_dtype(DType::F32)
+            .map_err(|e| err(format!("tensor {name}: {e}")))?;
+        tensors.insert(format!("florence2.{name}"), t);
+    }
+    save(dir, cfg, &tensors, false)?;
+    if let Some(tok) = tokenizer {
+        let dst = dir.join(TOKENIZER_FILE);
+        std::fs::copy(tok, &dst).map_err(io(tok))?;
+    }
+    Ok(())
 }
 
 /// Reads `config.json` of a checkpoint directory.

@@ -88,3 +88,37 @@ fn mismatched_weights_are_named() {
         .to_string();
     assert!(e.contains("config.json"), "{e}");
 }
+
+#[test]
+fn florence2_weights_and_tokenizer_come_from_the_hugging_face_files() {
+    let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let hf = fixtures.join("florence2_tiny.safetensors");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = GeomVlaConfig::preset("tiny").unwrap();
+    checkpoint::init_with_florence2(
+        &cfg,
+        5,
+        &hf,
+        Some(&fixtures.join("florence2_tokenizer.json")),
+        dir.path(),
+    )
+    .unwrap();
+    let ours = candle_core::safetensors::load(dir.path().join(checkpoint::WEIGHTS_FILE), &Device::Cpu).unwrap();
+    let theirs = candle_core::safetensors::load(&hf, &Device::Cpu).unwrap();
+    let name = "language_model.model.encoder.layers.0.self_attn.q_proj.weight";
+    let a = ours[&format!("florence2.{name}")].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let b = theirs[name].to_dtype(candle_core::DType::F32).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    assert_eq!(a, b);
+    let loaded = load(dir.path(), &Device::Cpu).unwrap();
+    assert!(!loaded.model.tokenizer().is_fallback());
+    let p = loaded.model.step(&tiny_observation(), 0).unwrap();
+    assert!(p.tokenizer.contains("tokenizer.json"));
+    // A Florence-2 file of another size is refused, naming the tensor.
+    let big = GeomVlaConfig::preset("tiny").unwrap();
+    let mut big = big;
+    big.florence2.text.encoder_ffn_dim = 96;
+    let e = checkpoint::init_with_florence2(&big, 5, &hf, None, tempfile::tempdir().unwrap().path())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("florence2_tiny.safetensors") && e.contains("fc1"), "{e}");
+}
