@@ -6,6 +6,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::{Embedding, Init, Linear, VarBuilder, linear};
 
 use super::config::BartEncoderConfig;
+use super::linear_flat;
 use crate::layers::{
     LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention, split_heads,
 };
@@ -46,13 +47,13 @@ impl EncoderLayer {
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let hd = x.dim(2)? / self.heads;
-        let q = split_heads(&self.q_proj.forward(x)?, self.heads)?;
-        let k = split_heads(&self.k_proj.forward(x)?, self.heads)?;
-        let v = split_heads(&self.v_proj.forward(x)?, self.heads)?;
+        let q = split_heads(&linear_flat(&self.q_proj, x)?, self.heads)?;
+        let k = split_heads(&linear_flat(&self.k_proj, x)?, self.heads)?;
+        let v = split_heads(&linear_flat(&self.v_proj, x)?, self.heads)?;
         let attn = scaled_dot_product_attention(&q, &k, &v, None, (hd as f64).powf(-0.5))?;
-        let x = (x + self.out_proj.forward(&merge_heads(&attn)?)?)?;
+        let x = (x + linear_flat(&self.out_proj, &merge_heads(&attn)?)?)?;
         let x = self.self_attn_layer_norm.forward(&x)?;
-        let ffn = self.fc2.forward(&self.fc1.forward(&x)?.gelu_erf()?)?;
+        let ffn = linear_flat(&self.fc2, &linear_flat(&self.fc1, &x)?.gelu_erf()?)?;
         self.final_layer_norm.forward(&(x + ffn)?)
     }
 }

@@ -9,6 +9,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 
 use super::config::DavitConfig;
+use super::linear_flat;
 use crate::layers::{LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention};
 
 /// Depthwise `k×k` convolution with zero padding `k/2`, applied to channel-last tokens as a sum
@@ -75,7 +76,7 @@ impl Mlp {
 
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.fc2.forward(&self.fc1.forward(x)?.gelu_erf()?)
+        linear_flat(&self.fc2, &linear_flat(&self.fc1, x)?.gelu_erf()?)
     }
 }
 
@@ -116,15 +117,13 @@ impl WindowAttention {
             .reshape((b * nh * nw, ws * ws, c))?;
         let n = ws * ws;
         let hd = c / self.heads;
-        let qkv = self
-            .qkv
-            .forward(&windows)?
+        let qkv = linear_flat(&self.qkv, &windows)?
             .reshape((b * nh * nw, n, 3, self.heads, hd))?
             .permute((2, 0, 3, 1, 4))?
             .contiguous()?;
         let (q, k, v) = (qkv.get(0)?, qkv.get(1)?, qkv.get(2)?);
         let out = scaled_dot_product_attention(&q, &k, &v, None, (hd as f64).powf(-0.5))?;
-        let out = self.proj.forward(&merge_heads(&out)?)?;
+        let out = linear_flat(&self.proj, &merge_heads(&out)?)?;
         out.reshape((b, nh, nw, ws, ws, c))?
             .permute((0, 1, 3, 2, 4, 5))?
             .contiguous()?
@@ -158,9 +157,7 @@ impl ChannelAttention {
         let (b, n, c) = x.dims3()?;
         let g = self.groups;
         // (3, B, G, C/G, N): channels are the "tokens", spatial positions the features.
-        let qkv = self
-            .qkv
-            .forward(x)?
+        let qkv = linear_flat(&self.qkv, x)?
             .reshape((b, n, 3, g, c / g))?
             .permute((2, 0, 3, 4, 1))?
             .contiguous()?;
@@ -170,7 +167,7 @@ impl ChannelAttention {
             .permute((0, 3, 1, 2))?
             .contiguous()?
             .reshape((b, n, c))?;
-        self.proj.forward(&out)
+        linear_flat(&self.proj, &out)
     }
 }
 

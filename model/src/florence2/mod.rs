@@ -23,6 +23,19 @@ pub use config::{BartEncoderConfig, DavitConfig, Florence2Config};
 pub use preprocess::{IMAGENET_MEAN, IMAGENET_STD, preprocess_image, resize_bicubic_rgb8};
 pub use projector::temporal_embedding_row;
 
+/// Applies `linear` to the last axis of a tensor of any rank through one 2-D matmul: candle's
+/// `Linear` on 3-D/4-D inputs takes a broadcast batched-matmul path that is ~1.5× slower on CPU.
+pub(crate) fn linear_flat(linear: &candle_nn::Linear, x: &Tensor) -> Result<Tensor> {
+    use candle_core::Module;
+    let dims = x.dims();
+    let last = dims[dims.len() - 1];
+    let rows = x.elem_count() / last.max(1);
+    let y = linear.forward(&x.reshape((rows, last))?)?;
+    let mut out_dims = dims.to_vec();
+    *out_dims.last_mut().expect("rank ≥ 1") = y.dim(1)?;
+    y.reshape(out_dims)
+}
+
 /// Florence-2's encoder half.
 #[derive(Clone, Debug)]
 pub struct Florence2Encoder {
