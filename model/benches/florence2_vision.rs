@@ -9,6 +9,16 @@ use std::time::Instant;
 use candle_core::{Device, Tensor};
 use geomvla_model::florence2::{Florence2Config, Florence2Encoder, seeded_random_weights};
 
+/// User+system CPU seconds of this process so far (Linux `/proc/self/stat`, 100 Hz ticks): the
+/// machine is shared, so CPU time is reported beside wall time.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
 fn bench(name: &str, cfg: &Florence2Config, iters: usize) -> candle_core::Result<()> {
     let dev = Device::Cpu;
     let enc = Florence2Encoder::new(cfg, seeded_random_weights(cfg, 7, &dev)?)?;
@@ -19,16 +29,22 @@ fn bench(name: &str, cfg: &Florence2Config, iters: usize) -> candle_core::Result
         .sin()?;
     let warm = enc.encode_image(&px)?;
     let mut times = Vec::with_capacity(iters);
+    let cpu0 = cpu_seconds();
     for _ in 0..iters {
         let t = Instant::now();
         let out = enc.encode_image(&px)?;
         out.sum_all()?.to_scalar::<f32>()?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
+    let cpu = cpu_seconds()
+        .zip(cpu0)
+        .map(|(b, a)| format!("{:.1} ms", (b - a) * 1e3 / iters as f64))
+        .unwrap_or_else(|| "n/a".into());
     times.sort_by(|a, b| a.total_cmp(b));
     let mean = times.iter().sum::<f64>() / times.len() as f64;
     println!(
-        "{name:5} {s}px → {:?}: median {:.1} ms, mean {:.1} ms, min {:.1} ms over {iters} runs",
+        "{name:5} {s}px → {:?}: median {:.1} ms, mean {:.1} ms, min {:.1} ms over {iters} runs; \
+         CPU time {cpu} per run",
         warm.dims(),
         times[times.len() / 2],
         mean,

@@ -26,15 +26,17 @@ def bench(name, iters):
     with torch.no_grad():
         out = projector(tower(px))
         times = []
+        cpu0 = time.process_time()
         for _ in range(iters):
             t = time.perf_counter()
             projector(tower(px)).sum().item()
             times.append((time.perf_counter() - t) * 1e3)
+    cpu = (time.process_time() - cpu0) * 1e3 / iters
     times.sort()
     mean = sum(times) / len(times)
     print(
         f"{name:5} {s}px -> {tuple(out.shape)}: median {times[len(times) // 2]:.1f} ms, "
-        f"mean {mean:.1f} ms, min {times[0]:.1f} ms over {iters} runs"
+        f"mean {mean:.1f} ms, min {times[0]:.1f} ms over {iters} runs; CPU time {cpu:.1f} ms per run"
     )
 
 

@@ -21,7 +21,7 @@ pub enum Florence2LoadError {
         /// The checkpoint path.
         file: PathBuf,
         /// The underlying error.
-        source: candle_core::Error,
+        source: Box<candle_core::Error>,
     },
     /// A tensor the encoder needs is absent.
     #[error("{}: missing tensor `{name}` (expected shape {expected:?})", file.display())]
@@ -53,7 +53,7 @@ pub enum Florence2LoadError {
         /// The tensor name.
         name: String,
         /// The underlying error.
-        source: candle_core::Error,
+        source: Box<candle_core::Error>,
     },
     /// The tensors were read but the model could not be built from them.
     #[error("{}: building the encoder: {source}", file.display())]
@@ -61,7 +61,7 @@ pub enum Florence2LoadError {
         /// The checkpoint path.
         file: PathBuf,
         /// The underlying error.
-        source: candle_core::Error,
+        source: Box<candle_core::Error>,
     },
     /// `tokenizer.json` could not be read or parsed.
     #[error("{}: cannot load tokenizer: {message}", file.display())]
@@ -175,13 +175,12 @@ pub fn load_encoder(
     cfg.validate().map_err(Florence2LoadError::Config)?;
     // SAFETY: the mapping is read-only and only lives for this function; the file is not
     // expected to be modified while it is being loaded.
-    let st =
-        unsafe { candle_core::safetensors::MmapedSafetensors::new(&file) }.map_err(|source| {
-            Florence2LoadError::Read {
-                file: file.clone(),
-                source,
-            }
-        })?;
+    let st = unsafe { candle_core::safetensors::MmapedSafetensors::new(&file) }.map_err(|e| {
+        Florence2LoadError::Read {
+            file: file.clone(),
+            source: Box::new(e),
+        }
+    })?;
     let mut tensors = HashMap::new();
     for (name, expected) in encoder_tensor_names(cfg) {
         let stored = if name == SHARED && st.get(SHARED).is_err() {
@@ -205,15 +204,18 @@ pub fn load_encoder(
         let tensor = st
             .load(stored, device)
             .and_then(|t| t.to_dtype(DType::F32))
-            .map_err(|source| Florence2LoadError::Tensor {
+            .map_err(|e| Florence2LoadError::Tensor {
                 file: file.clone(),
                 name: name.clone(),
-                source,
+                source: Box::new(e),
             })?;
         tensors.insert(name, tensor);
     }
     let vb = VarBuilder::from_tensors(tensors, DType::F32, device);
-    Florence2Encoder::new(cfg, vb).map_err(|source| Florence2LoadError::Build { file, source })
+    Florence2Encoder::new(cfg, vb).map_err(|e| Florence2LoadError::Build {
+        file,
+        source: Box::new(e),
+    })
 }
 
 /// Seeded random weights for every tensor in [`encoder_tensor_names`] (LayerNorms start at

@@ -205,14 +205,20 @@ impl Florence2Config {
             }
         }
         for i in 0..n {
-            if v.dim_embed[i] % v.num_heads[i] != 0 || v.dim_embed[i] % v.num_groups[i] != 0 {
+            if !v.dim_embed[i].is_multiple_of(v.num_heads[i])
+                || !v.dim_embed[i].is_multiple_of(v.num_groups[i])
+            {
                 return Err(format!(
                     "stage {i}: width {} not divisible by heads {} / groups {}",
                     v.dim_embed[i], v.num_heads[i], v.num_groups[i]
                 ));
             }
         }
-        if self.text.d_model % self.text.encoder_attention_heads != 0 {
+        if !self
+            .text
+            .d_model
+            .is_multiple_of(self.text.encoder_attention_heads)
+        {
             return Err(format!(
                 "text.d_model {} not divisible by {} heads",
                 self.text.d_model, self.text.encoder_attention_heads
