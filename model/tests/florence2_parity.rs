@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use candle_core::{DType, Device, Tensor};
 use geomvla_model::florence2::{
     Florence2Config, Florence2LoadError, encoder_tensor_names, load_encoder, load_tokenizer,
-    preprocess_image,
+    preprocess_image, tokenize,
 };
 
 fn fixture(name: &str) -> PathBuf {
@@ -73,6 +73,31 @@ fn tiny_model_matches_the_reference_at_every_stage() {
 }
 
 #[test]
+fn padded_batch_matches_the_reference_attention_mask() {
+    let dev = Device::Cpu;
+    let cfg = Florence2Config::tiny();
+    let enc = load_encoder(fixture("florence2_tiny.safetensors"), &cfg, &dev).unwrap();
+    let io = reference();
+    let image = enc.encode_image(&io["pixel_values"]).unwrap();
+    let image = Tensor::cat(&[&image, &image], 0).unwrap();
+    let ids = io["batch_input_ids"].to_dtype(DType::U32).unwrap();
+    let text = enc.embed_text(&ids).unwrap();
+    let out = enc
+        .encode_masked(&image, &text, &io["batch_text_mask"])
+        .unwrap();
+    let e = rel_err(&out, &io["batch_encoder_output"]);
+    eprintln!("masked batch encoder output: rel err {e:.2e}");
+    assert!(e < 1e-4, "masked batch rel err {e}");
+    // The full-length row needs no mask: it equals the unmasked single-instruction encoding.
+    let single = enc.encode(
+        &image.narrow(0, 0, 1).unwrap(),
+        &text.narrow(0, 0, 1).unwrap(),
+    );
+    let e = rel_err(&out.narrow(0, 0, 1).unwrap(), &single.unwrap());
+    assert!(e < 1e-6, "{e}");
+}
+
+#[test]
 fn tokenizer_json_gives_the_reference_ids() {
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(fixture("florence2_tiny_io.json")).unwrap())
@@ -88,6 +113,8 @@ fn tokenizer_json_gives_the_reference_ids() {
         .map(|v| v.as_u64().unwrap() as u32)
         .collect();
     assert_eq!(enc.get_ids(), want.as_slice());
+    let ids = tokenize(&tok, meta["instruction"].as_str().unwrap(), &Device::Cpu).unwrap();
+    assert_eq!(ids.to_vec2::<u32>().unwrap(), vec![want]);
     let err = load_tokenizer(fixture("no_such_tokenizer.json")).unwrap_err();
     assert!(err.to_string().contains("no_such_tokenizer.json"));
 }

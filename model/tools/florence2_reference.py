@@ -7,7 +7,8 @@ Outputs (all seeded, no download):
   florence2_tiny.safetensors     random tiny Florence-2 (f16-exact values stored as f16) under the
                                  original microsoft checkpoint names, decoder included
   florence2_tiny_io.safetensors  input image (u8), processor pixels, token ids, vision features
-                                 (B,H,W,C), image tokens, text embeddings, encoder output
+                                 (B,H,W,C), image tokens, text embeddings, encoder output, and a
+                                 padded two-instruction batch with its mask and encoder output
   florence2_tokenizer.json       a small byte-level BPE tokenizer in BART's tokenizer.json layout
   florence2_tiny_io.json         instruction text and the reference token ids
   florence2_names.json           name → shape of every encoder-side tensor of the base and large
@@ -28,6 +29,8 @@ from florence2_common import IMAGE_SIZE, config, microsoft_state
 
 SEED = 20261213
 INSTRUCTION = "pick up the red cube and place it in the blue bowl"
+SHORT_INSTRUCTION = "open the drawer"
+PAD_ID = 1
 CORPUS = [
     INSTRUCTION,
     "open the drawer and put the cup inside",
@@ -133,6 +136,17 @@ def main(out_dir):
         joint = torch.cat([image_tokens, text_embeds], dim=1)
         encoded = model.language_model.encoder(inputs_embeds=joint).last_hidden_state
 
+        # A padded batch: the short instruction is right-padded with <pad> and masked out.
+        short = tok.encode(SHORT_INSTRUCTION).ids
+        batch_ids = torch.tensor([ids, short + [PAD_ID] * (len(ids) - len(short))])
+        text_mask = torch.tensor([[1] * len(ids), [1] * len(short) + [0] * (len(ids) - len(short))])
+        batch_tokens = image_tokens.repeat(2, 1, 1)
+        batch_joint = torch.cat([batch_tokens, model.get_input_embeddings()(batch_ids)], dim=1)
+        full_mask = torch.cat([torch.ones(2, batch_tokens.shape[1], dtype=torch.long), text_mask], dim=1)
+        batch_encoded = model.language_model.encoder(
+            inputs_embeds=batch_joint, attention_mask=full_mask
+        ).last_hidden_state
+
     io = {
         "image_rgb8": torch.from_numpy(image.copy()),
         "pixel_values": pixels.contiguous(),
@@ -141,10 +155,14 @@ def main(out_dir):
         "image_tokens": image_tokens.contiguous(),
         "text_embeds": text_embeds.contiguous(),
         "encoder_output": encoded.contiguous(),
+        "batch_input_ids": batch_ids.to(torch.int64),
+        "batch_text_mask": text_mask.to(torch.int64),
+        "batch_encoder_output": batch_encoded.contiguous(),
     }
     save_file(io, os.path.join(out_dir, "florence2_tiny_io.safetensors"))
     meta = {
         "instruction": INSTRUCTION,
+        "short_instruction": SHORT_INSTRUCTION,
         "input_ids": ids,
         "image_height": h,
         "image_width": w,

@@ -13,6 +13,9 @@ use crate::layers::{
 
 /// BART's learned positions are stored with two extra leading rows.
 const POSITION_OFFSET: usize = 2;
+/// Score added for padded keys: `exp` of it underflows to exactly 0, as with PyTorch's
+/// `finfo.min` mask.
+const MASKED: f64 = 1e9;
 
 /// One post-LN encoder layer.
 #[derive(Clone, Debug)]
@@ -45,12 +48,13 @@ impl EncoderLayer {
         })
     }
 
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    /// `bias`: additive `(B, 1, 1, N)` key mask, or none when every token is real.
+    fn forward(&self, x: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
         let hd = x.dim(2)? / self.heads;
         let q = split_heads(&linear_flat(&self.q_proj, x)?, self.heads)?;
         let k = split_heads(&linear_flat(&self.k_proj, x)?, self.heads)?;
         let v = split_heads(&linear_flat(&self.v_proj, x)?, self.heads)?;
-        let attn = scaled_dot_product_attention(&q, &k, &v, None, (hd as f64).powf(-0.5))?;
+        let attn = scaled_dot_product_attention(&q, &k, &v, bias, (hd as f64).powf(-0.5))?;
         let x = (x + linear_flat(&self.out_proj, &merge_heads(&attn)?)?)?;
         let x = self.self_attn_layer_norm.forward(&x)?;
         let ffn = linear_flat(&self.fc2, &linear_flat(&self.fc1, &x)?.gelu_erf()?)?;
@@ -117,9 +121,10 @@ impl BartEncoder {
         }
     }
 
-    /// `(B, N, D)` input embeddings → `(B, N, D)` encoder states.
-    pub fn forward(&self, inputs_embeds: &Tensor) -> Result<Tensor> {
-        let n = inputs_embeds.dim(1)?;
+    /// `(B, N, D)` input embeddings → `(B, N, D)` encoder states. `key_mask` `(B, N)` is 1 for
+    /// real tokens and 0 for padding, which no token attends to.
+    pub fn forward(&self, inputs_embeds: &Tensor, key_mask: Option<&Tensor>) -> Result<Tensor> {
+        let (b, n, _) = inputs_embeds.dims3()?;
         let max = self.embed_positions.dim(0)? - POSITION_OFFSET;
         if n > max {
             candle_core::bail!("sequence of {n} tokens exceeds the {max} learned text positions");
@@ -128,8 +133,18 @@ impl BartEncoder {
         let mut x = self
             .layernorm_embedding
             .forward(&inputs_embeds.broadcast_add(&pos)?)?;
+        let bias = match key_mask {
+            Some(m) => {
+                if m.dims() != [b, n] {
+                    candle_core::bail!("key mask {:?} does not match ({b}, {n}) tokens", m.dims());
+                }
+                let keep = m.to_dtype(inputs_embeds.dtype())?;
+                Some(((keep - 1.0)? * MASKED)?.reshape((b, 1, 1, n))?)
+            }
+            None => None,
+        };
         for layer in &self.layers {
-            x = layer.forward(&x)?;
+            x = layer.forward(&x, bias.as_ref())?;
         }
         Ok(x)
     }

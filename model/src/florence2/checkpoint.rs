@@ -259,6 +259,18 @@ pub fn load_tokenizer(path: impl AsRef<Path>) -> Result<tokenizers::Tokenizer, F
     })
 }
 
+/// Tokenises one instruction as the Florence-2 processor does (`<s> … </s>`) → `(1, L)` u32 ids.
+pub fn tokenize(
+    tokenizer: &tokenizers::Tokenizer,
+    text: &str,
+    device: &Device,
+) -> candle_core::Result<candle_core::Tensor> {
+    let enc = tokenizer
+        .encode(text, true)
+        .map_err(|e| candle_core::Error::Msg(format!("tokenizing {text:?}: {e}")))?;
+    candle_core::Tensor::new(enc.get_ids(), device)?.unsqueeze(0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -18,6 +18,7 @@ use candle_nn::VarBuilder;
 
 pub use checkpoint::{
     Florence2LoadError, encoder_tensor_names, load_encoder, load_tokenizer, seeded_random_weights,
+    tokenize,
 };
 pub use config::{BartEncoderConfig, DavitConfig, Florence2Config};
 pub use preprocess::{IMAGENET_MEAN, IMAGENET_STD, preprocess_image, resize_bicubic_rgb8};
@@ -87,7 +88,22 @@ impl Florence2Encoder {
     /// Every token is attended (no padding mask).
     pub fn encode(&self, image_tokens: &Tensor, text_embeds: &Tensor) -> Result<Tensor> {
         let joint = Tensor::cat(&[image_tokens, text_embeds], 1)?;
-        self.text.forward(&joint)
+        self.text.forward(&joint, None)
+    }
+
+    /// As [`Self::encode`] for a batch of padded instructions: `text_mask` `(B, L)` is 1 for
+    /// real text tokens and 0 for padding (any dtype); image tokens are always attended.
+    pub fn encode_masked(
+        &self,
+        image_tokens: &Tensor,
+        text_embeds: &Tensor,
+        text_mask: &Tensor,
+    ) -> Result<Tensor> {
+        let (b, n, _) = image_tokens.dims3()?;
+        let image_mask = Tensor::ones((b, n), text_embeds.dtype(), text_embeds.device())?;
+        let mask = Tensor::cat(&[image_mask, text_mask.to_dtype(text_embeds.dtype())?], 1)?;
+        let joint = Tensor::cat(&[image_tokens, text_embeds], 1)?;
+        self.text.forward(&joint, Some(&mask))
     }
 
     /// The configuration the encoder was built with.
