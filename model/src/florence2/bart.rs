@@ -6,12 +6,16 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::{Embedding, Init, Linear, VarBuilder, linear};
 
 use super::config::BartEncoderConfig;
+use super::linear_flat;
 use crate::layers::{
     LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention, split_heads,
 };
 
 /// BART's learned positions are stored with two extra leading rows.
 const POSITION_OFFSET: usize = 2;
+/// Score added for padded keys: `exp` of it underflows to exactly 0, as with PyTorch's
+/// `finfo.min` mask.
+const MASKED: f64 = 1e9;
 
 /// One post-LN encoder layer.
 #[derive(Clone, Debug)]
@@ -44,15 +48,16 @@ impl EncoderLayer {
         })
     }
 
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    /// `bias`: additive `(B, 1, 1, N)` key mask, or none when every token is real.
+    fn forward(&self, x: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
         let hd = x.dim(2)? / self.heads;
-        let q = split_heads(&self.q_proj.forward(x)?, self.heads)?;
-        let k = split_heads(&self.k_proj.forward(x)?, self.heads)?;
-        let v = split_heads(&self.v_proj.forward(x)?, self.heads)?;
-        let attn = scaled_dot_product_attention(&q, &k, &v, None, (hd as f64).powf(-0.5))?;
-        let x = (x + self.out_proj.forward(&merge_heads(&attn)?)?)?;
+        let q = split_heads(&linear_flat(&self.q_proj, x)?, self.heads)?;
+        let k = split_heads(&linear_flat(&self.k_proj, x)?, self.heads)?;
+        let v = split_heads(&linear_flat(&self.v_proj, x)?, self.heads)?;
+        let attn = scaled_dot_product_attention(&q, &k, &v, bias, (hd as f64).powf(-0.5))?;
+        let x = (x + linear_flat(&self.out_proj, &merge_heads(&attn)?)?)?;
         let x = self.self_attn_layer_norm.forward(&x)?;
-        let ffn = self.fc2.forward(&self.fc1.forward(&x)?.gelu_erf()?)?;
+        let ffn = linear_flat(&self.fc2, &linear_flat(&self.fc1, &x)?.gelu_erf()?)?;
         self.final_layer_norm.forward(&(x + ffn)?)
     }
 }
@@ -116,9 +121,10 @@ impl BartEncoder {
         }
     }
 
-    /// `(B, N, D)` input embeddings → `(B, N, D)` encoder states.
-    pub fn forward(&self, inputs_embeds: &Tensor) -> Result<Tensor> {
-        let n = inputs_embeds.dim(1)?;
+    /// `(B, N, D)` input embeddings → `(B, N, D)` encoder states. `key_mask` `(B, N)` is 1 for
+    /// real tokens and 0 for padding, which no token attends to.
+    pub fn forward(&self, inputs_embeds: &Tensor, key_mask: Option<&Tensor>) -> Result<Tensor> {
+        let (b, n, _) = inputs_embeds.dims3()?;
         let max = self.embed_positions.dim(0)? - POSITION_OFFSET;
         if n > max {
             candle_core::bail!("sequence of {n} tokens exceeds the {max} learned text positions");
@@ -127,8 +133,18 @@ impl BartEncoder {
         let mut x = self
             .layernorm_embedding
             .forward(&inputs_embeds.broadcast_add(&pos)?)?;
+        let bias = match key_mask {
+            Some(m) => {
+                if m.dims() != [b, n] {
+                    candle_core::bail!("key mask {:?} does not match ({b}, {n}) tokens", m.dims());
+                }
+                let keep = m.to_dtype(inputs_embeds.dtype())?;
+                Some(((keep - 1.0)? * MASKED)?.reshape((b, 1, 1, n))?)
+            }
+            None => None,
+        };
         for layer in &self.layers {
-            x = layer.forward(&x)?;
+            x = layer.forward(&x, bias.as_ref())?;
         }
         Ok(x)
     }

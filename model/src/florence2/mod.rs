@@ -18,10 +18,24 @@ use candle_nn::VarBuilder;
 
 pub use checkpoint::{
     Florence2LoadError, encoder_tensor_names, load_encoder, load_tokenizer, seeded_random_weights,
+    tokenize,
 };
 pub use config::{BartEncoderConfig, DavitConfig, Florence2Config};
 pub use preprocess::{IMAGENET_MEAN, IMAGENET_STD, preprocess_image, resize_bicubic_rgb8};
 pub use projector::temporal_embedding_row;
+
+/// Applies `linear` to the last axis of a tensor of any rank through one 2-D matmul: candle's
+/// `Linear` on 3-D/4-D inputs takes a broadcast batched-matmul path that is ~1.5× slower on CPU.
+pub(crate) fn linear_flat(linear: &candle_nn::Linear, x: &Tensor) -> Result<Tensor> {
+    use candle_core::Module;
+    let dims = x.dims();
+    let last = dims[dims.len() - 1];
+    let rows = x.elem_count() / last.max(1);
+    let y = linear.forward(&x.reshape((rows, last))?)?;
+    let mut out_dims = dims.to_vec();
+    *out_dims.last_mut().expect("rank ≥ 1") = y.dim(1)?;
+    y.reshape(out_dims)
+}
 
 /// Florence-2's encoder half.
 #[derive(Clone, Debug)]
@@ -74,7 +88,22 @@ impl Florence2Encoder {
     /// Every token is attended (no padding mask).
     pub fn encode(&self, image_tokens: &Tensor, text_embeds: &Tensor) -> Result<Tensor> {
         let joint = Tensor::cat(&[image_tokens, text_embeds], 1)?;
-        self.text.forward(&joint)
+        self.text.forward(&joint, None)
+    }
+
+    /// As [`Self::encode`] for a batch of padded instructions: `text_mask` `(B, L)` is 1 for
+    /// real text tokens and 0 for padding (any dtype); image tokens are always attended.
+    pub fn encode_masked(
+        &self,
+        image_tokens: &Tensor,
+        text_embeds: &Tensor,
+        text_mask: &Tensor,
+    ) -> Result<Tensor> {
+        let (b, n, _) = image_tokens.dims3()?;
+        let image_mask = Tensor::ones((b, n), text_embeds.dtype(), text_embeds.device())?;
+        let mask = Tensor::cat(&[image_mask, text_mask.to_dtype(text_embeds.dtype())?], 1)?;
+        let joint = Tensor::cat(&[image_tokens, text_embeds], 1)?;
+        self.text.forward(&joint, Some(&mask))
     }
 
     /// The configuration the encoder was built with.
