@@ -167,7 +167,7 @@ impl TrajectoryConfig {
                 return bad(format!("{name} must be positive"));
             }
         }
-        if self.hidden_dim % self.heads != 0 {
+        if !self.hidden_dim.is_multiple_of(self.heads) {
             return bad(format!(
                 "hidden_dim {} is not divisible by heads {}",
                 self.hidden_dim, self.heads
@@ -192,7 +192,9 @@ impl TrajectoryConfig {
             ));
         }
         let l = &self.loss;
-        if !(l.motion_threshold > 0.0) || !(l.min_weight >= 0.0) {
+        let threshold_ok = l.motion_threshold.is_finite() && l.motion_threshold > 0.0;
+        let min_ok = l.min_weight.is_finite() && l.min_weight >= 0.0;
+        if !threshold_ok || !min_ok {
             return bad(format!(
                 "loss motion_threshold {} must be > 0 and min_weight {} >= 0",
                 l.motion_threshold, l.min_weight

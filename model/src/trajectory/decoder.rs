@@ -17,7 +17,7 @@ const LN_EPS: f64 = 1e-5;
 /// and the half-window shift every two blocks, so four consecutive blocks see all four
 /// combinations.
 pub fn block_layout(l: usize) -> (AxisOrder, bool) {
-    let order = if l % 2 == 0 {
+    let order = if l.is_multiple_of(2) {
         AxisOrder::Xyz
     } else {
         AxisOrder::Yxz
