@@ -1,9 +1,12 @@
-//! Two-layer perceptron `Linear → GELU → Linear` (all ops differentiable).
+//! Two-layer perceptron `Linear → SiLU → Linear` (all ops differentiable).
+//!
+//! SiLU rather than GELU: candle evaluates the tanh-GELU with scalar `tanhf`, which took a fifth
+//! of the trajectory decoder's CPU time.
 
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 
-/// `fc2(gelu(fc1(x)))` over the last dimension.
+/// `fc2(silu(fc1(x)))` over the last dimension.
 #[derive(Clone, Debug)]
 pub struct Mlp {
     fc1: Linear,
@@ -22,6 +25,6 @@ impl Mlp {
 
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.fc2.forward(&self.fc1.forward(x)?.gelu()?)
+        self.fc2.forward(&self.fc1.forward(x)?.silu()?)
     }
 }

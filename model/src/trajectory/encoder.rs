@@ -44,7 +44,7 @@ impl LocalAttentionLayer {
         // b(q̃_j − q̃_i): (B, N, k, 3) → (B·N, heads, 1, k).
         let bias = self
             .bias_fc2
-            .forward(&self.bias_fc1.forward(&graph.offsets)?.gelu()?)?
+            .forward(&self.bias_fc1.forward(&graph.offsets)?.silu()?)?
             .reshape((b * n, k, heads))?
             .transpose(1, 2)?
             .unsqueeze(2)?;
