@@ -33,10 +33,14 @@ fn seeded_model(cfg: &TrajectoryConfig, seed: u64) -> Result<(VarMap, Trajectory
     names.sort();
     for name in names {
         let var = &data[name];
-        let t = if name.contains("norm_") && name.ends_with(".weight") {
-            (randn(&mut rng, var.dims(), 0.1)? + 1.0)?
+        // Fan-in scaled weights (as the default init), small random biases, LN gains near 1.
+        let dims = var.dims().to_vec();
+        let t = if dims.len() == 2 {
+            randn(&mut rng, &dims, 1.0 / (dims[1] as f32).sqrt())?
+        } else if name.contains("norm_") && name.ends_with(".weight") {
+            (randn(&mut rng, &dims, 0.1)? + 1.0)?
         } else {
-            randn(&mut rng, var.dims(), 0.2)?
+            randn(&mut rng, &dims, 0.1)?
         };
         var.set(&t)?;
     }
@@ -335,4 +339,34 @@ fn presets_match_the_paper_table() {
         let json = serde_json::to_string(&c).unwrap();
         assert_eq!(serde_json::from_str::<TrajectoryConfig>(&json).unwrap(), c);
     }
+}
+
+#[test]
+fn a_few_adamw_steps_reduce_the_loss_on_a_fixed_batch() -> Result<()> {
+    use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+    let cfg = TrajectoryConfig::tiny();
+    let (varmap, model) = seeded_model(&cfg, 15)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(14);
+    let (n, h) = (16, cfg.horizon);
+    let x = inputs(&mut rng, 1, n)?;
+    let target = randn(&mut rng, &[1, n, h, 3], 0.01)?;
+    let mask = Tensor::ones((1, n, h), DType::F32, &Device::Cpu)?;
+    let noise = randn(&mut rng, &[1, n, h, 3], 1.0)?;
+    let tau = Tensor::new(&[0.5f32], &Device::Cpu)?;
+    let params = ParamsAdamW {
+        lr: 1e-3,
+        weight_decay: 0.0,
+        ..Default::default()
+    };
+    let mut opt = AdamW::new(varmap.all_vars(), params)?;
+    let mut losses = Vec::new();
+    for _ in 0..80 {
+        let ctx = encode(&model, &x)?;
+        let loss = model.loss(&target, &mask, &noise, &tau, &ctx)?;
+        losses.push(loss.to_scalar::<f32>()?);
+        opt.backward_step(&loss)?;
+    }
+    let (first, last) = (losses[0], *losses.last().unwrap());
+    assert!(last < 0.2 * first, "loss {first} → {last}: {losses:?}");
+    Ok(())
 }

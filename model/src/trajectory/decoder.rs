@@ -1,5 +1,10 @@
 //! Flow-matching trajectory decoder: `Z⁰ = W_F F_τ + c_i + e_t + φ(τ)`, then blocks of
 //! SerSpatial → Temporal → Cross([V_g; E]) → FFN (pre-LN, residual), and a linear head.
+//!
+//! Tokens are laid out `(B, N, H, C)`. SerSpatial serialises the anchors `q⁽⁰⁾` (the same
+//! Morton order at every future step `t`, since future positions are what is being denoised),
+//! attends within windows of `P` anchors and restores the anchor order; Temporal attends over
+//! the `H` steps of each anchor; Cross lets all `N·H` tokens attend to `[V_g; E]`.
 
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder, linear};
