@@ -312,9 +312,11 @@ pub fn init_with_florence2(
         } else {
             name.as_str()
         };
-        let t = st
-            .load(stored, &Device::Cpu)
-            .map_err(|_| err(format!("missing Florence-2 tensor {name} (expected shape {expected:?})")))?;
+        let t = st.load(stored, &Device::Cpu).map_err(|_| {
+            err(format!(
+                "missing Florence-2 tensor {name} (expected shape {expected:?})"
+            ))
+        })?;
         if t.dims() != expected.as_slice() {
             return Err(err(format!(
                 "Florence-2 tensor {name} has shape {:?}, the `{}` preset expects {expected:?}",
