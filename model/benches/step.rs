@@ -4,6 +4,8 @@
 //! Run: `cargo bench --profile dev -p geomvla-model --bench step`
 //! Env: `GEOMVLA_BENCH_PRESETS` (comma list, default `tiny,real_world`),
 //! `GEOMVLA_BENCH_RUNS` (timed runs per preset; default 10 for tiny, 2 for the others).
+//! Timed runs of the paper-size presets skip the display-only trajectory denoising (its cost
+//! is printed from the warm-up step).
 //! The paper reports 37 / 38 / 202 ms (VLM / trajectory field / action policy) for CALVIN on
 //! one NVIDIA L40S.
 
@@ -16,7 +18,7 @@ use candle_core::Device;
 use geomvla_model::checkpoint::random_weights;
 use geomvla_model::config::GeomVlaConfig;
 use geomvla_model::observation::Observation;
-use geomvla_model::policy::{StepTimings, parameter_counts};
+use geomvla_model::policy::{StepOptions, StepTimings, parameter_counts};
 use nalgebra::Point3;
 use policy_common::{look_at, view};
 
@@ -90,11 +92,19 @@ fn main() {
                 .collect::<Vec<_>>()
                 .join(", "),
         );
-        let warm = model.step(&obs, 0).expect("step");
-        println!("  warm-up: total {:.1} ms", warm.timings.total_ms);
+        let warm = model.step(&obs, 0).expect("step").timings;
+        println!(
+            "  warm-up (with display): VLM {:.1} ms | trajectory field {:.1} ms | action policy {:.1} ms | \
+             display denoising {:.1} ms | total {:.1} ms",
+            warm.vlm_ms, warm.trajectory_ms, warm.action_ms, warm.display_ms, warm.total_ms
+        );
+        // The paper-size presets skip the display-only denoising in the timed runs.
+        let options = StepOptions {
+            display_trajectories: preset == "tiny",
+        };
         let mut all = Vec::with_capacity(runs);
         for i in 0..runs {
-            let p = model.step(&obs, i as u64 + 1).expect("step");
+            let p = model.step_with(&obs, i as u64 + 1, options).expect("step");
             all.push(p.timings);
         }
         let m = mean(&all);

@@ -6,7 +6,9 @@ mod policy_common;
 use candle_core::Device;
 use geomvla_model::checkpoint::random_weights;
 use geomvla_model::config::{Ablation, GeomVlaConfig};
-use geomvla_model::policy::{GeomVla, Prediction, parameter_counts, transform_observation};
+use geomvla_model::policy::{
+    GeomVla, Prediction, StepOptions, parameter_counts, transform_observation,
+};
 use nalgebra::Isometry3;
 use policy_common::tiny_observation;
 
@@ -43,6 +45,18 @@ fn step_shapes_and_determinism() {
     assert_eq!(a.actions, b.actions);
     assert_eq!(a.trajectories, b.trajectories);
     assert_eq!(a.scene_tokens, b.scene_tokens);
+    // Skipping the display denoising leaves the actions untouched.
+    let quick = m
+        .step_with(
+            &obs,
+            7,
+            StepOptions {
+                display_trajectories: false,
+            },
+        )
+        .unwrap();
+    assert_eq!(quick.actions, a.actions);
+    assert!(quick.trajectories.is_empty() && quick.anchors.len() == a.anchors.len());
     let c = m.step(&obs, 8).unwrap();
     assert!(
         max_pose_gap(&a, &c) > 1e-6,

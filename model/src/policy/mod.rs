@@ -91,6 +91,23 @@ pub enum PolicyError {
     Candle(#[from] candle_core::Error),
 }
 
+/// Per-call options of [`GeomVla::step_with`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StepOptions {
+    /// Fully denoise the anchor trajectories for display (`Prediction::trajectories`). The
+    /// action does not need them; on a CPU they cost about as much as ten trajectory-field
+    /// evaluations, so a control loop without a viewer can turn this off.
+    pub display_trajectories: bool,
+}
+
+impl Default for StepOptions {
+    fn default() -> Self {
+        Self {
+            display_trajectories: true,
+        }
+    }
+}
+
 /// The GeomVLA policy.
 #[derive(Clone, Debug)]
 pub struct GeomVla {
@@ -261,16 +278,34 @@ impl GeomVla {
     /// One policy query: the action chunk for `obs`, with everything needed to draw it.
     /// Deterministic for a fixed `seed` (all flow noise comes from `ChaCha8Rng(seed)`).
     pub fn step(&self, obs: &Observation, seed: u64) -> Result<Prediction, PolicyError> {
+        self.step_with(obs, seed, StepOptions::default())
+    }
+
+    /// [`GeomVla::step`] with options; without display trajectories `trajectories` is empty
+    /// (unless the ablation denoised them anyway) and the actions are unchanged.
+    pub fn step_with(
+        &self,
+        obs: &Observation,
+        seed: u64,
+        options: StepOptions,
+    ) -> Result<Prediction, PolicyError> {
         if let Ablation::ArbitraryFrame { translation, rpy } = self.cfg.ablation {
             self.check(obs)?;
             let t_arb_base = arbitrary_frame(translation, rpy);
             let moved = transform_observation(obs, &t_arb_base);
-            return Ok(self.run(&moved, seed)?.map_frame(&t_arb_base.inverse()));
+            return Ok(self
+                .run(&moved, seed, options)?
+                .map_frame(&t_arb_base.inverse()));
         }
-        self.run(obs, seed)
+        self.run(obs, seed, options)
     }
 
-    fn run(&self, obs: &Observation, seed: u64) -> Result<Prediction, PolicyError> {
+    fn run(
+        &self,
+        obs: &Observation,
+        seed: u64,
+        options: StepOptions,
+    ) -> Result<Prediction, PolicyError> {
         self.check(obs)?;
         let start = Instant::now();
         let dev = &self.device;
@@ -421,10 +456,16 @@ impl GeomVla {
             Some(st) => {
                 let traj = self.trajectory.as_ref().expect("stage implies trajectory");
                 let increments = match &st.increments {
-                    Some(inc) => inc.clone(),
-                    None => traj.sample(&st.noise, &st.context, self.cfg.trajectory.flow_steps)?,
+                    Some(inc) => Some(inc.clone()),
+                    None if options.display_trajectories => {
+                        Some(traj.sample(&st.noise, &st.context, self.cfg.trajectory.flow_steps)?)
+                    }
+                    None => None,
                 };
-                let tracks = self.display_tracks(&obs.views[0], &st.anchors, &increments)?;
+                let tracks = match &increments {
+                    Some(inc) => self.display_tracks(&obs.views[0], &st.anchors, inc)?,
+                    None => Vec::new(),
+                };
                 let anchors = st
                     .anchors
                     .positions

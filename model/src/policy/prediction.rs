@@ -52,7 +52,8 @@ pub struct Prediction {
     pub anchors: Vec<[f64; 3]>,
     /// Whether each anchor had valid depth.
     pub anchor_valid: Vec<bool>,
-    /// Fully denoised anchor trajectories `[anchor][step]` (H future positions, base frame).
+    /// Fully denoised anchor trajectories `[anchor][step]` (H future positions, base frame);
+    /// empty without the trajectory denoiser or with `StepOptions::display_trajectories` off.
     pub trajectories: Vec<Vec<[f64; 3]>>,
     /// Lifted scene tokens of every view.
     pub scene_tokens: Vec<SceneToken>,
@@ -70,6 +71,13 @@ fn map_point(t: &Isometry3<f64>, p: &[f64; 3]) -> [f64; 3] {
 }
 
 impl Prediction {
+    /// Gripper-open probabilities of one arm's chunk (empty for an arm the model lacks).
+    pub fn gripper_open(&self, arm: usize) -> Vec<f64> {
+        self.actions
+            .get(arm)
+            .map_or_else(Vec::new, |a| a.iter().map(|s| s.gripper_open).collect())
+    }
+
     /// Every position and pose re-expressed by `t_new_old` (joint angles are unchanged).
     pub fn map_frame(&self, t_new_old: &Isometry3<f64>) -> Prediction {
         let mut out = self.clone();
