@@ -8,8 +8,8 @@ use std::path::PathBuf;
 
 use candle_core::{DType, Device, Tensor};
 use geomvla_model::florence2::{
-    Florence2Config, Florence2LoadError, encoder_tensor_names, load_encoder, load_tokenizer,
-    preprocess_image, tokenize,
+    Florence2Config, Florence2LoadError, encoder_tensor_names, load_encoder,
+    load_encoder_trainable, load_tokenizer, preprocess_image, tokenize,
 };
 
 fn fixture(name: &str) -> PathBuf {
@@ -95,6 +95,49 @@ fn padded_batch_matches_the_reference_attention_mask() {
     );
     let e = rel_err(&out.narrow(0, 0, 1).unwrap(), &single.unwrap());
     assert!(e < 1e-6, "{e}");
+}
+
+#[test]
+fn gradients_match_the_reference_backward_pass() {
+    let dev = Device::Cpu;
+    let cfg = Florence2Config::tiny();
+    let (enc, varmap) =
+        load_encoder_trainable(fixture("florence2_tiny.safetensors"), &cfg, &dev).unwrap();
+    let io = reference();
+    let ids = io["input_ids"].to_dtype(DType::U32).unwrap();
+    let out = enc
+        .encode(
+            &enc.encode_image(&io["pixel_values"]).unwrap(),
+            &enc.embed_text(&ids).unwrap(),
+        )
+        .unwrap();
+    let readout = Tensor::arange(0f32, out.elem_count() as f32, &dev)
+        .unwrap()
+        .affine(0.1, 0.0)
+        .unwrap()
+        .sin()
+        .unwrap()
+        .reshape(out.shape())
+        .unwrap();
+    let grads = (out * readout)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let vars = varmap.data().lock().unwrap();
+    let mut checked = 0;
+    for (key, want) in io.iter().filter(|(k, _)| k.starts_with("grad.")) {
+        let name = &key["grad.".len()..];
+        let got = grads
+            .get(vars[name].as_tensor())
+            .unwrap_or_else(|| panic!("no gradient for {name}"));
+        let e = rel_err(got, want);
+        eprintln!("grad {name}: rel err {e:.2e}");
+        assert!(e < 1e-4, "gradient of {name}: rel err {e}");
+        checked += 1;
+    }
+    assert_eq!(checked, 10);
 }
 
 #[test]

@@ -147,6 +147,36 @@ def main(out_dir):
             inputs_embeds=batch_joint, attention_mask=full_mask
         ).last_hidden_state
 
+    # Gradients of a fixed linear read-out of the encoder output w.r.t. a spread of weights,
+    # for checking the Rust backward pass (conv, depthwise conv, both attentions, norms, tables).
+    grad_names = [
+        "vision_tower.convs.0.proj.weight",
+        "vision_tower.convs.2.norm.weight",
+        "vision_tower.blocks.0.0.spatial_block.conv1.fn.dw.weight",
+        "vision_tower.blocks.2.1.channel_block.channel_attn.fn.qkv.weight",
+        "vision_tower.blocks.3.0.spatial_block.window_attn.fn.qkv.weight",
+        "image_pos_embed.row_embeddings.weight",
+        "image_projection",
+        "language_model.model.shared.weight",
+        "language_model.model.encoder.embed_positions.weight",
+        "language_model.model.encoder.layers.1.fc1.weight",
+    ]
+    model.zero_grad()
+    out = model.language_model.encoder(
+        inputs_embeds=torch.cat(
+            [model.multi_modal_projector(model.vision_tower(pixels)), model.get_input_embeddings()(input_ids)],
+            dim=1,
+        )
+    ).last_hidden_state
+    readout = torch.sin(torch.arange(out.numel(), dtype=torch.float32) * 0.1).reshape(out.shape)
+    (out * readout).sum().backward()
+    native = {}
+    for k, p in model.named_parameters():
+        if p.grad is not None:
+            native[k] = p.grad
+    grads = {k: v for k, v in microsoft_state(native).items() if k in grad_names}
+    assert sorted(grads) == sorted(grad_names), sorted(set(grad_names) - set(grads))
+
     io = {
         "image_rgb8": torch.from_numpy(image.copy()),
         "pixel_values": pixels.contiguous(),
@@ -159,6 +189,7 @@ def main(out_dir):
         "batch_text_mask": text_mask.to(torch.int64),
         "batch_encoder_output": batch_encoded.contiguous(),
     }
+    io.update({f"grad.{k}": v.contiguous() for k, v in grads.items()})
     save_file(io, os.path.join(out_dir, "florence2_tiny_io.safetensors"))
     meta = {
         "instruction": INSTRUCTION,

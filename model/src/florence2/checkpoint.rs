@@ -4,8 +4,8 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device};
-use candle_nn::VarBuilder;
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
 
 use super::{Florence2Config, Florence2Encoder};
 
@@ -172,6 +172,46 @@ pub fn load_encoder(
     device: &Device,
 ) -> Result<Florence2Encoder, Florence2LoadError> {
     let file = path.as_ref().to_path_buf();
+    let tensors = read_encoder_tensors(&file, cfg, device)?;
+    let vb = VarBuilder::from_tensors(tensors, DType::F32, device);
+    Florence2Encoder::new(cfg, vb).map_err(|e| Florence2LoadError::Build {
+        file,
+        source: Box::new(e),
+    })
+}
+
+/// As [`load_encoder`], with every weight a trainable variable of the returned `VarMap` (for
+/// fine-tuning; pass `varmap.all_vars()` to an optimiser).
+pub fn load_encoder_trainable(
+    path: impl AsRef<Path>,
+    cfg: &Florence2Config,
+    device: &Device,
+) -> Result<(Florence2Encoder, VarMap), Florence2LoadError> {
+    let file = path.as_ref().to_path_buf();
+    let tensors = read_encoder_tensors(&file, cfg, device)?;
+    let build = |e| Florence2LoadError::Build {
+        file: file.clone(),
+        source: Box::new(e),
+    };
+    let varmap = VarMap::new();
+    {
+        let mut data = varmap.data().lock().expect("fresh VarMap");
+        for (name, t) in tensors {
+            data.insert(name, Var::from_tensor(&t).map_err(build)?);
+        }
+    }
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
+    let enc = Florence2Encoder::new(cfg, vb).map_err(build)?;
+    Ok((enc, varmap))
+}
+
+/// Reads and checks every tensor of [`encoder_tensor_names`] from `file`, as f32.
+fn read_encoder_tensors(
+    file: &Path,
+    cfg: &Florence2Config,
+    device: &Device,
+) -> Result<HashMap<String, Tensor>, Florence2LoadError> {
+    let file = file.to_path_buf();
     cfg.validate().map_err(Florence2LoadError::Config)?;
     // SAFETY: the mapping is read-only and only lives for this function; the file is not
     // expected to be modified while it is being loaded.
@@ -211,11 +251,7 @@ pub fn load_encoder(
             })?;
         tensors.insert(name, tensor);
     }
-    let vb = VarBuilder::from_tensors(tensors, DType::F32, device);
-    Florence2Encoder::new(cfg, vb).map_err(|e| Florence2LoadError::Build {
-        file,
-        source: Box::new(e),
-    })
+    Ok(tensors)
 }
 
 /// Seeded random weights for every tensor in [`encoder_tensor_names`] (LayerNorms start at
@@ -245,7 +281,7 @@ pub fn seeded_random_weights(
             };
             (0..n).map(|_| rng.random_range(-bound..bound)).collect()
         };
-        tensors.insert(name, candle_core::Tensor::from_vec(values, shape, device)?);
+        tensors.insert(name, Tensor::from_vec(values, shape, device)?);
     }
     Ok(VarBuilder::from_tensors(tensors, DType::F32, device))
 }
@@ -274,7 +310,6 @@ pub fn tokenize(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_nn::VarMap;
 
     #[test]
     fn name_list_is_exactly_what_the_model_reads() -> candle_core::Result<()> {

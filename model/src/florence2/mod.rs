@@ -17,8 +17,8 @@ use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 
 pub use checkpoint::{
-    Florence2LoadError, encoder_tensor_names, load_encoder, load_tokenizer, seeded_random_weights,
-    tokenize,
+    Florence2LoadError, encoder_tensor_names, load_encoder, load_encoder_trainable, load_tokenizer,
+    seeded_random_weights, tokenize,
 };
 pub use config::{BartEncoderConfig, DavitConfig, Florence2Config};
 pub use preprocess::{IMAGENET_MEAN, IMAGENET_STD, preprocess_image, resize_bicubic_rgb8};
