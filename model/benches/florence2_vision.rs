@@ -58,7 +58,14 @@ fn main() -> candle_core::Result<()> {
         "Florence-2 vision tower (encode_image), batch 1, candle CPU, {} threads",
         candle_core::utils::get_num_threads()
     );
-    bench("tiny", &Florence2Config::tiny(), 20)?;
-    bench("base", &Florence2Config::base(), 3)?;
+    // `FLORENCE2_BENCH=tiny` or `=base` runs one configuration only.
+    let only = std::env::var("FLORENCE2_BENCH").ok();
+    let run = |name: &str| only.as_deref().is_none_or(|o| o == name);
+    if run("tiny") {
+        bench("tiny", &Florence2Config::tiny(), 20)?;
+    }
+    if run("base") {
+        bench("base", &Florence2Config::base(), 3)?;
+    }
     Ok(())
 }

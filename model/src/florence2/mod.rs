@@ -4,7 +4,27 @@
 //! GeomVLA uses Florence-2 as its vision-language backbone: [`Florence2Encoder::encode_image`]
 //! gives one pooled token and `G×G` patch tokens per image, [`Florence2Encoder::embed_text`] the
 //! instruction's token embeddings, and [`Florence2Encoder::encode`] runs the BART encoder over
-//! `[image tokens; text embeddings]`. Everything is built from differentiable ops.
+//! `[image tokens; text embeddings]`. Everything is built from differentiable ops; numerics and
+//! gradients match the `transformers` reference (tests/florence2_parity.rs).
+//!
+//! ```no_run
+//! use candle_core::{Device, Tensor};
+//! use geomvla_model::florence2::{
+//!     Florence2Config, load_encoder, load_tokenizer, preprocess_image, tokenize,
+//! };
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let dev = Device::Cpu;
+//! let cfg = Florence2Config::base();
+//! let enc = load_encoder("Florence-2-base/model.safetensors", &cfg, &dev)?;
+//! let tok = load_tokenizer("Florence-2-base/tokenizer.json")?;
+//! let (w, h) = (640u32, 480u32);
+//! let rgb = vec![128u8; (w * h * 3) as usize];
+//! let px = preprocess_image(&rgb, w, h, cfg.image_size(), &dev)?.unsqueeze(0)?;
+//! let image_tokens = enc.encode_image(&px)?; // (1, 577, 768)
+//! let text = enc.embed_text(&tokenize(&tok, "pick up the red cube", &dev)?)?;
+//! let states: Tensor = enc.encode(&image_tokens, &text)?; // (1, 577 + L, 768)
+//! # let _ = states; Ok(()) }
+//! ```
 
 mod bart;
 mod checkpoint;
