@@ -5,6 +5,7 @@ the counterpart of `cargo bench --profile dev -p geomvla-model --bench florence2
   /var/tmp/geomvla-venv/bin/python model/tools/florence2_vision_bench.py
 """
 
+import os
 import time
 
 import torch
@@ -44,5 +45,8 @@ if __name__ == "__main__":
     torch.set_num_threads(2)
     print(f"Florence-2 vision tower (reference), batch 1, torch {torch.__version__} CPU, "
           f"{torch.get_num_threads()} threads")
-    bench("tiny", 20)
-    bench("base", 3)
+    only = os.environ.get("FLORENCE2_BENCH")  # "tiny" or "base" runs one configuration
+    if only in (None, "tiny"):
+        bench("tiny", 20)
+    if only in (None, "base"):
+        bench("base", 3)
