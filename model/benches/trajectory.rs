@@ -72,6 +72,10 @@ fn main() -> Result<()> {
         "trajectory denoiser, CPU, batch 1, N = 400, H = 15, patch grid {GRID}², D_vlm = {VLM_DIM}, \
          M = {GLOBAL_TOKENS}, min (mean) of {REPEATS} runs"
     );
+    // The figures depend heavily on what else runs on the machine: print the load.
+    if let Ok(load) = std::fs::read_to_string("/proc/loadavg") {
+        println!("load average at start: {}", load.trim());
+    }
     bench("tiny", TrajectoryConfig::tiny())?;
     bench("real-world", TrajectoryConfig::real_world())?;
     Ok(())

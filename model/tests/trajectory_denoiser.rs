@@ -306,6 +306,17 @@ fn bad_shapes_and_configs_are_rejected() -> Result<()> {
         .unwrap_err()
         .to_string();
     assert!(err.contains("patch features"), "{err}");
+    let mut bad = x.anchors.flatten_all()?.to_vec1::<f32>()?;
+    bad[3 * 5 + 1] = f32::NAN;
+    let bad = Tensor::from_vec(bad, (1, 16, 3), &Device::Cpu)?;
+    let err = model
+        .encode(&bad, &x.uv, &x.features, &x.global)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("anchor 5 of batch element 0 is not finite"),
+        "{err}"
+    );
     let ctx = encode(&model, &x)?;
     let f = randn(&mut rng, &[1, 16, cfg.horizon + 1, 3], 1.0)?;
     let err = model

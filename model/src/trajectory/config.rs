@@ -65,7 +65,8 @@ pub struct TrajectoryConfig {
     pub heads: usize,
     /// Future steps `H` (paper: 15 steps of the 3× downsampled video).
     pub horizon: usize,
-    /// Side of the front-view anchor grid (paper: 20, i.e. `N = 400` anchors).
+    /// Side of the front-view anchor grid the caller lifts with `lifting::lift_anchors`
+    /// (paper: 20, i.e. `N = 400` anchors); the denoiser itself accepts any `N`.
     pub anchor_grid: usize,
     /// Neighbours `k` of the encoder's kNN graph (self included).
     pub knn_k: usize,
@@ -73,7 +74,8 @@ pub struct TrajectoryConfig {
     pub window: usize,
     /// Morton quantisation bit depth `d_q` per axis.
     pub morton_bits: u32,
-    /// Euler steps used by `sample` when none are given.
+    /// Euler steps callers pass to `TrajectoryDenoiser::sample` by default (the paper: a small
+    /// number).
     pub flow_steps: usize,
     /// FFN expansion factor.
     pub ffn_mult: usize,

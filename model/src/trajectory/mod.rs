@@ -112,13 +112,21 @@ impl TrajectoryDenoiser {
             );
         }
         let anchors = anchors.detach();
+        let points = geometry::points_of(&anchors)?;
+        for (bi, pts) in points.iter().enumerate() {
+            if let Some(i) = pts.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+                candle_core::bail!(
+                    "trajectory encode: anchor {i} of batch element {bi} is not finite: {:?}",
+                    pts[i]
+                );
+            }
+        }
         let centred = geometry::centre(&anchors)?;
         let graph = KnnGraph::new(&centred, self.cfg.knn_k)?;
         let descriptors = bilinear_sample_grid(front_patch_features, anchor_uv)?;
         let scene_tokens = self
             .encoder
             .forward(&centred, anchor_uv, &descriptors, &graph)?;
-        let points = geometry::points_of(&anchors)?;
         let mut windows: Vec<WindowPlan> = Vec::new();
         for (order, shifted) in self.decoder.layouts() {
             if !windows
@@ -157,7 +165,8 @@ impl TrajectoryDenoiser {
     }
 
     /// Euler sampling from `noise (B,N,H,3)` in `steps` steps → metric displacement increments
-    /// `(B,N,H,3)` (training normalisation inverted). Use [`integrate_trajectories`] for points.
+    /// `(B,N,H,3)` (training normalisation inverted); `steps = 0` takes one step. Use
+    /// [`integrate_trajectories`] for the future points.
     pub fn sample(&self, noise: &Tensor, ctx: &TrajectoryContext, steps: usize) -> Result<Tensor> {
         let f = euler_sample(noise, steps, |x, tau| Ok(self.velocity(x, tau, ctx)?.0))?;
         self.denormalise(&f)
