@@ -381,3 +381,51 @@ fn a_few_adamw_steps_reduce_the_loss_on_a_fixed_batch() -> Result<()> {
     assert!(last < 0.2 * first, "loss {first} → {last}: {losses:?}");
     Ok(())
 }
+
+#[test]
+fn observation_to_predicted_trajectories() -> Result<()> {
+    use geomvla_model::lifting::{lift_anchors, stack_grids};
+    use geomvla_model::observation::CameraView;
+    use nalgebra::Isometry3;
+    let cfg = TrajectoryConfig::tiny();
+    let (_, model) = seeded_model(&cfg, 16)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    let (w, h) = (32u32, 24u32);
+    let view = CameraView {
+        name: "cam_high".into(),
+        width: w,
+        height: h,
+        rgb: vec![0; (3 * w * h) as usize],
+        depth_m: (0..w * h).map(|_| rng.random_range(0.5f32..1.0)).collect(),
+        fx: 30.0,
+        fy: 30.0,
+        cx: 15.5,
+        cy: 11.5,
+        t_base_cam: Isometry3::translation(0.0, 0.0, 0.8),
+    };
+    let grids =
+        [lift_anchors(&view, cfg.anchor_grid)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?];
+    let (anchors, uv, mask) = stack_grids(&grids, &Device::Cpu)?;
+    let n = cfg.num_anchors();
+    assert_eq!(
+        (anchors.dims(), uv.dims(), mask.dims()),
+        (&[1, n, 3][..], &[1, n, 2][..], &[1, n][..])
+    );
+    let features = randn(&mut rng, &[1, 3, 3, VLM_DIM], 1.0)?;
+    let global = randn(&mut rng, &[1, 4, VLM_DIM], 1.0)?;
+    let ctx = model.encode(&anchors, &uv, &features, &global)?;
+    let noise = randn(&mut rng, &[1, n, cfg.horizon, 3], 1.0)?;
+    let inc = model.sample(&noise, &ctx, cfg.flow_steps)?;
+    let q = integrate_trajectories(&ctx.anchors, &inc)?;
+    assert_eq!(q.dims(), &[1, n, cfg.horizon, 3]);
+    let first = (q.narrow(2, 0, 1)?.squeeze(2)? - &anchors)?;
+    assert!(max_abs_diff(&first, &inc.narrow(2, 0, 1)?.squeeze(2)?)? < 1e-6);
+    assert!(
+        q.flatten_all()?
+            .to_vec1::<f32>()?
+            .iter()
+            .all(|v| v.is_finite())
+    );
+    Ok(())
+}
