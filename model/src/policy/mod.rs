@@ -25,7 +25,9 @@ pub use params::parameter_counts;
 pub use prediction::{ActionStep, Prediction, SceneToken, StepTimings};
 pub use text::TextTokenizer;
 
-use crate::action::{ActionConditioning, ActionDenoiser, PROPRIO_DIM, proprio_features};
+use crate::action::{
+    ActionConditioning, ActionDenoiser, ActionLoss, PROPRIO_DIM, proprio_features,
+};
 use crate::config::{Ablation, ConfigError, GeomVlaConfig};
 use crate::error::ModelError;
 use crate::florence2::{Florence2Encoder, preprocess_image};
@@ -77,6 +79,9 @@ pub enum PolicyError {
         /// Grid side.
         grid: usize,
     },
+    /// A training target does not match the model's arms or horizon.
+    #[error("action target: {0}")]
+    Target(String),
     /// The observation is invalid (buffers, calibration, poses).
     #[error(transparent)]
     Observation(#[from] ModelError),
@@ -89,6 +94,15 @@ pub enum PolicyError {
     /// A tensor operation failed (or a weight is missing / mis-shaped).
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
+}
+
+/// The demonstrated chunk of one training sample.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActionTarget {
+    /// End-effector poses `[arm][step]` in the base frame (horizon steps per arm).
+    pub poses: Vec<Vec<Isometry3<f64>>>,
+    /// Gripper open (1) / closed (0) `[arm][step]`.
+    pub gripper_open: Vec<Vec<f64>>,
 }
 
 /// Per-call options of [`GeomVla::step_with`].
@@ -157,6 +171,17 @@ fn ms(since: Instant) -> f64 {
 fn points_tensor(points: &[[f32; 3]], device: &Device) -> candle_core::Result<Tensor> {
     let flat: Vec<f32> = points.iter().flatten().copied().collect();
     Tensor::from_vec(flat, (1, points.len(), 3), device)
+}
+
+/// The action denoiser's conditioning for one observation.
+struct Conditioned {
+    scene_mot: Tensor,
+    scene_positions: Tensor,
+    language: Tensor,
+    proprio: Tensor,
+    stage: Option<MotionStage>,
+    lifted: Vec<LiftedGrid>,
+    text_tokens: usize,
 }
 
 /// Output of the trajectory stage.
@@ -300,6 +325,74 @@ impl GeomVla {
         self.run(obs, seed, options)
     }
 
+    /// The action loss of Eq. (action_loss) for one demonstration sample: flow time `λ` and
+    /// noise are drawn from `ChaCha8Rng(seed)`; gradients reach the VLM, the trajectory
+    /// denoiser (through the motion fusion, once its zero-initialised scale has moved) and the
+    /// action denoiser. Build the model on a `VarMap` to train it.
+    pub fn action_loss(
+        &self,
+        obs: &Observation,
+        target: &ActionTarget,
+        seed: u64,
+    ) -> Result<ActionLoss, PolicyError> {
+        let (obs, target) = match self.cfg.ablation {
+            Ablation::ArbitraryFrame { translation, rpy } => {
+                let t = arbitrary_frame(translation, rpy);
+                let moved = ActionTarget {
+                    poses: target
+                        .poses
+                        .iter()
+                        .map(|arm| arm.iter().map(|p| t * p).collect())
+                        .collect(),
+                    gripper_open: target.gripper_open.clone(),
+                };
+                (transform_observation(obs, &t), moved)
+            }
+            _ => (obs.clone(), target.clone()),
+        };
+        self.check(&obs)?;
+        let acfg = &self.cfg.action;
+        let h = acfg.horizon;
+        if target.poses.len() != acfg.arms
+            || target.gripper_open.len() != acfg.arms
+            || target.poses.iter().any(|a| a.len() != h)
+            || target.gripper_open.iter().any(|a| a.len() != h)
+        {
+            return Err(PolicyError::Target(format!(
+                "expected {} arm(s) × {h} steps of poses and gripper states",
+                acfg.arms
+            )));
+        }
+        let dev = &self.device;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut timings = StepTimings::default();
+        let c = self.condition(&obs, &mut rng, &mut timings)?;
+        let actx = self.action.prepare(ActionConditioning {
+            scene: &c.scene_mot,
+            scene_positions: &c.scene_positions,
+            language: &c.language,
+            proprio: &c.proprio,
+        })?;
+        let codec = acfg.codec();
+        let mut flat: Vec<f32> = Vec::with_capacity(acfg.tokens() * acfg.action_dim());
+        for (arm, poses) in target.poses.iter().enumerate() {
+            for row in codec.encode(&obs.proprio[arm].ee_pose_base, poses) {
+                flat.extend(row.iter().map(|&v| v as f32));
+            }
+        }
+        let x1 = Tensor::from_vec(flat, (1, acfg.tokens(), acfg.action_dim()), dev)?;
+        let grip: Vec<f32> = target
+            .gripper_open
+            .iter()
+            .flatten()
+            .map(|&g| g as f32)
+            .collect();
+        let grip = Tensor::from_vec(grip, (1, acfg.tokens()), dev)?;
+        let noise = normal(&mut rng, &[1, acfg.tokens(), acfg.action_dim()], dev)?;
+        let tau = Tensor::new(&[rng.random::<f32>()], dev)?;
+        Ok(self.action.loss(&x1, &grip, &noise, &tau, &actx)?)
+    }
+
     fn run(
         &self,
         obs: &Observation,
@@ -312,80 +405,18 @@ impl GeomVla {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut timings = StepTimings::default();
 
-        // --- VLM: Florence-2 over every view with the instruction.
-        let t0 = Instant::now();
-        let fcfg = self.florence.config();
-        let (s, grid, d) = (fcfg.image_size(), fcfg.patch_grid(), fcfg.hidden_size());
-        let views = obs.views.len();
-        let pixels = obs
-            .views
-            .iter()
-            .map(|v| preprocess_image(&v.rgb, v.width, v.height, s, dev))
-            .collect::<candle_core::Result<Vec<_>>>()?;
-        let image = self.florence.encode_image(&Tensor::stack(&pixels, 0)?)?;
-        let n_img = image.dim(1)?;
-        let max_text = fcfg.text.max_position_embeddings.saturating_sub(n_img);
-        let ids = self
-            .tokenizer
-            .encode(&obs.instruction, max_text)
-            .map_err(PolicyError::Tokenizer)?;
-        let l = ids.len();
-        let ids = Tensor::new(ids.as_slice(), dev)?.unsqueeze(0)?;
-        let text = self
-            .florence
-            .embed_text(&ids)?
-            .broadcast_as((views, l, d))?
-            .contiguous()?;
-        let encoded = self.florence.encode(&image, &text)?;
-        let language = encoded.narrow(0, 0, 1)?.narrow(1, n_img, l)?.contiguous()?;
-        let pooled_front = encoded.narrow(0, 0, 1)?.narrow(1, 0, 1)?;
-        let patches = encoded.narrow(1, 1, grid * grid)?; // (V, P, D)
-        timings.vlm_ms = ms(t0);
-
-        // --- Lifted scene tokens.
-        let t1 = Instant::now();
-        let lifted = obs
-            .views
-            .iter()
-            .map(|v| lift_grid(v, grid))
-            .collect::<Result<Vec<_>, _>>()?;
-        let scene_points: Vec<[f32; 3]> = lifted.iter().flat_map(|g| g.positions.clone()).collect();
-        let scene_positions = points_tensor(&scene_points, dev)?;
-        let scene = patches.reshape((1, views * grid * grid, d))?;
-
-        // --- Trajectory field → motion tokens.
-        let stage = match (&self.trajectory, &self.motion) {
-            (Some(traj), Some(motion)) => Some(self.motion_stage(
-                traj,
-                motion,
-                &obs.views[0],
-                &patches,
-                &pooled_front,
-                &language,
-                &mut rng,
-            )?),
-            _ => None,
-        };
-        timings.trajectory_ms = ms(t1);
-
-        // --- Fusion and the action chunk.
         let t2 = Instant::now();
-        let scene_mot = match (&stage, &self.motion) {
-            (Some(st), Some(motion)) => motion.fuse(
-                &scene,
-                &scene_positions,
-                &st.motion_tokens,
-                &st.motion_positions,
-            )?,
-            _ => scene.clone(),
-        };
+        let Conditioned {
+            scene_mot,
+            scene_positions,
+            language,
+            proprio,
+            stage,
+            lifted,
+            text_tokens: l,
+        } = self.condition(obs, &mut rng, &mut timings)?;
         let acfg = &self.cfg.action;
-        let proprio: Vec<f32> = obs
-            .proprio
-            .iter()
-            .flat_map(|a| proprio_features(&a.ee_pose_base, a.gripper_open))
-            .collect();
-        let proprio = Tensor::from_vec(proprio, (1, acfg.arms, PROPRIO_DIM), dev)?;
+        let grid = self.florence.config().patch_grid();
         let actx = self.action.prepare(ActionConditioning {
             scene: &scene_mot,
             scene_positions: &scene_positions,
@@ -448,7 +479,7 @@ impl GeomVla {
             }
             _ => None,
         };
-        timings.action_ms = ms(t2);
+        timings.action_ms += ms(t2);
 
         // --- Fully denoised trajectories for display.
         let t3 = Instant::now();
@@ -507,6 +538,101 @@ impl GeomVla {
             text_tokens: l,
             tokenizer: self.tokenizer.describe().to_string(),
             timings,
+        })
+    }
+
+    /// Everything the action denoiser is conditioned on: VLM tokens, lifted scene tokens,
+    /// the motion latent fused into them, proprioception. Draws the trajectory noise from `rng`.
+    fn condition(
+        &self,
+        obs: &Observation,
+        rng: &mut ChaCha8Rng,
+        timings: &mut StepTimings,
+    ) -> Result<Conditioned, PolicyError> {
+        let dev = &self.device;
+        // --- VLM: Florence-2 over every view with the instruction.
+        let t0 = Instant::now();
+        let fcfg = self.florence.config();
+        let (s, grid, d) = (fcfg.image_size(), fcfg.patch_grid(), fcfg.hidden_size());
+        let views = obs.views.len();
+        let pixels = obs
+            .views
+            .iter()
+            .map(|v| preprocess_image(&v.rgb, v.width, v.height, s, dev))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let image = self.florence.encode_image(&Tensor::stack(&pixels, 0)?)?;
+        let n_img = image.dim(1)?;
+        let max_text = fcfg.text.max_position_embeddings.saturating_sub(n_img);
+        let ids = self
+            .tokenizer
+            .encode(&obs.instruction, max_text)
+            .map_err(PolicyError::Tokenizer)?;
+        let l = ids.len();
+        let ids = Tensor::new(ids.as_slice(), dev)?.unsqueeze(0)?;
+        let text = self
+            .florence
+            .embed_text(&ids)?
+            .broadcast_as((views, l, d))?
+            .contiguous()?;
+        let encoded = self.florence.encode(&image, &text)?;
+        let language = encoded.narrow(0, 0, 1)?.narrow(1, n_img, l)?.contiguous()?;
+        let pooled_front = encoded.narrow(0, 0, 1)?.narrow(1, 0, 1)?;
+        let patches = encoded.narrow(1, 1, grid * grid)?; // (V, P, D)
+        timings.vlm_ms = ms(t0);
+
+        // --- Lifted scene tokens.
+        let t1 = Instant::now();
+        let lifted = obs
+            .views
+            .iter()
+            .map(|v| lift_grid(v, grid))
+            .collect::<Result<Vec<_>, _>>()?;
+        let scene_points: Vec<[f32; 3]> = lifted.iter().flat_map(|g| g.positions.clone()).collect();
+        let scene_positions = points_tensor(&scene_points, dev)?;
+        let scene = patches.reshape((1, views * grid * grid, d))?;
+
+        // --- Trajectory field → motion tokens.
+        let stage = match (&self.trajectory, &self.motion) {
+            (Some(traj), Some(motion)) => Some(self.motion_stage(
+                traj,
+                motion,
+                &obs.views[0],
+                &patches,
+                &pooled_front,
+                &language,
+                rng,
+            )?),
+            _ => None,
+        };
+        timings.trajectory_ms = ms(t1);
+
+        // --- Fusion of the motion tokens into the scene tokens.
+        let t2 = Instant::now();
+        let scene_mot = match (&stage, &self.motion) {
+            (Some(st), Some(motion)) => motion.fuse(
+                &scene,
+                &scene_positions,
+                &st.motion_tokens,
+                &st.motion_positions,
+            )?,
+            _ => scene.clone(),
+        };
+        let acfg = &self.cfg.action;
+        let proprio: Vec<f32> = obs
+            .proprio
+            .iter()
+            .flat_map(|a| proprio_features(&a.ee_pose_base, a.gripper_open))
+            .collect();
+        let proprio = Tensor::from_vec(proprio, (1, acfg.arms, PROPRIO_DIM), dev)?;
+        timings.action_ms = ms(t2);
+        Ok(Conditioned {
+            scene_mot,
+            scene_positions,
+            language,
+            proprio,
+            stage,
+            lifted,
+            text_tokens: l,
         })
     }
 

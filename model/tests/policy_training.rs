@@ -1,0 +1,91 @@
+//! The whole policy is trainable with the action loss (stage two of the paper): gradients reach
+//! Florence-2, the motion fusion's zero-initialised scale, the action denoiser and — once that
+//! scale has moved — the trajectory denoiser.
+
+mod policy_common;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{Optimizer, SGD, VarBuilder, VarMap};
+use geomvla_model::config::GeomVlaConfig;
+use geomvla_model::policy::{ActionTarget, GeomVla};
+use nalgebra::{Isometry3, Translation3};
+use policy_common::tiny_observation;
+
+fn grad_norm(grads: &candle_core::backprop::GradStore, t: &Tensor) -> f32 {
+    grads.get(t).map_or(0.0, |g| {
+        g.abs()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    })
+}
+
+#[test]
+fn action_loss_trains_every_stage_of_the_policy() {
+    let cfg = GeomVlaConfig::preset("tiny").unwrap();
+    let vm = VarMap::new();
+    let model = GeomVla::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    let obs = tiny_observation();
+    let ee = obs.proprio[0].ee_pose_base;
+    let h = cfg.action.horizon;
+    let target = ActionTarget {
+        poses: vec![
+            (1..=h)
+                .map(|k| Translation3::new(0.01 * k as f64, 0.0, -0.01 * k as f64) * ee)
+                .collect::<Vec<Isometry3<f64>>>(),
+        ],
+        gripper_open: vec![(0..h).map(|k| if k < h / 2 { 1.0 } else { 0.0 }).collect()],
+    };
+    let vars = |prefix: &str| -> Vec<(String, Tensor)> {
+        vm.data()
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|(k, _)| k.starts_with(prefix))
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .collect()
+    };
+    let loss = model.action_loss(&obs, &target, 1).unwrap();
+    assert!(loss.total.to_scalar::<f32>().unwrap().is_finite());
+    let grads = loss.total.backward().unwrap();
+    let reached = |prefix: &str, grads: &candle_core::backprop::GradStore| {
+        vars(prefix)
+            .iter()
+            .filter(|(_, t)| grad_norm(grads, t) > 0.0)
+            .count()
+    };
+    assert!(reached("florence2.vision_tower", &grads) > 0);
+    assert!(reached("florence2.language_model", &grads) > 0);
+    assert!(reached("action.", &grads) > 0);
+    let alpha = vars("motion.residual_scale").pop().unwrap().1;
+    assert!(
+        grad_norm(&grads, &alpha) > 0.0,
+        "the fusion scale gets a gradient"
+    );
+    // α = 0: the motion path is cut at initialisation, exactly as designed.
+    assert_eq!(reached("trajectory.", &grads), 0);
+
+    let mut sgd = SGD::new(vm.all_vars(), 0.05).unwrap();
+    sgd.step(&grads).unwrap();
+    let grads = model
+        .action_loss(&obs, &target, 2)
+        .unwrap()
+        .total
+        .backward()
+        .unwrap();
+    assert!(reached("trajectory.encoder", &grads) > 0);
+    assert!(reached("trajectory.decoder", &grads) > 0);
+
+    // Targets of the wrong length are refused.
+    let short = ActionTarget {
+        poses: vec![target.poses[0][..1].to_vec()],
+        gripper_open: vec![vec![1.0]],
+    };
+    let e = model.action_loss(&obs, &short, 0).unwrap_err().to_string();
+    assert!(
+        e.contains("1 arm(s)") && e.contains(&format!("{h} steps")),
+        "{e}"
+    );
+}
