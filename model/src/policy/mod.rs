@@ -9,13 +9,15 @@
 
 mod params;
 mod prediction;
+mod stage;
 mod text;
+mod training;
 
 use std::time::Instant;
 
 use candle_core::{D, DType, Device, Tensor};
 use candle_nn::VarBuilder;
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -24,19 +26,18 @@ use thiserror::Error;
 pub use params::parameter_counts;
 pub use prediction::{ActionStep, Prediction, SceneToken, StepTimings};
 pub use text::TextTokenizer;
+pub use training::ActionTarget;
 
-use crate::action::{
-    ActionConditioning, ActionDenoiser, ActionLoss, PROPRIO_DIM, proprio_features,
-};
+use crate::action::{ActionConditioning, ActionDenoiser, PROPRIO_DIM, proprio_features};
 use crate::config::{Ablation, ConfigError, GeomVlaConfig};
 use crate::error::ModelError;
 use crate::florence2::{Florence2Encoder, preprocess_image};
-use crate::flow;
 use crate::joint::{JOINT_SCALE, JOINTS_PER_ARM, JointConditioning, JointDenoiser};
-use crate::lifting::{LiftedGrid, lift_anchors, lift_grid, project, unproject};
+use crate::lifting::{LiftedGrid, lift_grid};
 use crate::motion::MotionFusion;
-use crate::observation::{CameraView, Observation};
-use crate::trajectory::{TrajectoryDenoiser, integrate_trajectories};
+use crate::observation::Observation;
+use crate::trajectory::TrajectoryDenoiser;
+use stage::MotionStage;
 
 /// Errors of building or running the policy.
 #[derive(Debug, Error)]
@@ -94,15 +95,6 @@ pub enum PolicyError {
     /// A tensor operation failed (or a weight is missing / mis-shaped).
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
-}
-
-/// The demonstrated chunk of one training sample.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ActionTarget {
-    /// End-effector poses `[arm][step]` in the base frame (horizon steps per arm).
-    pub poses: Vec<Vec<Isometry3<f64>>>,
-    /// Gripper open (1) / closed (0) `[arm][step]`.
-    pub gripper_open: Vec<Vec<f64>>,
 }
 
 /// Per-call options of [`GeomVla::step_with`].
@@ -182,17 +174,6 @@ struct Conditioned {
     stage: Option<MotionStage>,
     lifted: Vec<LiftedGrid>,
     text_tokens: usize,
-}
-
-/// Output of the trajectory stage.
-struct MotionStage {
-    motion_tokens: Tensor,
-    motion_positions: Tensor,
-    /// Fully denoised metric increments `(1, N, H, 3)`, when already computed.
-    increments: Option<Tensor>,
-    anchors: LiftedGrid,
-    context: crate::trajectory::TrajectoryContext,
-    noise: Tensor,
 }
 
 impl GeomVla {
@@ -323,74 +304,6 @@ impl GeomVla {
                 .map_frame(&t_arb_base.inverse()));
         }
         self.run(obs, seed, options)
-    }
-
-    /// The action loss of Eq. (action_loss) for one demonstration sample: flow time `λ` and
-    /// noise are drawn from `ChaCha8Rng(seed)`; gradients reach the VLM, the trajectory
-    /// denoiser (through the motion fusion, once its zero-initialised scale has moved) and the
-    /// action denoiser. Build the model on a `VarMap` to train it.
-    pub fn action_loss(
-        &self,
-        obs: &Observation,
-        target: &ActionTarget,
-        seed: u64,
-    ) -> Result<ActionLoss, PolicyError> {
-        let (obs, target) = match self.cfg.ablation {
-            Ablation::ArbitraryFrame { translation, rpy } => {
-                let t = arbitrary_frame(translation, rpy);
-                let moved = ActionTarget {
-                    poses: target
-                        .poses
-                        .iter()
-                        .map(|arm| arm.iter().map(|p| t * p).collect())
-                        .collect(),
-                    gripper_open: target.gripper_open.clone(),
-                };
-                (transform_observation(obs, &t), moved)
-            }
-            _ => (obs.clone(), target.clone()),
-        };
-        self.check(&obs)?;
-        let acfg = &self.cfg.action;
-        let h = acfg.horizon;
-        if target.poses.len() != acfg.arms
-            || target.gripper_open.len() != acfg.arms
-            || target.poses.iter().any(|a| a.len() != h)
-            || target.gripper_open.iter().any(|a| a.len() != h)
-        {
-            return Err(PolicyError::Target(format!(
-                "expected {} arm(s) × {h} steps of poses and gripper states",
-                acfg.arms
-            )));
-        }
-        let dev = &self.device;
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut timings = StepTimings::default();
-        let c = self.condition(&obs, &mut rng, &mut timings)?;
-        let actx = self.action.prepare(ActionConditioning {
-            scene: &c.scene_mot,
-            scene_positions: &c.scene_positions,
-            language: &c.language,
-            proprio: &c.proprio,
-        })?;
-        let codec = acfg.codec();
-        let mut flat: Vec<f32> = Vec::with_capacity(acfg.tokens() * acfg.action_dim());
-        for (arm, poses) in target.poses.iter().enumerate() {
-            for row in codec.encode(&obs.proprio[arm].ee_pose_base, poses) {
-                flat.extend(row.iter().map(|&v| v as f32));
-            }
-        }
-        let x1 = Tensor::from_vec(flat, (1, acfg.tokens(), acfg.action_dim()), dev)?;
-        let grip: Vec<f32> = target
-            .gripper_open
-            .iter()
-            .flatten()
-            .map(|&g| g as f32)
-            .collect();
-        let grip = Tensor::from_vec(grip, (1, acfg.tokens()), dev)?;
-        let noise = normal(&mut rng, &[1, acfg.tokens(), acfg.action_dim()], dev)?;
-        let tau = Tensor::new(&[rng.random::<f32>()], dev)?;
-        Ok(self.action.loss(&x1, &grip, &noise, &tau, &actx)?)
     }
 
     fn run(
@@ -634,140 +547,5 @@ impl GeomVla {
             lifted,
             text_tokens: l,
         })
-    }
-
-    fn trajectory_context(
-        &self,
-        traj: &TrajectoryDenoiser,
-        anchors: &LiftedGrid,
-        patches: &Tensor,
-        pooled_front: &Tensor,
-        language: &Tensor,
-    ) -> Result<crate::trajectory::TrajectoryContext, PolicyError> {
-        let dev = &self.device;
-        let grid = self.florence.config().patch_grid();
-        let d = self.florence.config().hidden_size();
-        let front = patches.narrow(0, 0, 1)?.reshape((1, grid, grid, d))?;
-        let global = Tensor::cat(&[pooled_front, language], 1)?;
-        Ok(traj.encode(
-            &anchors.positions_tensor(dev)?.unsqueeze(0)?,
-            &anchors.uv_tensor(dev)?.unsqueeze(0)?,
-            &front,
-            &global,
-        )?)
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn motion_stage(
-        &self,
-        traj: &TrajectoryDenoiser,
-        motion: &MotionFusion,
-        front: &CameraView,
-        patches: &Tensor,
-        pooled_front: &Tensor,
-        language: &Tensor,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<MotionStage, PolicyError> {
-        let dev = &self.device;
-        let tcfg = &self.cfg.trajectory;
-        let anchors = lift_anchors(front, tcfg.anchor_grid)?;
-        let ctx = self.trajectory_context(traj, &anchors, patches, pooled_front, language)?;
-        let n = anchors.positions.len();
-        let f0 = normal(rng, &[1, n, traj.horizon(), 3], dev)?;
-        let time = |t: f64| flow::constant_time(t, 1, dev);
-        let mut increments = None;
-        let motion_tokens = match self.cfg.ablation {
-            Ablation::EncoderOnly => motion.project_points(&ctx.scene_tokens)?,
-            Ablation::PartialDenoising { tau } => {
-                let (v0, _) = traj.velocity(&f0, &time(0.0)?, &ctx)?;
-                let f_tau = (&f0 + (v0 * tau)?)?;
-                motion.pool(&traj.velocity(&f_tau, &time(tau)?, &ctx)?.1)?
-            }
-            Ablation::DenoisedLatent => {
-                let f1 = flow::euler_sample(&f0, tcfg.flow_steps, |x, t| {
-                    Ok(traj.velocity(x, t, &ctx)?.0)
-                })?;
-                increments = Some(traj.denormalise(&f1)?);
-                motion.pool(&traj.velocity(&f1, &time(1.0)?, &ctx)?.1)?
-            }
-            Ablation::DenoisedTrace => {
-                let inc = traj.sample(&f0, &ctx, tcfg.flow_steps)?;
-                let offsets = inc.cumsum(2)?;
-                increments = Some(inc);
-                motion.pool(&motion.embed_trace(&offsets)?)?
-            }
-            Ablation::Full
-            | Ablation::ArbitraryFrame { .. }
-            | Ablation::ImageSpaceMotion
-            | Ablation::WithoutMotion => motion.pool(&traj.velocity(&f0, &time(0.0)?, &ctx)?.1)?,
-        };
-        let motion_positions = if self.cfg.ablation == Ablation::ImageSpaceMotion {
-            let pts: Vec<[f32; 3]> = anchors
-                .positions
-                .iter()
-                .zip(&anchors.uv)
-                .map(|(p, uv)| {
-                    let p = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                    let depth = project(front, &p).map_or(0.0, |q| q[2]);
-                    [uv[0], uv[1], depth as f32]
-                })
-                .collect();
-            points_tensor(&pts, dev)?
-        } else {
-            anchors.positions_tensor(dev)?.unsqueeze(0)?
-        };
-        Ok(MotionStage {
-            motion_tokens,
-            motion_positions,
-            increments,
-            anchors,
-            context: ctx,
-            noise: f0,
-        })
-    }
-
-    /// Metric increments `(1, N, H, 3)` → base-frame tracks. In the image-space-motion
-    /// ablation the increments are `(Δu, Δv, Δdepth)` of the front view and are unprojected.
-    fn display_tracks(
-        &self,
-        front: &CameraView,
-        anchors: &LiftedGrid,
-        increments: &Tensor,
-    ) -> Result<Vec<Vec<[f64; 3]>>, PolicyError> {
-        let dev = &self.device;
-        if self.cfg.ablation == Ablation::ImageSpaceMotion {
-            let steps = increments
-                .cumsum(2)?
-                .squeeze(0)?
-                .to_dtype(DType::F64)?
-                .to_vec3::<f64>()?;
-            let (w, h) = (front.width as f64, front.height as f64);
-            return Ok(steps
-                .iter()
-                .zip(anchors.positions.iter().zip(&anchors.uv))
-                .map(|(track, (p, uv))| {
-                    let p0 = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                    let d0 = project(front, &p0).map_or(0.0, |q| q[2]);
-                    track
-                        .iter()
-                        .map(|s| {
-                            let u = (uv[0] as f64 + s[0]) * w - 0.5;
-                            let v = (uv[1] as f64 + s[1]) * h - 0.5;
-                            let q = unproject(front, u, v, d0 + s[2]);
-                            [q.x, q.y, q.z]
-                        })
-                        .collect()
-                })
-                .collect());
-        }
-        let anchors_t = anchors.positions_tensor(dev)?.unsqueeze(0)?;
-        let tracks = integrate_trajectories(&anchors_t, increments)?
-            .squeeze(0)?
-            .to_dtype(DType::F64)?
-            .to_vec3::<f64>()?;
-        Ok(tracks
-            .into_iter()
-            .map(|t| t.into_iter().map(|p| [p[0], p[1], p[2]]).collect())
-            .collect())
     }
 }

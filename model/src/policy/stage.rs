@@ -1,0 +1,162 @@
+//! The trajectory stage of a step: anchors, the trajectory context, the motion latent per
+//! ablation, and display tracks.
+
+use candle_core::{DType, Tensor};
+use nalgebra::Point3;
+use rand_chacha::ChaCha8Rng;
+
+use super::{GeomVla, PolicyError, normal, points_tensor};
+use crate::config::Ablation;
+use crate::flow;
+use crate::lifting::{LiftedGrid, lift_anchors, project, unproject};
+use crate::motion::MotionFusion;
+use crate::observation::CameraView;
+use crate::trajectory::{TrajectoryContext, TrajectoryDenoiser, integrate_trajectories};
+
+/// Output of the trajectory stage.
+pub(super) struct MotionStage {
+    pub(super) motion_tokens: Tensor,
+    pub(super) motion_positions: Tensor,
+    /// Fully denoised metric increments `(1, N, H, 3)`, when already computed.
+    pub(super) increments: Option<Tensor>,
+    pub(super) anchors: LiftedGrid,
+    pub(super) context: TrajectoryContext,
+    pub(super) noise: Tensor,
+}
+
+impl GeomVla {
+    pub(super) fn trajectory_context(
+        &self,
+        traj: &TrajectoryDenoiser,
+        anchors: &LiftedGrid,
+        patches: &Tensor,
+        pooled_front: &Tensor,
+        language: &Tensor,
+    ) -> Result<TrajectoryContext, PolicyError> {
+        let dev = &self.device;
+        let grid = self.florence.config().patch_grid();
+        let d = self.florence.config().hidden_size();
+        let front = patches.narrow(0, 0, 1)?.reshape((1, grid, grid, d))?;
+        let global = Tensor::cat(&[pooled_front, language], 1)?;
+        Ok(traj.encode(
+            &anchors.positions_tensor(dev)?.unsqueeze(0)?,
+            &anchors.uv_tensor(dev)?.unsqueeze(0)?,
+            &front,
+            &global,
+        )?)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn motion_stage(
+        &self,
+        traj: &TrajectoryDenoiser,
+        motion: &MotionFusion,
+        front: &CameraView,
+        patches: &Tensor,
+        pooled_front: &Tensor,
+        language: &Tensor,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<MotionStage, PolicyError> {
+        let dev = &self.device;
+        let tcfg = &self.cfg.trajectory;
+        let anchors = lift_anchors(front, tcfg.anchor_grid)?;
+        let ctx = self.trajectory_context(traj, &anchors, patches, pooled_front, language)?;
+        let n = anchors.positions.len();
+        let f0 = normal(rng, &[1, n, traj.horizon(), 3], dev)?;
+        let time = |t: f64| flow::constant_time(t, 1, dev);
+        let mut increments = None;
+        let motion_tokens = match self.cfg.ablation {
+            Ablation::EncoderOnly => motion.project_points(&ctx.scene_tokens)?,
+            Ablation::PartialDenoising { tau } => {
+                let (v0, _) = traj.velocity(&f0, &time(0.0)?, &ctx)?;
+                let f_tau = (&f0 + (v0 * tau)?)?;
+                motion.pool(&traj.velocity(&f_tau, &time(tau)?, &ctx)?.1)?
+            }
+            Ablation::DenoisedLatent => {
+                let f1 = flow::euler_sample(&f0, tcfg.flow_steps, |x, t| {
+                    Ok(traj.velocity(x, t, &ctx)?.0)
+                })?;
+                increments = Some(traj.denormalise(&f1)?);
+                motion.pool(&traj.velocity(&f1, &time(1.0)?, &ctx)?.1)?
+            }
+            Ablation::DenoisedTrace => {
+                let inc = traj.sample(&f0, &ctx, tcfg.flow_steps)?;
+                let offsets = inc.cumsum(2)?;
+                increments = Some(inc);
+                motion.pool(&motion.embed_trace(&offsets)?)?
+            }
+            Ablation::Full
+            | Ablation::ArbitraryFrame { .. }
+            | Ablation::ImageSpaceMotion
+            | Ablation::WithoutMotion => motion.pool(&traj.velocity(&f0, &time(0.0)?, &ctx)?.1)?,
+        };
+        let motion_positions = if self.cfg.ablation == Ablation::ImageSpaceMotion {
+            let pts: Vec<[f32; 3]> = anchors
+                .positions
+                .iter()
+                .zip(&anchors.uv)
+                .map(|(p, uv)| {
+                    let p = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                    let depth = project(front, &p).map_or(0.0, |q| q[2]);
+                    [uv[0], uv[1], depth as f32]
+                })
+                .collect();
+            points_tensor(&pts, dev)?
+        } else {
+            anchors.positions_tensor(dev)?.unsqueeze(0)?
+        };
+        Ok(MotionStage {
+            motion_tokens,
+            motion_positions,
+            increments,
+            anchors,
+            context: ctx,
+            noise: f0,
+        })
+    }
+
+    /// Metric increments `(1, N, H, 3)` → base-frame tracks. In the image-space-motion
+    /// ablation the increments are `(Δu, Δv, Δdepth)` of the front view and are unprojected.
+    pub(super) fn display_tracks(
+        &self,
+        front: &CameraView,
+        anchors: &LiftedGrid,
+        increments: &Tensor,
+    ) -> Result<Vec<Vec<[f64; 3]>>, PolicyError> {
+        let dev = &self.device;
+        if self.cfg.ablation == Ablation::ImageSpaceMotion {
+            let steps = increments
+                .cumsum(2)?
+                .squeeze(0)?
+                .to_dtype(DType::F64)?
+                .to_vec3::<f64>()?;
+            let (w, h) = (front.width as f64, front.height as f64);
+            return Ok(steps
+                .iter()
+                .zip(anchors.positions.iter().zip(&anchors.uv))
+                .map(|(track, (p, uv))| {
+                    let p0 = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                    let d0 = project(front, &p0).map_or(0.0, |q| q[2]);
+                    track
+                        .iter()
+                        .map(|s| {
+                            let u = (uv[0] as f64 + s[0]) * w - 0.5;
+                            let v = (uv[1] as f64 + s[1]) * h - 0.5;
+                            let q = unproject(front, u, v, d0 + s[2]);
+                            [q.x, q.y, q.z]
+                        })
+                        .collect()
+                })
+                .collect());
+        }
+        let anchors_t = anchors.positions_tensor(dev)?.unsqueeze(0)?;
+        let tracks = integrate_trajectories(&anchors_t, increments)?
+            .squeeze(0)?
+            .to_dtype(DType::F64)?
+            .to_vec3::<f64>()?;
+        Ok(tracks
+            .into_iter()
+            .map(|t| t.into_iter().map(|p| [p[0], p[1], p[2]]).collect())
+            .collect())
+    }
+}
