@@ -98,7 +98,12 @@ fn step_shapes_and_determinism() {
     }
     assert!(a.tokenizer.contains("byte-level"));
     assert!(a.text_tokens > 2);
-    assert!(a.timings.total_ms >= a.timings.vlm_ms);
+    let t = a.timings;
+    let parts = t.vlm_ms + t.trajectory_ms + t.action_ms + t.display_ms;
+    assert!(
+        parts <= t.total_ms + 1e-6 && parts > 0.5 * t.total_ms,
+        "{t:?}"
+    );
     assert!(a.joint_angles.is_none());
 }
 

@@ -318,7 +318,6 @@ impl GeomVla {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut timings = StepTimings::default();
 
-        let t2 = Instant::now();
         let Conditioned {
             scene_mot,
             scene_positions,
@@ -328,6 +327,7 @@ impl GeomVla {
             lifted,
             text_tokens: l,
         } = self.condition(obs, &mut rng, &mut timings)?;
+        let t2 = Instant::now();
         let acfg = &self.cfg.action;
         let grid = self.florence.config().patch_grid();
         let actx = self.action.prepare(ActionConditioning {
