@@ -2,6 +2,7 @@
 
 mod demo;
 mod images;
+mod model_cmd;
 mod sim_cmd;
 
 use anyhow::Result;
@@ -42,6 +43,39 @@ enum Command {
     Sim {
         #[command(subcommand)]
         command: SimCommand,
+    },
+    /// GeomVLA presets and checkpoints.
+    Model {
+        #[command(subcommand)]
+        command: ModelCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ModelCommand {
+    /// Print a preset's (or a checkpoint's) configuration and parameters per module.
+    Info {
+        /// calvin, libero, robotwin, real_world or tiny.
+        #[arg(long)]
+        preset: Option<String>,
+        /// A checkpoint directory (config.json + model.safetensors).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+    },
+    /// Write an untrained checkpoint with seeded random weights.
+    Init {
+        #[arg(long, default_value = "tiny")]
+        preset: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// `model.safetensors` of microsoft/Florence-2-base or -large for the VLM.
+        #[arg(long)]
+        florence2: Option<PathBuf>,
+        /// Its `tokenizer.json`.
+        #[arg(long)]
+        tokenizer: Option<PathBuf>,
     },
 }
 
@@ -92,6 +126,31 @@ fn main() -> Result<()> {
                 for t in Task::ALL {
                     println!("{:<18} {}", t.name(), t.instruction());
                 }
+            }
+        },
+        Command::Model { command } => match command {
+            ModelCommand::Info { preset, checkpoint } => {
+                let (cfg, trained) =
+                    model_cmd::load_config(preset.as_deref(), checkpoint.as_deref())?;
+                print!("{}", model_cmd::info(&cfg, trained)?);
+            }
+            ModelCommand::Init {
+                preset,
+                out,
+                seed,
+                florence2,
+                tokenizer,
+            } => {
+                print!(
+                    "{}",
+                    model_cmd::init(
+                        &preset,
+                        seed,
+                        &out,
+                        florence2.as_deref(),
+                        tokenizer.as_deref()
+                    )?
+                );
             }
         },
     }
