@@ -3,10 +3,14 @@
 
 pub mod arm;
 pub mod camera;
+pub mod cameras;
 pub mod dynamixel;
 pub mod episode;
 pub mod frame;
+pub mod leader;
+pub mod lifecycle;
 pub mod pose;
+pub mod record;
 pub mod render;
 pub mod robot;
 pub mod sim;

@@ -1,6 +1,7 @@
 //! The station description (TOML): arms, table and cameras of one rig, simulated or real.
 
 use crate::camera::CameraIntrinsics;
+use crate::dynamixel::gripper::{GripperCalibration as MotorCalibration, GripperMapping};
 use crate::pose::PoseSpec;
 use crate::robot::{ArmModel, RobotError};
 use nalgebra::Isometry3;
@@ -36,25 +37,39 @@ pub struct GripperCalibration {
 }
 
 impl GripperCalibration {
+    /// The same calibration as the Dynamixel rig's [`GripperMapping`] (leader and follower
+    /// motor angles at open/close): the one implementation of ALOHA's mapping.
+    pub fn mapping(&self) -> GripperMapping {
+        GripperMapping {
+            leader: MotorCalibration {
+                open: self.leader_open,
+                close: self.leader_close,
+            },
+            follower: MotorCalibration {
+                open: self.follower_open,
+                close: self.follower_close,
+            },
+        }
+    }
     /// Leader gripper angle → 0 (closed) … 1 (open).
     pub fn leader_normalize(&self, x: f64) -> f64 {
-        (x - self.leader_close) / (self.leader_open - self.leader_close)
+        self.mapping().leader.normalize(x)
     }
     /// Follower gripper angle → 0 (closed) … 1 (open).
     pub fn follower_normalize(&self, x: f64) -> f64 {
-        (x - self.follower_close) / (self.follower_open - self.follower_close)
+        self.mapping().follower.normalize(x)
     }
     /// 0 … 1 → follower gripper angle.
     pub fn follower_unnormalize(&self, n: f64) -> f64 {
-        self.follower_close + n * (self.follower_open - self.follower_close)
+        self.mapping().follower.unnormalize(n)
     }
     /// ALOHA's teleop mapping `follower_unnormalize(leader_normalize(x))`.
     pub fn leader_to_follower(&self, leader: f64) -> f64 {
-        self.follower_unnormalize(self.leader_normalize(leader))
+        self.mapping().leader_to_follower(leader)
     }
     /// 0 … 1 → leader gripper angle (the scripted experts' virtual leader).
     pub fn leader_unnormalize(&self, n: f64) -> f64 {
-        self.leader_close + n * (self.leader_open - self.leader_close)
+        self.mapping().leader.unnormalize(n)
     }
     /// Follower gripper angle → finger joint opening (m), linear between the calibration ends.
     pub fn follower_to_finger(&self, follower: f64) -> f64 {

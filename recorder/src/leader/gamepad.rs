@@ -1,0 +1,188 @@
+//! Gamepad teleoperation with gilrs: sticks drive the tool, buttons the gripper and the
+//! episode lifecycle. gilrs runs on its own thread (its context is not `Send`) and forwards
+//! [`PadEvent`]s; tests feed those directly.
+//!
+//! | input | action |
+//! |---|---|
+//! | left stick x / y | tool −y / +x (base frame) |
+//! | right stick y | tool +z |
+//! | right stick x | tool yaw |
+//! | D-pad up/down, left/right | tool pitch, roll |
+//! | right / left trigger (RT, LT) | gripper close / open |
+//! | A (South) | next · B (East) re-record · Y (North) success · X (West) failure |
+//! | Start | stop the session |
+
+use crossbeam_channel::{Receiver, unbounded};
+use gilrs::{Axis, Button, EventType};
+use nalgebra::Vector3;
+
+use super::LeaderError;
+use super::cartesian::{CartesianCommand, CartesianSource};
+use crate::lifecycle::{EventSource, LifecycleEvent};
+
+/// Tool speed at full stick deflection (m/s).
+pub const LINEAR_SPEED: f64 = 0.08;
+/// Tool angular speed at full deflection (rad/s).
+pub const ANGULAR_SPEED: f64 = 0.8;
+/// Stick values below this magnitude count as zero.
+pub const DEADZONE: f32 = 0.12;
+
+/// A gamepad input, already decoded from gilrs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PadEvent {
+    Pressed(Button),
+    Released(Button),
+    Axis(Axis, f32),
+}
+
+/// Gamepad events → Cartesian commands and lifecycle events.
+pub struct GamepadSource {
+    events: Receiver<PadEvent>,
+    axes: [f32; 4],
+    dpad: [f32; 2],
+}
+
+impl GamepadSource {
+    /// A source fed by decoded events (tests).
+    pub fn from_events(events: Receiver<PadEvent>) -> Self {
+        Self {
+            events,
+            axes: [0.0; 4],
+            dpad: [0.0; 2],
+        }
+    }
+
+    /// Opens gilrs on a background thread; fails when no gamepad is connected.
+    pub fn open() -> Result<Self, LeaderError> {
+        let (tx, rx) = unbounded();
+        let (ready_tx, ready_rx) = crossbeam_channel::bounded(1);
+        std::thread::Builder::new()
+            .name("gamepad".into())
+            .spawn(move || {
+                let mut gilrs = match gilrs::Gilrs::new() {
+                    Ok(g) => g,
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e.to_string()));
+                        return;
+                    }
+                };
+                if gilrs.gamepads().next().is_none() {
+                    let _ = ready_tx.send(Err("no gamepad connected".to_string()));
+                    return;
+                }
+                let _ = ready_tx.send(Ok(()));
+                loop {
+                    while let Some(ev) = gilrs.next_event_blocking(None) {
+                        let pad = match ev.event {
+                            EventType::ButtonPressed(b, _) => PadEvent::Pressed(b),
+                            EventType::ButtonReleased(b, _) => PadEvent::Released(b),
+                            EventType::AxisChanged(a, v, _) => PadEvent::Axis(a, v),
+                            _ => continue,
+                        };
+                        if tx.send(pad).is_err() {
+                            return;
+                        }
+                    }
+                }
+            })
+            .map_err(|e| device(e.to_string()))?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(Self::from_events(rx)),
+            Ok(Err(m)) => Err(device(m)),
+            Err(_) => Err(device("gamepad thread ended".into())),
+        }
+    }
+
+    fn drain(&mut self) -> (Option<bool>, Vec<LifecycleEvent>) {
+        use LifecycleEvent as E;
+        let mut gripper = None;
+        let mut events = Vec::new();
+        while let Ok(ev) = self.events.try_recv() {
+            match ev {
+                PadEvent::Axis(a, v) => {
+                    let i = match a {
+                        Axis::LeftStickX => 0,
+                        Axis::LeftStickY => 1,
+                        Axis::RightStickX => 2,
+                        Axis::RightStickY => 3,
+                        _ => continue,
+                    };
+                    self.axes[i] = if v.abs() < DEADZONE { 0.0 } else { v };
+                }
+                PadEvent::Pressed(b) => match b {
+                    Button::RightTrigger | Button::RightTrigger2 => gripper = Some(false),
+                    Button::LeftTrigger | Button::LeftTrigger2 => gripper = Some(true),
+                    Button::DPadUp => self.dpad[0] = 1.0,
+                    Button::DPadDown => self.dpad[0] = -1.0,
+                    Button::DPadRight => self.dpad[1] = 1.0,
+                    Button::DPadLeft => self.dpad[1] = -1.0,
+                    Button::South => events.push(E::Next),
+                    Button::East => events.push(E::ReRecord),
+                    Button::North => events.push(E::MarkSuccess),
+                    Button::West => events.push(E::MarkFailure),
+                    Button::Start => events.push(E::Stop),
+                    _ => {}
+                },
+                PadEvent::Released(b) => match b {
+                    Button::DPadUp | Button::DPadDown => self.dpad[0] = 0.0,
+                    Button::DPadLeft | Button::DPadRight => self.dpad[1] = 0.0,
+                    _ => {}
+                },
+            }
+        }
+        (gripper, events)
+    }
+}
+
+fn device(message: String) -> LeaderError {
+    LeaderError::Device {
+        leader: "gamepad".into(),
+        message,
+    }
+}
+
+impl CartesianSource for GamepadSource {
+    fn name(&self) -> &str {
+        "gamepad"
+    }
+    fn poll(&mut self) -> Result<(CartesianCommand, Vec<LifecycleEvent>), LeaderError> {
+        let (gripper, events) = self.drain();
+        let [lx, ly, rx, ry] = self.axes.map(f64::from);
+        let cmd = CartesianCommand {
+            linear: Vector3::new(ly, -lx, ry) * LINEAR_SPEED,
+            angular: Vector3::new(self.dpad[1] as f64, self.dpad[0] as f64, -rx) * ANGULAR_SPEED,
+            gripper,
+        };
+        Ok((cmd, events))
+    }
+}
+
+impl EventSource for GamepadSource {
+    fn poll_events(&mut self) -> Vec<LifecycleEvent> {
+        self.drain().1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sticks_buttons_and_deadzone() {
+        let (tx, rx) = unbounded();
+        let mut g = GamepadSource::from_events(rx);
+        tx.send(PadEvent::Axis(Axis::LeftStickY, 1.0)).unwrap();
+        tx.send(PadEvent::Axis(Axis::RightStickY, 0.05)).unwrap();
+        tx.send(PadEvent::Pressed(Button::RightTrigger)).unwrap();
+        tx.send(PadEvent::Pressed(Button::East)).unwrap();
+        let (cmd, ev) = CartesianSource::poll(&mut g).unwrap();
+        assert_eq!(cmd.linear, Vector3::new(LINEAR_SPEED, 0.0, 0.0));
+        assert_eq!(cmd.gripper, Some(false));
+        assert_eq!(ev, vec![LifecycleEvent::ReRecord]);
+        // Axes hold their value until changed.
+        assert_eq!(
+            CartesianSource::poll(&mut g).unwrap().0.linear.x,
+            LINEAR_SPEED
+        );
+    }
+}

@@ -1,0 +1,265 @@
+//! One control tick: read the follower, read the leader, map and clamp, command the follower;
+//! and the [`RecordingSink`] through which ticks and frames reach the open episode without
+//! blocking.
+
+use std::sync::Mutex;
+
+use crossbeam_channel::Sender;
+use nalgebra::Isometry3;
+use thiserror::Error;
+
+use super::TeleopMapping;
+use super::clock::JitterStats;
+use super::robot::Robot;
+use crate::arm::{ArmError, JOINTS, JointState};
+use crate::episode::{ArmSample, BodyPose, EpisodeError, EpisodeWriter, Tick, Transform};
+use crate::frame::RgbdFrame;
+use crate::leader::{Leader, LeaderError, LeaderInput};
+
+/// Errors of the control loop.
+#[derive(Debug, Error)]
+pub enum TeleopError {
+    #[error("follower: {0}")]
+    Follower(#[from] ArmError),
+    #[error(transparent)]
+    Leader(#[from] LeaderError),
+    #[error(transparent)]
+    Episode(#[from] EpisodeError),
+}
+
+/// Everything that happened at one tick.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TickRecord {
+    pub stamp_ns: u64,
+    /// Follower state measured at the start of the tick.
+    pub follower: JointState,
+    /// Leader state, where the leader has one.
+    pub leader: Option<JointState>,
+    /// Leader positions (leader space).
+    pub leader_target: [f64; JOINTS],
+    /// The clamped follower command sent.
+    pub command: [f64; JOINTS],
+    /// T_armbase_ee of the measured follower state.
+    pub ee_pose: Option<Isometry3<f64>>,
+    /// The leader finished its demonstration.
+    pub leader_done: bool,
+}
+
+impl TickRecord {
+    /// The episode tick of this record (one arm).
+    pub fn to_tick(&self) -> Tick {
+        Tick {
+            stamp_ns: self.stamp_ns,
+            arms: vec![ArmSample {
+                follower: self.follower,
+                leader: self.leader,
+                action: Some(self.command),
+                ee_pose: self.ee_pose,
+            }],
+        }
+    }
+}
+
+/// Follower, leader and mapping, stepped once per tick by the recorder's control thread.
+pub struct ControlLoop {
+    pub robot: Box<dyn Robot>,
+    pub leader: Box<dyn Leader>,
+    pub mapping: TeleopMapping,
+    last_command: Option<[f64; JOINTS]>,
+    dt: f64,
+}
+
+impl ControlLoop {
+    /// A loop at `control_hz` with the follower's limits.
+    pub fn new(
+        robot: Box<dyn Robot>,
+        leader: Box<dyn Leader>,
+        gripper: crate::station::GripperCalibration,
+        control_hz: f64,
+    ) -> Self {
+        let limits = robot.limits();
+        Self {
+            robot,
+            leader,
+            mapping: TeleopMapping { gripper, limits },
+            last_command: None,
+            dt: 1.0 / control_hz,
+        }
+    }
+
+    /// The last command sent, or the measured position before the first one.
+    fn previous(&mut self) -> Result<[f64; JOINTS], TeleopError> {
+        match self.last_command {
+            Some(c) => Ok(c),
+            None => Ok(self.robot.read()?.position),
+        }
+    }
+
+    /// Tells the leader an episode starts (the scene is prepared).
+    pub fn start_episode(&mut self) -> Result<(), TeleopError> {
+        let follower = self.robot.read()?;
+        let command = self.previous()?;
+        let input = LeaderInput {
+            follower: &follower,
+            command: &command,
+            world: self.robot.world(),
+            recording: true,
+            dt: self.dt,
+        };
+        self.leader.start_episode(&input)?;
+        Ok(())
+    }
+
+    /// Prepares the next scene (simulator: a new layout; the command restarts from the
+    /// measured state).
+    pub fn prepare_episode(&mut self, seed: u64) {
+        self.robot.prepare_episode(seed);
+        self.last_command = None;
+    }
+
+    /// One tick: read follower → read leader → map → clamp → command.
+    pub fn tick(&mut self, stamp_ns: u64, recording: bool) -> Result<TickRecord, TeleopError> {
+        let follower = self.robot.read()?;
+        let previous = match self.last_command {
+            Some(c) => c,
+            None => follower.position,
+        };
+        let input = LeaderInput {
+            follower: &follower,
+            command: &previous,
+            world: self.robot.world(),
+            recording,
+            dt: self.dt,
+        };
+        let out = self.leader.read(&input)?;
+        let command = self.mapping.follower_command(&previous, &out.target);
+        self.robot.command(&command)?;
+        self.last_command = Some(command);
+        Ok(TickRecord {
+            stamp_ns,
+            follower,
+            leader: out.state,
+            leader_target: out.target,
+            command,
+            ee_pose: self.robot.ee_pose(&follower),
+            leader_done: out.done,
+        })
+    }
+
+    /// Advances simulated time (after the tick's snapshot was taken).
+    pub fn advance(&mut self) {
+        self.robot.step();
+    }
+}
+
+/// Timing of a control thread.
+#[derive(Clone, Debug, Default)]
+pub struct ControlReport {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Deadlines skipped because a tick overran.
+    pub skipped: u64,
+    /// Measured period jitter of every tick.
+    pub jitter: JitterStats,
+    /// Ticks the writer dropped.
+    pub dropped_ticks: u64,
+}
+
+struct Open {
+    writer: EpisodeWriter,
+    start_ns: u64,
+}
+
+/// The open episode, shared by the control thread and the camera threads. Every call only
+/// takes a short lock and queues (the writer never blocks); without an open episode items are
+/// ignored. Taps copy what is queued (tests compare files against them).
+#[derive(Default)]
+pub struct RecordingSink {
+    open: Mutex<Option<Open>>,
+    tick_tap: Mutex<Option<Sender<Tick>>>,
+    frame_tap: Mutex<Option<Sender<RgbdFrame>>>,
+}
+
+impl RecordingSink {
+    /// Sends a copy of every queued tick and frame to these channels.
+    pub fn tap(&self, ticks: Sender<Tick>, frames: Sender<RgbdFrame>) {
+        *self.tick_tap.lock().expect("sink poisoned") = Some(ticks);
+        *self.frame_tap.lock().expect("sink poisoned") = Some(frames);
+    }
+
+    /// Opens an episode: items stamped before `start_ns` are ignored.
+    pub fn open(&self, writer: EpisodeWriter, start_ns: u64) {
+        *self.open.lock().expect("sink poisoned") = Some(Open { writer, start_ns });
+    }
+
+    /// Closes the episode and returns its writer.
+    pub fn take(&self) -> Option<EpisodeWriter> {
+        self.open
+            .lock()
+            .expect("sink poisoned")
+            .take()
+            .map(|o| o.writer)
+    }
+
+    /// Whether an episode is open.
+    pub fn is_open(&self) -> bool {
+        self.open.lock().expect("sink poisoned").is_some()
+    }
+
+    fn with(
+        &self,
+        stamp_ns: u64,
+        f: impl FnOnce(&mut EpisodeWriter) -> Result<bool, EpisodeError>,
+    ) -> Option<bool> {
+        let mut g = self.open.lock().expect("sink poisoned");
+        let o = g.as_mut()?;
+        if stamp_ns < o.start_ns {
+            return None;
+        }
+        // A writer whose threads died reports it at finish; here it only drops.
+        Some(f(&mut o.writer).unwrap_or(false))
+    }
+
+    /// Queues a tick: `None` without an open episode, `Some(false)` when dropped.
+    pub fn record_tick(&self, tick: Tick) -> Option<bool> {
+        let tap = self.tick_tap.lock().expect("sink poisoned").clone();
+        let copy = tap.as_ref().map(|_| tick.clone());
+        let r = self.with(tick.stamp_ns, |w| w.record_tick(tick));
+        if r == Some(true)
+            && let (Some(tx), Some(t)) = (tap, copy)
+        {
+            let _ = tx.send(t);
+        }
+        r
+    }
+
+    /// Queues a frame: `None` without an open episode, `Some(false)` when dropped.
+    pub fn record_frame(&self, frame: RgbdFrame) -> Option<bool> {
+        let tap = self.frame_tap.lock().expect("sink poisoned").clone();
+        let copy = tap.as_ref().map(|_| frame.clone());
+        let r = self.with(frame.stamp_ns, |w| w.record_frame(frame));
+        if r == Some(true)
+            && let (Some(tx), Some(f)) = (tap, copy)
+        {
+            let _ = tx.send(f);
+        }
+        r
+    }
+
+    /// Queues `/tf` transforms.
+    pub fn record_transforms(&self, stamp_ns: u64, t: Vec<Transform>) -> Option<bool> {
+        self.with(stamp_ns, |w| w.record_transforms(stamp_ns, t))
+    }
+
+    /// Queues simulator body poses in frame `frame_id`.
+    pub fn record_body_poses(
+        &self,
+        stamp_ns: u64,
+        frame_id: &str,
+        bodies: Vec<BodyPose>,
+    ) -> Option<bool> {
+        self.with(stamp_ns, |w| {
+            w.record_body_poses(stamp_ns, frame_id, bodies)
+        })
+    }
+}
