@@ -2,6 +2,8 @@
 
 mod demo;
 mod images;
+mod inspect_cmd;
+mod record_cmd;
 mod sim_cmd;
 
 use anyhow::Result;
@@ -34,6 +36,18 @@ enum Command {
         #[arg(long)]
         station: Option<PathBuf>,
     },
+    /// Record demonstrations (teleoperated or scripted) into a session directory: one
+    /// `episode_NNNNNN.mcap` per episode plus `index.jsonl`.
+    Record(record_cmd::RecordArgs),
+    /// Channels, rates, health and success of an episode file or a session directory;
+    /// `--recover` repairs a truncated file.
+    Inspect {
+        /// An `.mcap` episode or a session directory.
+        path: PathBuf,
+        /// Write a repaired copy of a truncated episode here.
+        #[arg(long)]
+        recover: Option<PathBuf>,
+    },
     /// The simulated station.
     Sim {
         #[command(subcommand)]
@@ -65,6 +79,8 @@ fn main() -> Result<()> {
             let text = demo::run(sim_cmd::load_station(station.as_deref())?, task, seed, &out)?;
             print!("{text}");
         }
+        Command::Record(args) => print!("{}", record_cmd::run(args)?),
+        Command::Inspect { path, recover } => print!("{}", inspect_cmd::run(&path, recover.as_deref())?),
         Command::Sim { command } => match command {
             SimCommand::Render { task, seed, out, station } => {
                 let task = Task::from_name(&task)?;

@@ -155,6 +155,8 @@ impl Recorder {
             ));
         }
         let session = Session::create(&self.options.out)?;
+        self.sink
+            .set_wait_for_room(self.options.pacing == Pacing::Simulated);
         let stop = Arc::new(AtomicBool::new(false));
         let board = SnapshotBoard::new();
         let mut cams = std::mem::take(&mut self.cameras);

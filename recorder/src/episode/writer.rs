@@ -349,6 +349,12 @@ impl EpisodeWriter {
         }
     }
 
+    /// Whether the queue has room for another item. A producer that may wait (a simulation
+    /// running faster than real time) checks this instead of having items dropped.
+    pub fn has_room(&self) -> bool {
+        self.jobs.as_ref().is_some_and(|j| !j.is_full())
+    }
+
     fn push(&mut self, job: Job) -> Result<bool, EpisodeError> {
         let Some(jobs) = &self.jobs else {
             return Err(self.dead("already closed".into()));

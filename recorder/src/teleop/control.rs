@@ -3,6 +3,8 @@
 //! blocking.
 
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 use crossbeam_channel::Sender;
 use nalgebra::Isometry3;
@@ -176,6 +178,7 @@ struct Open {
 #[derive(Default)]
 pub struct RecordingSink {
     open: Mutex<Option<Open>>,
+    wait_for_room: AtomicBool,
     tick_tap: Mutex<Option<Sender<Tick>>>,
     frame_tap: Mutex<Option<Sender<RgbdFrame>>>,
 }
@@ -185,6 +188,12 @@ impl RecordingSink {
     pub fn tap(&self, ticks: Sender<Tick>, frames: Sender<RgbdFrame>) {
         *self.tick_tap.lock().expect("sink poisoned") = Some(ticks);
         *self.frame_tap.lock().expect("sink poisoned") = Some(frames);
+    }
+
+    /// Simulated pacing: wait for room in the writer's queue instead of dropping (nothing runs
+    /// against a wall clock there).
+    pub fn set_wait_for_room(&self, wait: bool) {
+        self.wait_for_room.store(wait, Ordering::Relaxed);
     }
 
     /// Opens an episode: items stamped before `start_ns` are ignored.
@@ -215,6 +224,11 @@ impl RecordingSink {
         let o = g.as_mut()?;
         if stamp_ns < o.start_ns {
             return None;
+        }
+        if self.wait_for_room.load(Ordering::Relaxed) {
+            while !o.writer.has_room() {
+                std::thread::sleep(Duration::from_micros(200));
+            }
         }
         // A writer whose threads died reports it at finish; here it only drops.
         Some(f(&mut o.writer).unwrap_or(false))

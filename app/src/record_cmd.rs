@@ -1,0 +1,234 @@
+//! `geomvla record`: teleoperated or scripted demonstrations into a session directory.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use geomvla_recorder::arm::Arm;
+use geomvla_recorder::dynamixel::{DynamixelArm, RigConfig};
+use geomvla_recorder::episode::WriterOptions;
+use geomvla_recorder::leader::gamepad::GamepadSource;
+use geomvla_recorder::leader::keyboard::KeyboardSource;
+use geomvla_recorder::leader::{ArmLeader, CartesianLeader, Leader, ScriptedLeader};
+use geomvla_recorder::lifecycle::LifecycleConfig;
+use geomvla_recorder::record::{RecordOptions, Recorder, RecorderStatus};
+use geomvla_recorder::sim::Task;
+use geomvla_recorder::station::GripperCalibration;
+use geomvla_recorder::teleop::{ArmRobot, ControlLoop, Pacing, Robot, SimRobot};
+use std::path::PathBuf;
+
+/// Which follower is recorded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum RobotKind {
+    /// The simulated ALOHA2 station (cameras rendered).
+    Sim,
+    /// A real ALOHA2 side through its Dynamixel rig (`--rig`).
+    Aloha,
+}
+
+/// What drives the follower.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum LeaderKind {
+    /// The task's scripted expert (simulated station only).
+    Scripted,
+    /// The real ALOHA leader arm of `--rig`, torque off.
+    Aloha,
+    /// A gamepad: sticks move the tool through IK, triggers the gripper.
+    Gamepad,
+    /// The terminal keyboard (raw mode): keys move the tool through IK.
+    Keyboard,
+}
+
+/// `geomvla record` arguments.
+#[derive(Args, Debug)]
+pub struct RecordArgs {
+    #[arg(long, value_enum, default_value = "sim")]
+    pub robot: RobotKind,
+    #[arg(long, value_enum, default_value = "scripted")]
+    pub leader: LeaderKind,
+    /// Task name (`geomvla sim tasks` lists the simulated ones).
+    #[arg(long)]
+    pub task: String,
+    /// Instruction stored with every episode (default: the simulated task's).
+    #[arg(long)]
+    pub instruction: Option<String>,
+    /// Episodes to keep.
+    #[arg(long, default_value_t = 1)]
+    pub episodes: u32,
+    /// Session directory (created; episodes are numbered after existing ones).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Layout seed of the first simulated episode (episode k uses seed + k).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Dynamixel rig TOML (`--robot aloha` or `--leader aloha`).
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// Station TOML (default: the built-in simulated ALOHA2 station).
+    #[arg(long)]
+    pub station: Option<PathBuf>,
+    /// Recording time limit per episode (s).
+    #[arg(long, default_value_t = 60.0)]
+    pub episode_time: f64,
+    /// Countdown before each episode (s; default 3, scripted 0).
+    #[arg(long)]
+    pub countdown: Option<f64>,
+    /// Reset period after each episode, teleop on, not recorded (s; default 10, scripted 0).
+    #[arg(long)]
+    pub reset_time: Option<f64>,
+    /// Simulated station with the scripted leader only: run faster than real time (stamps in
+    /// simulated time, cameras in lockstep). The default is real-time 50 Hz pacing.
+    #[arg(long)]
+    pub fast: bool,
+}
+
+fn secs(s: f64, what: &str) -> Result<u64> {
+    if !(s.is_finite() && s >= 0.0) {
+        bail!("--{what} must be a non-negative number of seconds, got {s}");
+    }
+    Ok((s * 1e9) as u64)
+}
+
+/// Runs a recording session; returns the text to print.
+pub fn run(args: RecordArgs) -> Result<String> {
+    let station = crate::sim_cmd::load_station(args.station.as_deref())?;
+    let sim_task = Task::from_name(&args.task).ok();
+    let rig = match &args.rig {
+        Some(p) => Some(RigConfig::load(p)?),
+        None => None,
+    };
+    let need_rig = || {
+        rig.clone()
+            .with_context(|| "--robot aloha and --leader aloha need --rig <rig.toml>")
+    };
+    let scripted = args.leader == LeaderKind::Scripted;
+    if scripted && args.robot != RobotKind::Sim {
+        bail!("--leader scripted needs --robot sim (the expert plans in the simulated world)");
+    }
+    if args.fast && !scripted {
+        bail!("--fast is only for --robot sim --leader scripted (teleop runs in real time)");
+    }
+    let instruction = match (&args.instruction, sim_task) {
+        (Some(i), _) => i.clone(),
+        (None, Some(t)) => t.instruction().to_string(),
+        (None, None) => bail!("task `{}` is not a simulated task: give --instruction", args.task),
+    };
+    let arm = &station.arms[0];
+    let mut gripper = arm.gripper;
+    let robot: Box<dyn Robot> = match args.robot {
+        RobotKind::Sim => {
+            let task = sim_task.with_context(|| {
+                format!("--robot sim needs a simulated task; `{}` is not one (see `geomvla sim tasks`)", args.task)
+            })?;
+            Box::new(SimRobot::new(station.clone(), task, args.seed))
+        }
+        RobotKind::Aloha => {
+            let rig = need_rig()?;
+            gripper = GripperCalibration {
+                leader_open: rig.gripper.leader.open,
+                leader_close: rig.gripper.leader.close,
+                follower_open: rig.gripper.follower.open,
+                follower_close: rig.gripper.follower.close,
+                ..gripper
+            };
+            let follower = DynamixelArm::connect(&rig.follower)?;
+            Box::new(ArmRobot::new(Box::new(follower), rig.follower.limits(), Some(arm.follower.clone()))?)
+        }
+    };
+    let mut keyboard_events = true;
+    let leader: Box<dyn Leader> = match args.leader {
+        LeaderKind::Scripted => Box::new(ScriptedLeader::new(sim_task.expect("checked: sim robot"), gripper)),
+        LeaderKind::Aloha => {
+            let leader: Box<dyn Arm> = Box::new(DynamixelArm::connect(&need_rig()?.leader)?);
+            Box::new(ArmLeader::new(leader)?)
+        }
+        LeaderKind::Gamepad => {
+            Box::new(CartesianLeader::new(arm.follower.clone(), gripper, Box::new(GamepadSource::open()?)))
+        }
+        LeaderKind::Keyboard => {
+            keyboard_events = false;
+            Box::new(CartesianLeader::new(arm.follower.clone(), gripper, Box::new(KeyboardSource::terminal()?)))
+        }
+    };
+    let idle = if scripted { 0.0 } else { 3.0 };
+    let lifecycle = LifecycleConfig {
+        countdown_ns: secs(args.countdown.unwrap_or(idle), "countdown")?,
+        time_limit_ns: secs(args.episode_time, "episode-time")?,
+        reset_ns: secs(args.reset_time.unwrap_or(if scripted { 0.0 } else { 10.0 }), "reset-time")?,
+        episodes: args.episodes,
+    };
+    let control_hz = station.control_hz;
+    let options = RecordOptions {
+        task: args.task.clone(),
+        instruction,
+        sim_task,
+        robot: match args.robot {
+            RobotKind::Sim => "aloha2-sim".into(),
+            RobotKind::Aloha => "aloha2".into(),
+        },
+        seed: args.seed,
+        lifecycle,
+        pacing: if args.fast { Pacing::Simulated } else { Pacing::RealTime },
+        writer: WriterOptions {
+            queue_capacity: 256,
+            ..WriterOptions::default()
+        },
+        write: true,
+        out: args.out.clone(),
+    };
+    let (tx, rx) = crossbeam_channel::unbounded();
+    let control = ControlLoop::new(robot, leader, gripper, control_hz);
+    let mut recorder = Recorder::new(station, control, options).with_status(tx);
+    if args.robot == RobotKind::Sim {
+        recorder = recorder.with_sim_cameras();
+    }
+    // Lifecycle keys from the terminal when it is interactive (the keyboard leader has them).
+    if keyboard_events && std::io::IsTerminal::is_terminal(&std::io::stdin()) {
+        recorder = recorder.add_events(Box::new(KeyboardSource::terminal()?));
+        eprintln!("keys: N next · R re-record · S/F mark success/failure · Q stop");
+    }
+    let printer = std::thread::spawn(move || {
+        for s in rx {
+            match s {
+                RecorderStatus::Countdown { slot } => eprintln!("countdown: episode slot {slot}"),
+                RecorderStatus::Recording { episode } => eprintln!("recording episode {episode}"),
+                RecorderStatus::Saved(e) => eprintln!(
+                    "saved {}: success {} · {:.1} s · {:.1} Hz control{}",
+                    e.file,
+                    e.success,
+                    e.duration_s,
+                    e.health.control_hz,
+                    if e.health.healthy { "" } else { " · UNHEALTHY" }
+                ),
+                RecorderStatus::Discarded { episode } => eprintln!("discarded episode {episode}"),
+                RecorderStatus::Reset => eprintln!("reset period"),
+                RecorderStatus::Stopped => break,
+            }
+        }
+    });
+    let report = recorder.run()?;
+    let _ = printer.join();
+    let mut text = format!("session {}\n", report.dir.display());
+    let ok = report.episodes.iter().filter(|e| e.success).count();
+    text += &format!(
+        "{} episodes, {ok} successful, {} unhealthy\n",
+        report.episodes.len(),
+        report.episodes.iter().filter(|e| !e.health.healthy).count()
+    );
+    let j = &report.control.jitter;
+    text += &format!(
+        "control loop: {} ticks, jitter p50 {:.3} ms p99 {:.3} ms worst {:.3} ms, {} deadlines skipped, {} ticks dropped\n",
+        report.control.ticks,
+        j.quantile(0.5) * 1e3,
+        j.quantile(0.99) * 1e3,
+        j.worst() * 1e3,
+        report.control.skipped,
+        report.control.dropped_ticks
+    );
+    for c in &report.cameras {
+        text += &format!("camera {}: {} frames recorded, {} dropped", c.camera, c.recorded, c.dropped);
+        if let Some(e) = &c.error {
+            text += &format!(", error: {e}");
+        }
+        text.push('\n');
+    }
+    Ok(text)
+}

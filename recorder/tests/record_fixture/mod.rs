@@ -1,0 +1,65 @@
+//! Shared setup of the recording tests: a simulated station with small cameras and a
+//! recorder for the scripted expert.
+
+#![allow(dead_code)]
+
+use std::path::Path;
+
+use geomvla_recorder::episode::WriterOptions;
+use geomvla_recorder::leader::ScriptedLeader;
+use geomvla_recorder::lifecycle::LifecycleConfig;
+use geomvla_recorder::record::{RecordOptions, Recorder};
+use geomvla_recorder::sim::Task;
+use geomvla_recorder::station::StationConfig;
+use geomvla_recorder::teleop::{ControlLoop, Pacing, SimRobot};
+
+pub const S: u64 = 1_000_000_000;
+
+/// The built-in station with 160×120 cameras (same fields of view), so tests stay fast.
+pub fn small_station() -> StationConfig {
+    let text = geomvla_assets::ALOHA2_SIM_STATION
+        .replace("width = 640", "width = 160")
+        .replace("height = 480", "height = 120")
+        .replace("fx = 460.0", "fx = 115.0")
+        .replace("fy = 460.0", "fy = 115.0")
+        .replace("cx = 319.5", "cx = 79.5")
+        .replace("cy = 239.5", "cy = 59.5");
+    let s = StationConfig::from_toml_str(&text, "small_station.toml", None).unwrap();
+    assert!(s.cameras.iter().all(|c| c.intrinsics.width == 160));
+    s
+}
+
+/// A recorder of the scripted `task` expert on `station`.
+pub fn scripted_recorder(
+    station: StationConfig,
+    task: Task,
+    out: &Path,
+    lifecycle: LifecycleConfig,
+    pacing: Pacing,
+) -> Recorder {
+    let gripper = station.arms[0].gripper;
+    let robot = SimRobot::new(station.clone(), task, 3);
+    let leader = ScriptedLeader::new(task, gripper);
+    let control = ControlLoop::new(
+        Box::new(robot),
+        Box::new(leader),
+        gripper,
+        station.control_hz,
+    );
+    let options = RecordOptions {
+        task: task.name().into(),
+        instruction: task.instruction().into(),
+        sim_task: Some(task),
+        robot: "aloha2-sim".into(),
+        seed: 3,
+        lifecycle,
+        pacing,
+        writer: WriterOptions {
+            queue_capacity: 1024,
+            ..WriterOptions::default()
+        },
+        write: true,
+        out: out.to_path_buf(),
+    };
+    Recorder::new(station, control, options)
+}
