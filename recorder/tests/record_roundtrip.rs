@@ -7,7 +7,7 @@ use std::collections::HashMap;
 
 use geomvla_recorder::episode::{EpisodeReader, EpisodeStatus, Session};
 use geomvla_recorder::lifecycle::LifecycleConfig;
-use geomvla_recorder::sim::Task;
+use geomvla_recorder::sim::{Task, camera_due};
 use geomvla_recorder::teleop::Pacing;
 use record_fixture::*;
 
@@ -35,9 +35,12 @@ fn recorded_sim_episode_reads_back() {
     let ticks: Vec<_> = trx.try_iter().collect();
     let frames: Vec<_> = frx.try_iter().collect();
 
-    // 1.5 s at 50 Hz, 30 fps × 3 cameras, nothing dropped in lockstep.
+    // 1.5 s at 50 Hz; 30 fps × 3 cameras (the first tick and every 1/30 s after it), nothing
+    // dropped in lockstep.
     assert_eq!(ticks.len(), 75);
-    assert_eq!(frames.len(), 45 * 3);
+    let due = (1..=75).filter(|&s| camera_due(s, 50.0, 30.0)).count();
+    assert_eq!(due, 46);
+    assert_eq!(frames.len(), due * 3);
     assert_eq!(report.control.dropped_ticks, 0);
     assert!(
         report
