@@ -73,12 +73,11 @@ fn leader_drives_follower_within_limits_and_max_step() {
     for k in 0..30u64 {
         let rec = control.tick(k * 20_000_000, false).unwrap();
         let prev = previous.unwrap_or(rec.follower.position);
-        for i in 0..JOINTS {
-            let c = rec.command[i];
+        for (i, (&c, &p)) in rec.command.iter().zip(&prev).enumerate() {
             assert!(
-                (c - prev[i]).abs() <= limits.max_step[i] + 1e-9,
+                (c - p).abs() <= limits.max_step[i] + 1e-9,
                 "tick {k} joint {i}: step {} > {}",
-                (c - prev[i]).abs(),
+                (c - p).abs(),
                 limits.max_step[i]
             );
             assert!(c >= limits.lower[i] - 1e-9 && c <= limits.upper[i] + 1e-9);

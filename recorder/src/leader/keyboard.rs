@@ -11,7 +11,7 @@
 //! | `S` / `F` | mark the episode a success / failure |
 //! | `Q`, Esc, Ctrl-C | stop the session |
 
-use crossbeam_channel::{Receiver, TryRecvError, unbounded};
+use crossbeam_channel::{Receiver, unbounded};
 use nalgebra::Vector3;
 
 use super::LeaderError;
@@ -108,15 +108,12 @@ impl KeyboardSource {
     fn drain(&mut self) -> (Option<bool>, Vec<LifecycleEvent>) {
         let mut gripper = None;
         let mut events = Vec::new();
-        loop {
-            match self.keys.try_recv() {
-                Ok(b) => match map_key(b) {
-                    Some(KeyAction::Move { axis, sign }) => self.active[axis] = (sign, HOLD_TICKS),
-                    Some(KeyAction::Gripper(open)) => gripper = Some(open),
-                    Some(KeyAction::Lifecycle(e)) => events.push(e),
-                    None => {}
-                },
-                Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
+        while let Ok(b) = self.keys.try_recv() {
+            match map_key(b) {
+                Some(KeyAction::Move { axis, sign }) => self.active[axis] = (sign, HOLD_TICKS),
+                Some(KeyAction::Gripper(open)) => gripper = Some(open),
+                Some(KeyAction::Lifecycle(e)) => events.push(e),
+                None => {}
             }
         }
         (gripper, events)
