@@ -13,7 +13,12 @@ fn health_line(h: &Health) -> String {
         flag(h.control_hz, h.target_control_hz)
     );
     for (cam, fps) in &h.camera_fps {
-        let _ = write!(s, " · {cam} {fps:.1}/{:.0} fps{}", h.target_camera_fps, flag(*fps, h.target_camera_fps));
+        let _ = write!(
+            s,
+            " · {cam} {fps:.1}/{:.0} fps{}",
+            h.target_camera_fps,
+            flag(*fps, h.target_camera_fps)
+        );
     }
     let _ = write!(
         s,
@@ -26,7 +31,11 @@ fn health_line(h: &Health) -> String {
 }
 
 fn flag(rate: f64, target: f64) -> &'static str {
-    if rate < HEALTHY_FRACTION * target { " (LOW)" } else { "" }
+    if rate < HEALTHY_FRACTION * target {
+        " (LOW)"
+    } else {
+        ""
+    }
 }
 
 /// Describes one episode file.
@@ -43,7 +52,11 @@ pub fn episode(path: &Path) -> Result<String> {
         m.instruction,
         m.robot,
         m.status,
-        if r.is_complete() { "" } else { " · TRUNCATED (use --recover)" }
+        if r.is_complete() {
+            ""
+        } else {
+            " · TRUNCATED (use --recover)"
+        }
     )?;
     match m.success {
         Some(s) => writeln!(t, "success: {s}")?,
@@ -52,9 +65,16 @@ pub fn episode(path: &Path) -> Result<String> {
     if let Some((a, b)) = r.time_range() {
         writeln!(t, "duration: {:.2} s", (b - a) as f64 / 1e9)?;
     }
-    writeln!(t, "{:<32} {:<28} {:>8} {:>9}", "topic", "schema", "messages", "rate Hz")?;
+    writeln!(
+        t,
+        "{:<32} {:<28} {:>8} {:>9}",
+        "topic", "schema", "messages", "rate Hz"
+    )?;
     for c in r.channels() {
-        let target = if c.topic.ends_with("/joint_states") || c.topic == "/action" || c.topic.ends_with("/ee_pose") {
+        let target = if c.topic.ends_with("/joint_states")
+            || c.topic == "/action"
+            || c.topic.ends_with("/ee_pose")
+        {
             Some(m.control_hz)
         } else if c.topic.ends_with("/color") || c.topic.ends_with("/depth") {
             Some(m.camera_fps)
@@ -83,7 +103,12 @@ pub fn episode(path: &Path) -> Result<String> {
 pub fn session(dir: &Path) -> Result<String> {
     let s = Session::open(dir)?;
     let mut t = String::new();
-    writeln!(t, "session {} · {} episodes", dir.display(), s.entries().len())?;
+    writeln!(
+        t,
+        "session {} · {} episodes",
+        dir.display(),
+        s.entries().len()
+    )?;
     let mut unhealthy = 0;
     for e in s.entries() {
         unhealthy += usize::from(!e.health.healthy);
@@ -106,7 +131,10 @@ pub fn session(dir: &Path) -> Result<String> {
 pub fn run(path: &Path, recover_to: Option<&Path>) -> Result<String> {
     if let Some(out) = recover_to {
         if path.is_dir() {
-            bail!("--recover takes an episode file, {} is a directory", path.display());
+            bail!(
+                "--recover takes an episode file, {} is a directory",
+                path.display()
+            );
         }
         let r = recover(path, out)?;
         let mut t = format!(
@@ -116,7 +144,11 @@ pub fn run(path: &Path, recover_to: Option<&Path>) -> Result<String> {
             r.messages,
             r.last_ns as f64 / 1e9,
             r.lost_bytes,
-            if r.source_complete { " (source was complete)" } else { "" }
+            if r.source_complete {
+                " (source was complete)"
+            } else {
+                ""
+            }
         );
         if !r.skipped_chunks.is_empty() {
             t += &format!("skipped damaged chunks at offsets {:?}\n", r.skipped_chunks);
@@ -124,5 +156,9 @@ pub fn run(path: &Path, recover_to: Option<&Path>) -> Result<String> {
         t += &episode(out)?;
         return Ok(t);
     }
-    if path.is_dir() { session(path) } else { episode(path) }
+    if path.is_dir() {
+        session(path)
+    } else {
+        episode(path)
+    }
 }

@@ -3,6 +3,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use geomvla_recorder::arm::Arm;
+use geomvla_recorder::cameras::V4l2Camera;
 use geomvla_recorder::dynamixel::{DynamixelArm, RigConfig};
 use geomvla_recorder::episode::WriterOptions;
 use geomvla_recorder::leader::gamepad::GamepadSource;
@@ -74,6 +75,10 @@ pub struct RecordArgs {
     /// Reset period after each episode, teleop on, not recorded (s; default 10, scripted 0).
     #[arg(long)]
     pub reset_time: Option<f64>,
+    /// A V4L2/UVC webcam for a station camera, `NAME=DEVICE` (e.g. `front=/dev/video0`),
+    /// colour only, at the station camera's size; repeatable, `--robot aloha` only.
+    #[arg(long = "camera", value_name = "NAME=DEVICE")]
+    pub cameras: Vec<String>,
     /// Simulated station with the scripted leader only: run faster than real time (stamps in
     /// simulated time, cameras in lockstep). The default is real-time 50 Hz pacing.
     #[arg(long)]
@@ -109,14 +114,20 @@ pub fn run(args: RecordArgs) -> Result<String> {
     let instruction = match (&args.instruction, sim_task) {
         (Some(i), _) => i.clone(),
         (None, Some(t)) => t.instruction().to_string(),
-        (None, None) => bail!("task `{}` is not a simulated task: give --instruction", args.task),
+        (None, None) => bail!(
+            "task `{}` is not a simulated task: give --instruction",
+            args.task
+        ),
     };
     let arm = &station.arms[0];
     let mut gripper = arm.gripper;
     let robot: Box<dyn Robot> = match args.robot {
         RobotKind::Sim => {
             let task = sim_task.with_context(|| {
-                format!("--robot sim needs a simulated task; `{}` is not one (see `geomvla sim tasks`)", args.task)
+                format!(
+                    "--robot sim needs a simulated task; `{}` is not one (see `geomvla sim tasks`)",
+                    args.task
+                )
             })?;
             Box::new(SimRobot::new(station.clone(), task, args.seed))
         }
@@ -130,32 +141,50 @@ pub fn run(args: RecordArgs) -> Result<String> {
                 ..gripper
             };
             let follower = DynamixelArm::connect(&rig.follower)?;
-            Box::new(ArmRobot::new(Box::new(follower), rig.follower.limits(), Some(arm.follower.clone()))?)
+            Box::new(ArmRobot::new(
+                Box::new(follower),
+                rig.follower.limits(),
+                Some(arm.follower.clone()),
+            )?)
         }
     };
     let mut keyboard_events = true;
     let leader: Box<dyn Leader> = match args.leader {
-        LeaderKind::Scripted => Box::new(ScriptedLeader::new(sim_task.expect("checked: sim robot"), gripper)),
+        LeaderKind::Scripted => Box::new(ScriptedLeader::new(
+            sim_task.expect("checked: sim robot"),
+            gripper,
+        )),
         LeaderKind::Aloha => {
             let leader: Box<dyn Arm> = Box::new(DynamixelArm::connect(&need_rig()?.leader)?);
             Box::new(ArmLeader::new(leader)?)
         }
-        LeaderKind::Gamepad => {
-            Box::new(CartesianLeader::new(arm.follower.clone(), gripper, Box::new(GamepadSource::open()?)))
-        }
+        LeaderKind::Gamepad => Box::new(CartesianLeader::new(
+            arm.follower.clone(),
+            gripper,
+            Box::new(GamepadSource::open()?),
+        )),
         LeaderKind::Keyboard => {
             keyboard_events = false;
-            Box::new(CartesianLeader::new(arm.follower.clone(), gripper, Box::new(KeyboardSource::terminal()?)))
+            Box::new(CartesianLeader::new(
+                arm.follower.clone(),
+                gripper,
+                Box::new(KeyboardSource::terminal()?),
+            ))
         }
     };
     let idle = if scripted { 0.0 } else { 3.0 };
     let lifecycle = LifecycleConfig {
         countdown_ns: secs(args.countdown.unwrap_or(idle), "countdown")?,
         time_limit_ns: secs(args.episode_time, "episode-time")?,
-        reset_ns: secs(args.reset_time.unwrap_or(if scripted { 0.0 } else { 10.0 }), "reset-time")?,
+        reset_ns: secs(
+            args.reset_time.unwrap_or(if scripted { 0.0 } else { 10.0 }),
+            "reset-time",
+        )?,
         episodes: args.episodes,
     };
     let control_hz = station.control_hz;
+    let camera_hz = station.camera_hz;
+    let station_cameras = station.cameras.clone();
     let options = RecordOptions {
         task: args.task.clone(),
         instruction,
@@ -166,7 +195,11 @@ pub fn run(args: RecordArgs) -> Result<String> {
         },
         seed: args.seed,
         lifecycle,
-        pacing: if args.fast { Pacing::Simulated } else { Pacing::RealTime },
+        pacing: if args.fast {
+            Pacing::Simulated
+        } else {
+            Pacing::RealTime
+        },
         writer: WriterOptions {
             queue_capacity: 256,
             ..WriterOptions::default()
@@ -178,7 +211,21 @@ pub fn run(args: RecordArgs) -> Result<String> {
     let control = ControlLoop::new(robot, leader, gripper, control_hz);
     let mut recorder = Recorder::new(station, control, options).with_status(tx);
     if args.robot == RobotKind::Sim {
+        if !args.cameras.is_empty() {
+            bail!("--camera is for --robot aloha; the simulated station renders its own cameras");
+        }
         recorder = recorder.with_sim_cameras();
+    }
+    for c in &args.cameras {
+        let (name, device) = c.split_once('=').with_context(|| {
+            format!("--camera `{c}`: expected NAME=DEVICE, e.g. front=/dev/video0")
+        })?;
+        let cam = station_cameras
+            .iter()
+            .find(|k| k.name == name)
+            .with_context(|| format!("--camera `{c}`: the station has no camera `{name}`"))?;
+        let v4l2 = V4l2Camera::open(device, name, cam.intrinsics, camera_hz, recorder.clock())?;
+        recorder = recorder.add_camera(Box::new(v4l2));
     }
     // Lifecycle keys from the terminal when it is interactive (the keyboard leader has them).
     if keyboard_events && std::io::IsTerminal::is_terminal(&std::io::stdin()) {
@@ -196,7 +243,11 @@ pub fn run(args: RecordArgs) -> Result<String> {
                     e.success,
                     e.duration_s,
                     e.health.control_hz,
-                    if e.health.healthy { "" } else { " · UNHEALTHY" }
+                    if e.health.healthy {
+                        ""
+                    } else {
+                        " · UNHEALTHY"
+                    }
                 ),
                 RecorderStatus::Discarded { episode } => eprintln!("discarded episode {episode}"),
                 RecorderStatus::Reset => eprintln!("reset period"),
@@ -224,7 +275,10 @@ pub fn run(args: RecordArgs) -> Result<String> {
         report.control.dropped_ticks
     );
     for c in &report.cameras {
-        text += &format!("camera {}: {} frames recorded, {} dropped", c.camera, c.recorded, c.dropped);
+        text += &format!(
+            "camera {}: {} frames recorded, {} dropped",
+            c.camera, c.recorded, c.dropped
+        );
         if let Some(e) = &c.error {
             text += &format!(", error: {e}");
         }

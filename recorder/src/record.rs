@@ -142,6 +142,11 @@ impl Recorder {
         self
     }
 
+    /// The clock that stamps ticks (give it to real cameras).
+    pub fn clock(&self) -> Clock {
+        self.clock
+    }
+
     /// The sink shared with the cameras (tests tap it).
     pub fn sink(&self) -> Arc<RecordingSink> {
         self.sink.clone()

@@ -3,12 +3,13 @@
 //! that captures frames and hands them to the episode writer without ever blocking the
 //! control loop.
 //!
-//! Real webcams: a V4L2/UVC backend is not implemented (see the crate README / report); the
-//! trait is what it would implement.
+//! Real webcams: [`v4l2::V4l2Camera`] (V4L2/UVC colour, MJPEG or YUYV, no depth).
 
 pub mod sim;
+pub mod v4l2;
 
 pub use sim::{SimCamera, SnapshotBoard, WorldSnapshot};
+pub use v4l2::V4l2Camera;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
