@@ -12,6 +12,8 @@
 //! | A (South) | next · B (East) re-record · Y (North) success · X (West) failure |
 //! | Start | stop the session |
 
+use std::time::Duration;
+
 use crossbeam_channel::{Receiver, unbounded};
 use gilrs::{Axis, Button, EventType};
 use nalgebra::Vector3;
@@ -72,16 +74,20 @@ impl GamepadSource {
                 }
                 let _ = ready_tx.send(Ok(()));
                 loop {
-                    while let Some(ev) = gilrs.next_event_blocking(None) {
-                        let pad = match ev.event {
-                            EventType::ButtonPressed(b, _) => PadEvent::Pressed(b),
-                            EventType::ButtonReleased(b, _) => PadEvent::Released(b),
-                            EventType::AxisChanged(a, v, _) => PadEvent::Axis(a, v),
-                            _ => continue,
-                        };
-                        if tx.send(pad).is_err() {
-                            return;
-                        }
+                    let Some(ev) = gilrs.next_event_blocking(Some(Duration::from_millis(100)))
+                    else {
+                        // Timeout (or a gilrs hiccup): wait again; a recorder that went away
+                        // is noticed on the next send.
+                        continue;
+                    };
+                    let pad = match ev.event {
+                        EventType::ButtonPressed(b, _) => PadEvent::Pressed(b),
+                        EventType::ButtonReleased(b, _) => PadEvent::Released(b),
+                        EventType::AxisChanged(a, v, _) => PadEvent::Axis(a, v),
+                        _ => continue,
+                    };
+                    if tx.send(pad).is_err() {
+                        return;
                     }
                 }
             })
