@@ -123,7 +123,9 @@ fn main() -> Result<()> {
             print!("{text}");
         }
         Command::Record(args) => print!("{}", record_cmd::run(args)?),
-        Command::Inspect { path, recover } => print!("{}", inspect_cmd::run(&path, recover.as_deref())?),
+        Command::Inspect { path, recover } => {
+            print!("{}", inspect_cmd::run(&path, recover.as_deref())?)
+        }
         Command::Sim { command } => match command {
             SimCommand::Render {
                 task,

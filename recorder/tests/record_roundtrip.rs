@@ -35,11 +35,11 @@ fn recorded_sim_episode_reads_back() {
     let ticks: Vec<_> = trx.try_iter().collect();
     let frames: Vec<_> = frx.try_iter().collect();
 
-    // 1.5 s at 50 Hz; 30 fps × 3 cameras (the first tick and every 1/30 s after it), nothing
+    // 1.5 s at 50 Hz; 30 fps × 3 cameras (t = 0, 1/30 s, … < 1.5 s: 45 frames each), nothing
     // dropped in lockstep.
     assert_eq!(ticks.len(), 75);
     let due = (1..=75).filter(|&s| camera_due(s, 50.0, 30.0)).count();
-    assert_eq!(due, 46);
+    assert_eq!(due, 45);
     assert_eq!(frames.len(), due * 3);
     assert_eq!(report.control.dropped_ticks, 0);
     assert!(
