@@ -14,7 +14,7 @@ use thiserror::Error;
 pub enum StationError {
     #[error("{file}: {message}")]
     Invalid { file: String, message: String },
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read")]
     Io {
         file: String,
         source: std::io::Error,
