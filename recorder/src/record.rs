@@ -435,11 +435,20 @@ impl ControlThread {
                 if self.options.write {
                     let mut meta = self.meta.clone();
                     meta.episode = n;
-                    let attachments = [EpisodeAttachment {
+                    let mut attachments = vec![EpisodeAttachment {
                         name: "station.toml".into(),
                         media_type: "application/toml".into(),
                         data: self.station.source_text.clone().into_bytes(),
                     }];
+                    for arm in &self.station.arms {
+                        attachments.extend(arm.urdf_files.iter().map(|(name, text)| {
+                            EpisodeAttachment {
+                                name: name.clone(),
+                                media_type: "application/xml".into(),
+                                data: text.clone().into_bytes(),
+                            }
+                        }));
+                    }
                     let writer = EpisodeWriter::create(
                         &self.session.episode_path(n),
                         meta,

@@ -136,6 +136,8 @@ pub struct ArmConfig {
     pub follower: ArmModel,
     pub leader: ArmModel,
     pub gripper: GripperCalibration,
+    /// The follower and leader URDFs as read: `(file name, text)`, for episode attachments.
+    pub urdf_files: Vec<(String, String)>,
 }
 
 /// Where a camera is mounted.
@@ -230,6 +232,18 @@ impl StationConfig {
                 follower: ArmModel::from_urdf_str(&follower_text, &follower_origin)?,
                 leader: ArmModel::from_urdf_str(&leader_text, &leader_origin)?,
                 gripper: a.gripper,
+                urdf_files: [
+                    (&follower_origin, follower_text),
+                    (&leader_origin, leader_text),
+                ]
+                .into_iter()
+                .map(|(origin, text)| {
+                    let name = Path::new(origin)
+                        .file_name()
+                        .map_or(origin.clone(), |n| n.to_string_lossy().into_owned());
+                    (name, text)
+                })
+                .collect(),
             });
         }
         let mut cameras = Vec::new();

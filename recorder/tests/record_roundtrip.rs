@@ -61,6 +61,16 @@ fn recorded_sim_episode_reads_back() {
     assert!(reader.is_complete());
     assert_eq!(reader.meta().status, EpisodeStatus::Finished);
     assert_eq!(reader.meta().instruction, Task::StackBlocks.instruction());
+    // The station config and both arms' URDFs travel with the episode.
+    let names: Vec<&str> = reader
+        .attachments()
+        .iter()
+        .map(|a| a.name.as_str())
+        .collect();
+    assert_eq!(names, ["station.toml", "vx300s.urdf", "wx250s.urdf"]);
+    assert!(
+        String::from_utf8_lossy(&reader.attachments()[1].data).contains("<robot name=\"vx300s\">")
+    );
     let steps: Vec<_> = reader.steps().map(Result::unwrap).collect();
     assert_eq!(steps.len(), ticks.len());
     for (s, t) in steps.iter().zip(&ticks) {
