@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::action::{PROPRIO_DIM, VelocityOutput};
 use crate::flow;
+use crate::layers::block3d::geometric_context;
 use crate::layers::{GeometricBlock, KeyValues, LayerNorm, Mlp, layer_norm};
 use crate::rope3d::Rope3d;
 
@@ -138,7 +139,6 @@ impl JointDenoiser {
     /// Projects the context once per query.
     pub fn prepare(&self, c: JointConditioning) -> Result<JointContext> {
         let b = c.scene.dim(0)?;
-        let (dtype, dev) = (c.scene.dtype(), c.scene.device());
         let scene = self
             .scene_proj
             .forward(&self.scene_norm.forward(c.scene)?)?;
@@ -149,17 +149,13 @@ impl JointDenoiser {
             .action_proj
             .forward(&self.action_norm.forward(&c.action.features)?)?;
         let positions = c.action.positions.detach();
-        let ctx = Tensor::cat(&[&scene, &action, &lang], 1)?;
-        let tables = self
-            .rope
-            .tables(c.scene_positions)?
-            .cat(&self.rope.tables(&positions)?)?
-            .cat(&self.rope.identity_tables(b, lang.dim(1)?, dtype, dev)?)?;
-        let kv = self
-            .blocks
-            .iter()
-            .map(|blk| blk.context(&ctx, &tables))
-            .collect::<Result<Vec<_>>>()?;
+        let kv = geometric_context(
+            &self.blocks,
+            &self.rope,
+            (&scene, c.scene_positions),
+            (&action, &positions),
+            &lang,
+        )?;
         let cond = self
             .proprio_cond
             .forward(&c.proprio.reshape((b, self.arms * PROPRIO_DIM))?)?;

@@ -13,6 +13,7 @@ use nalgebra::Isometry3;
 use super::config::ActionConfig;
 use super::mode::ActionMode;
 use crate::flow;
+use crate::layers::block3d::geometric_context;
 use crate::layers::{GeometricBlock, KeyValues, LayerNorm, Mlp, layer_norm};
 use crate::rope3d::{Rope3d, RopeTables};
 use crate::rotation::RotationFormat;
@@ -192,22 +193,17 @@ impl ActionDenoiser {
                 c.proprio.dims()
             );
         }
-        let (dtype, dev) = (c.scene.dtype(), c.scene.device());
         let scene = self.ctx_proj.forward(&self.ctx_norm.forward(c.scene)?)?;
         let lang = self.ctx_proj.forward(&self.ctx_norm.forward(c.language)?)?;
         let proprio = self.proprio_token.forward(c.proprio)?;
         let current_positions = c.proprio.narrow(D::Minus1, 0, 3)?.contiguous()?;
-        let ctx = Tensor::cat(&[&scene, &proprio, &lang], 1)?;
-        let tables = self
-            .rope
-            .tables(c.scene_positions)?
-            .cat(&self.rope.tables(&current_positions)?)?
-            .cat(&self.rope.identity_tables(b, lang.dim(1)?, dtype, dev)?)?;
-        let kv = self
-            .blocks
-            .iter()
-            .map(|blk| blk.context(&ctx, &tables))
-            .collect::<Result<Vec<_>>>()?;
+        let kv = geometric_context(
+            &self.blocks,
+            &self.rope,
+            (&scene, c.scene_positions),
+            (&proprio, &current_positions),
+            &lang,
+        )?;
         let cond = self
             .proprio_cond
             .forward(&c.proprio.reshape((b, arms * PROPRIO_DIM))?)?;

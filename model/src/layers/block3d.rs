@@ -5,7 +5,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::{AdaLnFfn, Attention3d, KeyValues, LayerNorm, layer_norm};
-use crate::rope3d::RopeTables;
+use crate::rope3d::{Rope3d, RopeTables};
 
 /// One cross-attention / self-attention / adaLN-FFN block with 3D RoPE.
 #[derive(Clone, Debug)]
@@ -56,4 +56,26 @@ impl GeometricBlock {
         let x = (&x + self.self_attn.forward(&n, tables, &n, tables)?)?;
         self.ffn.forward(&x, cond)
     }
+}
+
+/// Keys and values, for every block, of a denoiser's context `[scene; anchored; language]`:
+/// scene tokens and the anchored tokens (proprioception, or action tokens for the joint
+/// denoiser) carry base-frame positions for the 3D RoPE, language tokens carry none.
+pub fn geometric_context(
+    blocks: &[GeometricBlock],
+    rope: &Rope3d,
+    (scene, scene_positions): (&Tensor, &Tensor),
+    (anchored, anchored_positions): (&Tensor, &Tensor),
+    language: &Tensor,
+) -> Result<Vec<KeyValues>> {
+    let (b, dtype, dev) = (scene.dim(0)?, scene.dtype(), scene.device());
+    let ctx = Tensor::cat(&[scene, anchored, language], 1)?;
+    let tables = rope
+        .tables(scene_positions)?
+        .cat(&rope.tables(anchored_positions)?)?
+        .cat(&rope.identity_tables(b, language.dim(1)?, dtype, dev)?)?;
+    blocks
+        .iter()
+        .map(|blk| blk.context(&ctx, &tables))
+        .collect()
 }
