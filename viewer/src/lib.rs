@@ -1,6 +1,9 @@
-//! geomvla-viewer: Rerun logging and the offscreen 3D renderer (issues 5 and 6).
+//! geomvla-viewer: Rerun logging and the offscreen 3D renderer of the visual debugger.
 //!
-//! Converts recorder episodes into model observations and draws what the policy saw and
-//! predicted.
+//! Converts recorder episodes into model observations, queries the policy and turns what it
+//! saw and predicted into [`debug_frame::DebugFrame`]s, which the Rerun logger, the GUI and the
+//! headless snapshots draw.
 pub use geomvla_model as model;
 pub use geomvla_recorder as recorder;
+
+pub mod debug_frame;
