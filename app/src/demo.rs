@@ -1,79 +1,133 @@
-//! `geomvla demo`: one scripted episode on the simulated station, headless, with camera frames
-//! and a summary written to the output folder.
+//! `geomvla demo`: records a scripted episode on the simulated station, replays it through a
+//! tiny random-initialised GeomVLA into an `.rrd`, and writes camera PNGs and a summary —
+//! headless, no viewer needed.
 
 use crate::images::write_frame_pngs;
+use crate::record_cmd::{LeaderKind, RecordArgs, RobotKind, record, report_text};
+use crate::replay_cmd::replay_to;
 use anyhow::{Context, Result};
-use geomvla_recorder::frame::RgbdFrame;
-use geomvla_recorder::sim::{StationCameras, Task, camera_due, run_scripted};
-use geomvla_recorder::station::StationConfig;
+use geomvla_model::checkpoint;
+use geomvla_recorder::sim::Task;
+use geomvla_viewer::episode_source::EpisodeSource;
+use geomvla_viewer::policy_runner::PolicyRunner;
+use geomvla_viewer::replay::ReplayOptions;
+use geomvla_viewer::rerun_log::SinkSpec;
 use serde_json::json;
-use std::path::Path;
-use std::time::{Duration, Instant};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
 
-/// Seconds of episode between two saved frame sets.
+/// Seconds of episode between two saved camera PNG sets.
 const SAVE_EVERY_S: f64 = 1.0;
+/// Lift every n-th pixel for the demo's `.rrd` (keeps the file small).
+const DEMO_CLOUD_STRIDE: usize = 6;
 
 /// Runs the demo and returns the text summary it also writes to `out/summary.txt`.
-pub fn run(station: StationConfig, task: Task, seed: u64, out: &Path) -> Result<String> {
+pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<String> {
+    let started = Instant::now();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    // 1. One scripted episode, recorded to MCAP faster than real time.
+    let session = out.join("session");
+    if session.exists() {
+        std::fs::remove_dir_all(&session)
+            .with_context(|| format!("clearing the previous demo session {}", session.display()))?;
+    }
+    let report = record(RecordArgs {
+        robot: RobotKind::Sim,
+        leader: LeaderKind::Scripted,
+        task: task.name().into(),
+        instruction: None,
+        episodes: 1,
+        out: session.clone(),
+        seed,
+        rig: None,
+        station: station.map(Path::to_path_buf),
+        episode_time: 60.0,
+        countdown: None,
+        reset_time: None,
+        cameras: vec![],
+        fast: true,
+    })?;
+    let entry = report
+        .episodes
+        .last()
+        .context("the demo session recorded no episode")?;
+    let episode: PathBuf = session.join(&entry.file);
+    let record_s = started.elapsed().as_secs_f64();
+
+    // 2. Camera PNGs every second, read back from the episode.
+    let source = EpisodeSource::open(&episode)?;
     let frames_dir = out.join("frames");
     std::fs::create_dir_all(&frames_dir)
         .with_context(|| format!("creating {}", frames_dir.display()))?;
-    let (control_hz, camera_hz) = (station.control_hz, station.camera_hz);
-    let save_every = (SAVE_EVERY_S * control_hz).round().max(1.0) as usize;
-    let mut cams: Option<StationCameras> = None;
-    let mut render_time = Duration::ZERO;
-    let mut camera_frames = 0usize;
+    let save_every = (SAVE_EVERY_S * source.meta().control_hz).round().max(1.0) as usize;
     let mut saved = 0usize;
-    let mut frame = RgbdFrame::default();
-    let mut error: Option<anyhow::Error> = None;
-    let started = Instant::now();
-    let outcome = run_scripted(&station, task, seed, 60 * control_hz as usize, |tick| {
-        if error.is_some() || !camera_due(tick.step, control_hz, camera_hz) {
-            return;
-        }
-        let result = (|| -> Result<()> {
-            let cams = match &mut cams {
-                Some(c) => c,
-                None => cams.insert(StationCameras::new(tick.world)?),
-            };
-            let save = tick.step == 1 || tick.step % save_every == 0;
-            for c in 0..tick.world.station.cameras.len() {
-                let t = Instant::now();
-                cams.render_into(tick.world, c, &mut frame)?;
-                render_time += t.elapsed();
-                camera_frames += 1;
-                if save {
-                    let stem = format!("{}_{:05}", frame.camera, tick.step);
-                    write_frame_pngs(&frame, &frames_dir, &stem)?;
-                    saved += 1;
-                }
+    let mut last: Vec<*const ()> = Vec::new();
+    for i in (0..source.len()).step_by(save_every) {
+        for f in &source.step(i).frames {
+            let ptr = Arc::as_ptr(f) as *const ();
+            if last.contains(&ptr) {
+                continue;
             }
-            Ok(())
-        })();
-        if let Err(e) = result {
-            error = Some(e);
+            last.push(ptr);
+            let stem = format!("{}_{:05}", f.frame.camera, i);
+            write_frame_pngs(&f.frame, &frames_dir, &stem)?;
+            saved += 1;
         }
-    });
-    if let Some(e) = error {
-        return Err(e);
     }
+
+    // 3. A tiny untrained GeomVLA, replayed on the recorded observations into an .rrd.
+    let ckpt = out.join("tiny_checkpoint");
+    checkpoint::init_random("tiny", seed, &ckpt)
+        .with_context(|| format!("writing {}", ckpt.display()))?;
+    let policy = PolicyRunner::load(&ckpt)?;
+    let rrd = out.join("replay.rrd");
+    let options = ReplayOptions {
+        every: policy.horizon(),
+        query_every: None,
+        speed: None,
+        seed,
+        cloud_stride: DEMO_CLOUD_STRIDE,
+    };
+    let t = Instant::now();
+    let (replay, stats) = replay_to(
+        &source,
+        Some(&policy),
+        &SinkSpec::Save(rrd.clone()),
+        &options,
+    )?;
+    let replay_s = t.elapsed().as_secs_f64();
+    let rrd_bytes = std::fs::metadata(&rrd)
+        .with_context(|| format!("reading {}", rrd.display()))?
+        .len();
     let wall = started.elapsed().as_secs_f64();
-    let sim_s = outcome.steps as f64 / control_hz;
-    let render_ms = render_time.as_secs_f64() * 1e3 / camera_frames.max(1) as f64;
+    let mean = replay.mean_error();
     let summary = json!({
         "task": task.name(),
         "instruction": task.instruction(),
         "seed": seed,
-        "success": outcome.success,
-        "expert_failure": outcome.expert_failure,
-        "steps": outcome.steps,
-        "control_hz": control_hz,
-        "camera_hz": camera_hz,
-        "episode_seconds": sim_s,
+        "episode": episode.display().to_string(),
+        "success": entry.success,
+        "episode_seconds": entry.duration_s,
+        "control_hz": entry.health.control_hz,
+        "healthy": entry.health.healthy,
+        "steps": source.len(),
+        "png_pairs_saved": saved,
+        "record_wall_seconds": record_s,
+        "checkpoint": ckpt.display().to_string(),
+        "checkpoint_trained": policy.trained(),
+        "policy_queries": replay.queries.len(),
+        "mean_query_ms": replay.mean_query_ms(),
+        "mean_translation_error_mm": mean.map(|e| e.translation_m * 1e3),
+        "mean_rotation_error_deg": mean.map(|e| e.rotation_deg),
+        "mean_gripper_error": mean.map(|e| e.gripper),
+        "rrd": rrd.display().to_string(),
+        "rrd_bytes": rrd_bytes,
+        "rerun_frames_logged": stats.logged,
+        "rerun_frames_dropped": stats.dropped,
+        "mean_cloud_points": replay.mean_cloud_points,
+        "replay_wall_seconds": replay_s,
         "wall_seconds": wall,
-        "camera_frames_rendered": camera_frames,
-        "mean_ms_per_camera_frame": render_ms,
-        "frames_saved": saved,
     });
     std::fs::write(
         out.join("summary.json"),
@@ -81,16 +135,24 @@ pub fn run(station: StationConfig, task: Task, seed: u64, out: &Path) -> Result<
     )
     .with_context(|| format!("writing {}", out.join("summary.json").display()))?;
     let text = format!(
-        "task: {} (seed {seed})\ninstruction: {}\nsuccess: {}\nsteps: {} ({sim_s:.1} s of episode at {control_hz} Hz)\n\
-         cameras: {} frames rendered at {camera_hz} Hz, {render_ms:.2} ms per frame\n\
-         wall time: {wall:.2} s ({:.1}x real time including PNG output)\nframes saved: {saved} PNG pairs in {}\n",
+        "task: {} (seed {seed})\ninstruction: {}\n{}episode: {} ({} steps, success: {})\n\
+         frames: {saved} PNG pairs in {}\ncheckpoint: {} (tiny, UNTRAINED random weights)\n{}\
+         rerun: {} ({:.1} MB, {} frames logged, {} dropped); open it with `rerun {}`\n\
+         wall time: {wall:.1} s (record {record_s:.1} s, replay {replay_s:.1} s)\n",
         task.name(),
         task.instruction(),
-        if outcome.success { "yes" } else { "no" },
-        outcome.steps,
-        camera_frames,
-        sim_s / wall.max(1e-9),
+        report_text(&report),
+        episode.display(),
+        source.len(),
+        if entry.success { "yes" } else { "no" },
         frames_dir.display(),
+        ckpt.display(),
+        replay.text(),
+        rrd.display(),
+        rrd_bytes as f64 / 1e6,
+        stats.logged,
+        stats.dropped,
+        rrd.display(),
     );
     std::fs::write(out.join("summary.txt"), &text)
         .with_context(|| format!("writing {}", out.join("summary.txt").display()))?;

@@ -5,6 +5,8 @@ mod images;
 mod inspect_cmd;
 mod model_cmd;
 mod record_cmd;
+mod replay_cmd;
+mod run_cmd;
 mod sim_cmd;
 
 use anyhow::Result;
@@ -26,8 +28,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run one scripted episode on the simulated station, headless, and write frames and a
-    /// summary to the output folder.
+    /// Record a scripted episode on the simulated station, replay it through a tiny
+    /// (untrained) GeomVLA into an `.rrd`, and write camera PNGs and a summary — headless.
     Demo {
         /// Output folder.
         #[arg(long, default_value = "geomvla-demo")]
@@ -53,6 +55,11 @@ enum Command {
         #[arg(long)]
         recover: Option<PathBuf>,
     },
+    /// Play an episode into Rerun, optionally with a policy's predictions beside what the
+    /// demonstrator did next.
+    Replay(replay_cmd::ReplayArgs),
+    /// Run a policy in closed loop on the simulated station, streaming to Rerun.
+    Run(run_cmd::RunArgs),
     /// The simulated station.
     Sim {
         #[command(subcommand)]
@@ -131,10 +138,11 @@ fn run(cli: Cli) -> Result<()> {
             station,
         } => {
             let task = Task::from_name(&task)?;
-            let text = demo::run(sim_cmd::load_station(station.as_deref())?, task, seed, &out)?;
-            print!("{text}");
+            print!("{}", demo::run(station.as_deref(), task, seed, &out)?);
         }
         Command::Record(args) => print!("{}", record_cmd::run(args)?),
+        Command::Replay(args) => print!("{}", replay_cmd::run(args)?),
+        Command::Run(args) => print!("{}", run_cmd::run(args)?),
         Command::Inspect { path, recover } => {
             print!("{}", inspect_cmd::run(&path, recover.as_deref())?)
         }

@@ -10,7 +10,7 @@ use geomvla_recorder::leader::gamepad::GamepadSource;
 use geomvla_recorder::leader::keyboard::KeyboardSource;
 use geomvla_recorder::leader::{ArmLeader, CartesianLeader, Leader, ScriptedLeader};
 use geomvla_recorder::lifecycle::LifecycleConfig;
-use geomvla_recorder::record::{RecordOptions, Recorder, RecorderStatus};
+use geomvla_recorder::record::{RecordOptions, Recorder, RecorderStatus, SessionReport};
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::GripperCalibration;
 use geomvla_recorder::teleop::{ArmRobot, ControlLoop, Pacing, Robot, SimRobot};
@@ -94,6 +94,11 @@ fn secs(s: f64, what: &str) -> Result<u64> {
 
 /// Runs a recording session; returns the text to print.
 pub fn run(args: RecordArgs) -> Result<String> {
+    Ok(report_text(&record(args)?))
+}
+
+/// Runs a recording session; returns the recorder's report.
+pub fn record(args: RecordArgs) -> Result<SessionReport> {
     let station = crate::sim_cmd::load_station(args.station.as_deref())?;
     let sim_task = Task::from_name(&args.task).ok();
     let rig = match &args.rig {
@@ -257,6 +262,11 @@ pub fn run(args: RecordArgs) -> Result<String> {
     });
     let report = recorder.run()?;
     let _ = printer.join();
+    Ok(report)
+}
+
+/// What a recording session did, for the terminal.
+pub fn report_text(report: &SessionReport) -> String {
     let mut text = format!("session {}\n", report.dir.display());
     let ok = report.episodes.iter().filter(|e| e.success).count();
     text += &format!(
@@ -284,5 +294,5 @@ pub fn run(args: RecordArgs) -> Result<String> {
         }
         text.push('\n');
     }
-    Ok(text)
+    text
 }

@@ -436,7 +436,7 @@ impl ControlThread {
                     let mut meta = self.meta.clone();
                     meta.episode = n;
                     let mut attachments = vec![EpisodeAttachment {
-                        name: "station.toml".into(),
+                        name: crate::episode::station::STATION_ATTACHMENT.into(),
                         media_type: "application/toml".into(),
                         data: self.station.source_text.clone().into_bytes(),
                     }];

@@ -200,6 +200,16 @@ impl StationConfig {
         origin: &str,
         dir: Option<&Path>,
     ) -> Result<Self, StationError> {
+        Self::from_toml_str_with(text, origin, &|rel| read_asset(rel, dir))
+    }
+
+    /// Parses station TOML, reading each URDF path through `resolve`, which returns the
+    /// file's text and a name for errors (an episode resolves them from its attachments).
+    pub fn from_toml_str_with(
+        text: &str,
+        origin: &str,
+        resolve: &dyn Fn(&str) -> Result<(String, String), String>,
+    ) -> Result<Self, StationError> {
         let invalid = |message: String| StationError::Invalid {
             file: origin.to_string(),
             message,
@@ -214,9 +224,8 @@ impl StationConfig {
         let mut arms = Vec::new();
         for a in &spec.arms {
             let ctx = |m: String| invalid(format!("arm `{}`: {m}", a.name));
-            let (follower_text, follower_origin) =
-                read_asset(&a.follower_urdf, dir).map_err(ctx)?;
-            let (leader_text, leader_origin) = read_asset(&a.leader_urdf, dir).map_err(ctx)?;
+            let (follower_text, follower_origin) = resolve(&a.follower_urdf).map_err(ctx)?;
+            let (leader_text, leader_origin) = resolve(&a.leader_urdf).map_err(ctx)?;
             let g = &a.gripper;
             if (g.leader_open - g.leader_close).abs() < 1e-6
                 || (g.follower_open - g.follower_close).abs() < 1e-6
@@ -308,7 +317,7 @@ impl StationConfig {
 
 /// Reads `rel` next to the station file, else from the embedded assets (path normalised
 /// relative to `assets/station/`). Returns the text and where it came from.
-fn read_asset(rel: &str, dir: Option<&Path>) -> Result<(String, String), String> {
+pub fn read_asset(rel: &str, dir: Option<&Path>) -> Result<(String, String), String> {
     if let Some(dir) = dir {
         let path = dir.join(rel);
         if path.exists() {

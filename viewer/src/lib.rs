@@ -6,4 +6,17 @@
 pub use geomvla_model as model;
 pub use geomvla_recorder as recorder;
 
+pub mod action_error;
+pub mod closed_loop;
+pub mod colormap;
 pub mod debug_frame;
+pub mod episode_source;
+pub mod error;
+pub mod observation;
+pub mod policy_runner;
+pub mod replay;
+pub mod rerun_log;
+pub mod robot_pose;
+pub mod scene;
+
+pub use error::ViewerError;

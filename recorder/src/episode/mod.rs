@@ -50,6 +50,7 @@ pub mod reader;
 pub mod recover;
 pub mod schema;
 pub mod session;
+pub mod station;
 pub mod step;
 pub mod topics;
 pub mod writer;

@@ -1,0 +1,182 @@
+//! A recorded episode as debug frames: cameras, lifted cloud, posed follower and what the
+//! demonstrator did next, step by step.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use geomvla_recorder::episode::{EpisodeMeta, EpisodeReader, Step};
+use geomvla_recorder::robot::ArmModel;
+use geomvla_recorder::station::StationConfig;
+use nalgebra::Isometry3;
+
+use crate::debug_frame::{DebugFrame, EePathStep};
+use crate::error::ViewerError;
+use crate::robot_pose::{gripper_open, pose_arm};
+use crate::scene::{lift_cloud, step_cameras};
+
+/// An opened episode with all its steps in memory (frames are shared between steps).
+pub struct EpisodeSource {
+    path: PathBuf,
+    meta: EpisodeMeta,
+    station: StationConfig,
+    models: Vec<Arc<ArmModel>>,
+    steps: Vec<Step>,
+    /// Episode arm index → station arm index.
+    arm_index: Vec<usize>,
+}
+
+impl EpisodeSource {
+    /// Opens an episode and reads every step; the station comes from its attachments.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, ViewerError> {
+        let path = path.as_ref().to_path_buf();
+        let reader = EpisodeReader::open(&path)?;
+        let station = reader.station()?;
+        let meta = reader.meta().clone();
+        let steps = reader.steps().collect::<Result<Vec<_>, _>>()?;
+        let mismatch = |message: String| ViewerError::Mismatch {
+            path: path.clone(),
+            message,
+        };
+        if steps.is_empty() {
+            return Err(mismatch("the episode has no steps".into()));
+        }
+        let arm_index = meta
+            .arms
+            .iter()
+            .map(|name| {
+                station
+                    .arms
+                    .iter()
+                    .position(|a| &a.name == name)
+                    .ok_or_else(|| mismatch(format!("arm `{name}` is not in the station config")))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let models = station
+            .arms
+            .iter()
+            .map(|a| Arc::new(a.follower.clone()))
+            .collect();
+        Ok(Self {
+            path,
+            meta,
+            station,
+            models,
+            steps,
+            arm_index,
+        })
+    }
+
+    /// The episode file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The episode metadata.
+    pub fn meta(&self) -> &EpisodeMeta {
+        &self.meta
+    }
+
+    /// The station the episode was recorded on.
+    pub fn station(&self) -> &StationConfig {
+        &self.station
+    }
+
+    /// Number of steps (control ticks).
+    pub fn len(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// Whether the episode has no steps (never true for an opened source).
+    pub fn is_empty(&self) -> bool {
+        self.steps.is_empty()
+    }
+
+    /// The raw recorded step `i`.
+    pub fn step(&self, i: usize) -> &Step {
+        &self.steps[i]
+    }
+
+    /// Seconds from the first step to step `i`.
+    pub fn time_s(&self, i: usize) -> f64 {
+        (self.steps[i]
+            .stamp_ns
+            .saturating_sub(self.steps[0].stamp_ns)) as f64
+            * 1e-9
+    }
+
+    /// The debug frame of step `i` (no prediction): cameras, the cloud lifted every
+    /// `cloud_stride` pixels, the posed follower arms and the recorded end-effector path of
+    /// the next `horizon` steps.
+    pub fn frame(
+        &self,
+        i: usize,
+        cloud_stride: usize,
+        horizon: usize,
+    ) -> Result<DebugFrame, ViewerError> {
+        let mismatch = |message: String| ViewerError::Mismatch {
+            path: self.path.clone(),
+            message,
+        };
+        if i >= self.steps.len() {
+            return Err(mismatch(format!(
+                "step {i} is past the end ({} steps)",
+                self.steps.len()
+            )));
+        }
+        let step = &self.steps[i];
+        let cameras = step_cameras(step).map_err(|m| mismatch(format!("step {i}: {m}")))?;
+        let cloud = lift_cloud(&cameras, cloud_stride);
+        let arms = step
+            .arms
+            .iter()
+            .filter_map(|a| {
+                let e = self.meta.arms.iter().position(|n| n == &a.arm)?;
+                let s = self.arm_index[e];
+                Some(pose_arm(
+                    &self.station.arms[s],
+                    &self.models[s],
+                    &a.follower.position,
+                ))
+            })
+            .collect();
+        Ok(DebugFrame {
+            frame: i as u64,
+            time_s: self.time_s(i),
+            instruction: self.meta.instruction.clone(),
+            cameras,
+            cloud,
+            arms,
+            prediction: None,
+            recorded_future: self.recorded_future(i, horizon),
+            action_error: None,
+        })
+    }
+
+    /// Per episode arm, the end-effector poses and gripper openness of steps `i+1 ..= i+h`
+    /// (fewer at the end of the episode), in the world frame.
+    pub fn recorded_future(&self, i: usize, horizon: usize) -> Vec<Vec<EePathStep>> {
+        self.arm_index
+            .iter()
+            .enumerate()
+            .map(|(e, &s)| {
+                let cfg = &self.station.arms[s];
+                let name = &self.meta.arms[e];
+                self.steps
+                    .iter()
+                    .skip(i + 1)
+                    .take(horizon)
+                    .filter_map(|step| {
+                        let a = step.arms.iter().find(|a| &a.arm == name)?;
+                        let q: [f64; 6] = std::array::from_fn(|j| a.follower.position[j]);
+                        let t_base_ee: Isometry3<f64> =
+                            a.ee_pose.unwrap_or_else(|| self.models[s].ee_pose(&q));
+                        Some(EePathStep {
+                            pose: cfg.t_base_arm * t_base_ee,
+                            gripper_open: gripper_open(cfg, a.follower.position[6]),
+                        })
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+}

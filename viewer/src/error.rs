@@ -1,0 +1,36 @@
+//! Errors of the viewer: each names the file, checkpoint or value at fault.
+
+use std::path::PathBuf;
+
+use geomvla_model::checkpoint::CheckpointError;
+use geomvla_recorder::episode::EpisodeError;
+use thiserror::Error;
+
+/// Everything that can go wrong while turning episodes and predictions into debug frames.
+#[derive(Debug, Error)]
+pub enum ViewerError {
+    /// Reading the episode failed.
+    #[error(transparent)]
+    Episode(#[from] EpisodeError),
+    /// Loading the checkpoint failed.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// The episode and the checkpoint do not fit together, or a step lacks data.
+    #[error("{path}: {message}")]
+    Mismatch { path: PathBuf, message: String },
+    /// The policy refused the observation.
+    #[error("policy ({checkpoint}): {message}")]
+    Policy {
+        checkpoint: PathBuf,
+        message: String,
+    },
+    /// The Rerun sink could not be opened.
+    #[error("rerun sink `{sink}`: {message}")]
+    Sink { sink: String, message: String },
+    /// The simulated station failed.
+    #[error("simulated station: {0}")]
+    Sim(String),
+    /// The robot refused a command or stopped answering.
+    #[error("robot: {0}")]
+    Robot(String),
+}

@@ -1,0 +1,138 @@
+//! A checkpoint loaded for debugging: queries it on a debug frame and turns its prediction
+//! into the frame's [`PolicyFrame`] (world frame, trajectories as anchor + H points).
+
+use std::path::{Path, PathBuf};
+
+use candle_core::Device;
+use geomvla_model::checkpoint::{self, Checkpoint};
+use geomvla_model::policy::Prediction;
+use geomvla_recorder::station::StationConfig;
+
+use crate::action_error::action_error;
+use crate::debug_frame::{DebugFrame, EePathStep, PolicyFrame, StageTimings};
+use crate::error::ViewerError;
+use crate::observation::observation;
+
+/// A GeomVLA checkpoint on the CPU.
+pub struct PolicyRunner {
+    checkpoint: Checkpoint,
+}
+
+fn f32x3(p: &[f64; 3]) -> [f32; 3] {
+    [p[0] as f32, p[1] as f32, p[2] as f32]
+}
+
+impl PolicyRunner {
+    /// Loads a checkpoint directory (as written by `geomvla model init` or training).
+    pub fn load(dir: impl AsRef<Path>) -> Result<Self, ViewerError> {
+        Ok(Self {
+            checkpoint: checkpoint::load(dir.as_ref(), &Device::Cpu)?,
+        })
+    }
+
+    /// Wraps an already loaded checkpoint.
+    pub fn from_checkpoint(checkpoint: Checkpoint) -> Self {
+        Self { checkpoint }
+    }
+
+    /// The checkpoint.
+    pub fn checkpoint(&self) -> &Checkpoint {
+        &self.checkpoint
+    }
+
+    /// The checkpoint directory.
+    pub fn dir(&self) -> &PathBuf {
+        &self.checkpoint.dir
+    }
+
+    /// Whether the weights were trained (random-initialised ones are not).
+    pub fn trained(&self) -> bool {
+        self.checkpoint.trained
+    }
+
+    /// Steps of the predicted action chunk.
+    pub fn horizon(&self) -> usize {
+        self.checkpoint.config.action.horizon
+    }
+
+    /// One policy query on `frame`, with flow noise from `seed`.
+    pub fn query(
+        &self,
+        frame: &DebugFrame,
+        station: &StationConfig,
+        seed: u64,
+    ) -> Result<(Prediction, PolicyFrame), ViewerError> {
+        let cfg = &self.checkpoint.config;
+        let policy_err = |message: String| ViewerError::Policy {
+            checkpoint: self.checkpoint.dir.clone(),
+            message,
+        };
+        let obs = observation(frame, station, &cfg.views, cfg.action.arms).map_err(policy_err)?;
+        let prediction = self
+            .checkpoint
+            .model
+            .step(&obs, seed)
+            .map_err(|e| policy_err(e.to_string()))?;
+        let policy = self.policy_frame(&prediction);
+        Ok((prediction, policy))
+    }
+
+    /// Queries the policy and stores its prediction, and its error against the recorded
+    /// future when the frame has one, in `frame`.
+    pub fn annotate(
+        &self,
+        frame: &mut DebugFrame,
+        station: &StationConfig,
+        seed: u64,
+    ) -> Result<Prediction, ViewerError> {
+        let (prediction, policy) = self.query(frame, station, seed)?;
+        frame.action_error = action_error(&policy.actions, &frame.recorded_future);
+        frame.prediction = Some(policy);
+        Ok(prediction)
+    }
+
+    /// The drawable form of a prediction (the model's base frame is the world frame).
+    pub fn policy_frame(&self, p: &Prediction) -> PolicyFrame {
+        let trajectories = p
+            .trajectories
+            .iter()
+            .zip(&p.anchors)
+            .map(|(t, a)| std::iter::once(a).chain(t).map(f32x3).collect())
+            .collect();
+        PolicyFrame {
+            anchors: p.anchors.iter().map(f32x3).collect(),
+            anchor_valid: p.anchor_valid.clone(),
+            trajectories,
+            tokens: p
+                .scene_tokens
+                .iter()
+                .map(|t| f32x3(&t.position_base))
+                .collect(),
+            token_norms: p
+                .scene_tokens
+                .iter()
+                .map(|t| t.feature_norm as f32)
+                .collect(),
+            actions: p
+                .actions
+                .iter()
+                .map(|arm| {
+                    arm.iter()
+                        .map(|s| EePathStep {
+                            pose: s.ee_pose_base,
+                            gripper_open: s.gripper_open,
+                        })
+                        .collect()
+                })
+                .collect(),
+            trained: self.checkpoint.trained,
+            timings: StageTimings {
+                vlm_ms: p.timings.vlm_ms,
+                trajectory_ms: p.timings.trajectory_ms,
+                action_ms: p.timings.action_ms,
+                display_ms: p.timings.display_ms,
+                total_ms: p.timings.total_ms,
+            },
+        }
+    }
+}
