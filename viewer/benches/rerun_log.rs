@@ -23,7 +23,7 @@ use nalgebra::Isometry3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const FRAMES: usize = 60;
+const FRAMES: usize = 200;
 
 fn full_frame(i: u64) -> DebugFrame {
     let station = StationConfig::builtin_sim().unwrap();
@@ -35,9 +35,13 @@ fn full_frame(i: u64) -> DebugFrame {
             camera_frame(&f, station.cameras[c].intrinsics, world.camera_pose(c))
         })
         .collect();
-    let mut cloud = lift_cloud(&cameras, 2);
-    cloud.positions.truncate(100_000);
-    cloud.colors.truncate(100_000);
+    // Every valid pixel, thinned evenly to 100 k points over all three cameras.
+    let mut cloud = lift_cloud(&cameras, 1);
+    let n = cloud.len();
+    assert!(n >= 100_000, "{n} valid depth pixels");
+    let picks: Vec<usize> = (0..100_000).map(|k| k * n / 100_000).collect();
+    cloud.positions = picks.iter().map(|&i| cloud.positions[i]).collect();
+    cloud.colors = picks.iter().map(|&i| cloud.colors[i]).collect();
     assert_eq!(cloud.len(), 100_000, "enough valid depth for 100 k points");
     let mut rng = ChaCha8Rng::seed_from_u64(i);
     let anchors: Vec<[f32; 3]> = (0..400)

@@ -309,3 +309,37 @@ fn a_replay_logs_the_same_data_twice() {
         "the seed changes the predictions"
     );
 }
+
+#[test]
+fn a_saved_rrd_decodes_to_the_same_rows_as_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let episode = record_episode(dir.path(), 0.2);
+    let policy = PolicyRunner::load(tiny_checkpoint(dir.path())).unwrap();
+    let source = EpisodeSource::open(&episode).unwrap();
+    let (memory, _) = replay_to_memory(&source, &policy, 2);
+
+    let rrd = dir.path().join("out/replay.rrd");
+    let opened = open_sink(&SinkSpec::Save(rrd.clone()), "test", blueprint(&[], &[])).unwrap();
+    let logger = Logger::start(opened.rec, FrameLogOptions::default(), 4);
+    let options = ReplayOptions {
+        every: 1,
+        query_every: Some(10),
+        speed: None,
+        seed: 2,
+        cloud_stride: STRIDE,
+    };
+    replay(&source, Some(&policy), Some(&logger), &options, |_, _| {}).unwrap();
+    logger.finish().unwrap();
+    drop(opened.memory);
+    let file = std::io::BufReader::new(std::fs::File::open(&rrd).unwrap());
+    let msgs: Vec<rerun::log::LogMsg> =
+        rerun::external::re_log_encoding::DecoderApp::decode_eager(file)
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+    let not_timing = |r: &Row| !r.entity.starts_with("plots/timings");
+    let from_file: Vec<Row> = rows(&chunks(&msgs)).into_iter().filter(not_timing).collect();
+    let from_memory: Vec<Row> = rows(&memory).into_iter().filter(not_timing).collect();
+    assert_eq!(from_file.len(), from_memory.len());
+    assert!(from_file == from_memory, "the .rrd differs from the memory stream");
+}
