@@ -95,13 +95,16 @@ pub fn run(args: RunArgs) -> Result<String> {
     for o in &outcomes {
         writeln!(
             out,
-            "episode seed {}: {} after {} steps, {} queries ({:.1} ms each), {} IK misses",
+            "episode seed {}: {} after {} steps, {} queries ({:.1} ms each), {} IK misses{}",
             o.seed,
             if o.success { "success" } else { "failure" },
             o.steps,
             o.queries,
             o.mean_query_ms,
-            o.ik_misses
+            o.ik_misses,
+            o.aborted
+                .as_ref()
+                .map_or(String::new(), |a| format!("; stopped: {a}"))
         )?;
     }
     let ok = outcomes.iter().filter(|o| o.success).count();

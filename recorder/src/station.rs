@@ -175,6 +175,9 @@ pub struct StationConfig {
     pub source_text: String,
 }
 
+/// Reads a URDF path of a station file: its text and a name for errors, or why not.
+pub type AssetResolver<'a> = dyn Fn(&str) -> Result<(String, String), String> + 'a;
+
 impl StationConfig {
     /// The simulated ALOHA2 station shipped with geomvla.
     pub fn builtin_sim() -> Result<Self, StationError> {
@@ -208,7 +211,7 @@ impl StationConfig {
     pub fn from_toml_str_with(
         text: &str,
         origin: &str,
-        resolve: &dyn Fn(&str) -> Result<(String, String), String>,
+        resolve: &AssetResolver<'_>,
     ) -> Result<Self, StationError> {
         let invalid = |message: String| StationError::Invalid {
             file: origin.to_string(),

@@ -59,6 +59,8 @@ pub struct EpisodeOutcome {
     pub mean_query_ms: f64,
     /// Steps whose IK target was not reached exactly (the closest pose was commanded).
     pub ik_misses: usize,
+    /// Why the episode stopped early (the policy refused an observation), if it did.
+    pub aborted: Option<String>,
 }
 
 /// The debug frame of the world now (cameras rendered, arms posed).
@@ -170,6 +172,7 @@ pub fn run_sim(
             queries: 0,
             mean_query_ms: 0.0,
             ik_misses: 0,
+            aborted: None,
         };
         let mut query_ms = 0.0;
         while out.steps < options.max_steps && !task.success(&world) {
@@ -182,8 +185,20 @@ pub fn run_sim(
                 options.cloud_stride,
             )?;
             let t = Instant::now();
-            let (_, policy_frame) =
-                policy.query(&frame, station, seed ^ (out.steps as u64) << 20)?;
+            let policy_frame = match policy.query(&frame, station, seed ^ (out.steps as u64) << 20)
+            {
+                Ok((_, p)) => p,
+                // An observation the policy cannot use (e.g. a view with no valid depth) ends
+                // this episode as a failure; the run goes on with the next one.
+                Err(e @ ViewerError::Policy { .. }) => {
+                    out.aborted = Some(e.to_string());
+                    if let Some(l) = logger {
+                        l.submit(frame);
+                    }
+                    break;
+                }
+                Err(e) => return Err(e),
+            };
             query_ms += t.elapsed().as_secs_f64() * 1e3;
             out.queries += 1;
             let chunk_len = policy_frame.actions.first().map_or(0, Vec::len);
@@ -227,9 +242,12 @@ pub fn run_sim(
                 frame_no as f64 * world.dt(),
                 if out.success { "INFO" } else { "WARN" },
                 format!(
-                    "episode {e}: {} after {} steps",
+                    "episode {e}: {} after {} steps{}",
                     if out.success { "success" } else { "failure" },
-                    out.steps
+                    out.steps,
+                    out.aborted
+                        .as_ref()
+                        .map_or(String::new(), |a| format!(" (stopped: {a})"))
                 ),
             );
         }

@@ -9,12 +9,12 @@ use thiserror::Error;
 /// Everything that can go wrong while turning episodes and predictions into debug frames.
 #[derive(Debug, Error)]
 pub enum ViewerError {
-    /// Reading the episode failed.
-    #[error(transparent)]
-    Episode(#[from] EpisodeError),
-    /// Loading the checkpoint failed.
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
+    /// Reading the episode failed (the message already carries its cause).
+    #[error("{0}")]
+    Episode(EpisodeError),
+    /// Loading the checkpoint failed (the message already carries its cause).
+    #[error("{0}")]
+    Checkpoint(CheckpointError),
     /// The episode and the checkpoint do not fit together, or a step lacks data.
     #[error("{path}: {message}")]
     Mismatch { path: PathBuf, message: String },
@@ -33,4 +33,16 @@ pub enum ViewerError {
     /// The robot refused a command or stopped answering.
     #[error("robot: {0}")]
     Robot(String),
+}
+
+impl From<EpisodeError> for ViewerError {
+    fn from(e: EpisodeError) -> Self {
+        Self::Episode(e)
+    }
+}
+
+impl From<CheckpointError> for ViewerError {
+    fn from(e: CheckpointError) -> Self {
+        Self::Checkpoint(e)
+    }
 }

@@ -70,3 +70,63 @@ pub fn observation(
         instruction: frame.instruction.clone(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::debug_frame::CameraFrame;
+    use geomvla_recorder::camera::CameraIntrinsics;
+    use nalgebra::Isometry3;
+
+    fn frame(names: &[&str]) -> DebugFrame {
+        let k = CameraIntrinsics {
+            fx: 10.0,
+            fy: 10.0,
+            cx: 1.5,
+            cy: 1.5,
+            width: 4,
+            height: 4,
+            depth_min: 0.1,
+            depth_max: 2.0,
+        };
+        DebugFrame {
+            cameras: names
+                .iter()
+                .map(|n| CameraFrame {
+                    name: n.to_string(),
+                    intrinsics: k,
+                    t_world_cam: Isometry3::translation(0.0, 0.0, 1.0),
+                    rgb: vec![7; 48],
+                    depth_mm: vec![1250; 16],
+                })
+                .collect(),
+            instruction: "stack".into(),
+            ..DebugFrame::default()
+        }
+    }
+
+    #[test]
+    fn views_are_picked_by_name_in_the_model_order_with_depth_in_metres() {
+        let station = StationConfig::builtin_sim().unwrap();
+        let obs = observation(
+            &frame(&["front", "back", "wrist"]),
+            &station,
+            &["wrist".into(), "front".into()],
+            0,
+        )
+        .unwrap();
+        let names: Vec<&str> = obs.views.iter().map(|v| v.name.as_str()).collect();
+        assert_eq!(names, ["wrist", "front"]);
+        assert_eq!(obs.views[0].depth_m[5], 1.25);
+        assert_eq!(obs.instruction, "stack");
+    }
+
+    #[test]
+    fn a_missing_view_or_arm_is_named() {
+        let station = StationConfig::builtin_sim().unwrap();
+        let e = observation(&frame(&["back"]), &station, &["front".into()], 0).unwrap_err();
+        assert!(e.contains("`front`") && e.contains("[back]"), "{e}");
+        let e = observation(&frame(&["front"]), &station, &["front".into()], 1).unwrap_err();
+        assert!(e.contains("1 arm(s)"), "{e}");
+    }
+}

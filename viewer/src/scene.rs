@@ -75,3 +75,73 @@ pub fn lift_cloud(cameras: &[CameraFrame], stride: usize) -> PointCloud {
     }
     cloud
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    fn camera() -> CameraFrame {
+        let k = CameraIntrinsics {
+            fx: 50.0,
+            fy: 55.0,
+            cx: 15.5,
+            cy: 11.5,
+            width: 32,
+            height: 24,
+            depth_min: 0.1,
+            depth_max: 3.0,
+        };
+        let depth_mm = (0..32 * 24)
+            .map(|i| {
+                if i % 7 == 0 {
+                    0
+                } else {
+                    500 + (i % 300) as u16
+                }
+            })
+            .collect();
+        CameraFrame {
+            name: "front".into(),
+            intrinsics: k,
+            t_world_cam: Isometry3::from_parts(
+                Translation3::new(0.3, -0.2, 0.8),
+                UnitQuaternion::from_euler_angles(2.5, 0.1, -0.4),
+            ),
+            rgb: (0..32 * 24 * 3).map(|i| (i % 251) as u8).collect(),
+            depth_mm,
+        }
+    }
+
+    #[test]
+    fn lifted_points_project_back_onto_their_pixels() {
+        let cam = camera();
+        let cloud = lift_cloud(std::slice::from_ref(&cam), 2);
+        let expected: Vec<(usize, usize)> = (0..24)
+            .step_by(2)
+            .flat_map(|v| (0..32).step_by(2).map(move |u| (u, v)))
+            .filter(|&(u, v)| cam.depth_mm[v * 32 + u] != 0)
+            .collect();
+        assert_eq!(cloud.len(), expected.len());
+        let t_cam_world = cam.t_world_cam.inverse();
+        for (p, &(u, v)) in cloud.positions.iter().zip(&expected) {
+            let q = t_cam_world * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            let px = cam.intrinsics.project(&q).unwrap();
+            assert!((px.x - u as f64).abs() < 1e-3 && (px.y - v as f64).abs() < 1e-3);
+            let z = cam.depth_mm[v * 32 + u] as f64 / 1000.0;
+            assert!((q.z - z).abs() < 1e-5);
+        }
+        let i = expected[3].1 * 32 + expected[3].0;
+        assert_eq!(
+            cloud.colors[3],
+            [cam.rgb[3 * i], cam.rgb[3 * i + 1], cam.rgb[3 * i + 2]]
+        );
+    }
+
+    #[test]
+    fn depth_outside_the_sensor_range_is_not_lifted() {
+        let mut cam = camera();
+        cam.depth_mm.iter_mut().for_each(|d| *d = 5000);
+        assert!(lift_cloud(&[cam], 1).is_empty());
+    }
+}

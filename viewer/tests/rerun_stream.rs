@@ -69,6 +69,17 @@ fn replay_stream_has_the_layout_counts_and_robot_fk() {
     let policy = PolicyRunner::load(tiny_checkpoint(dir.path())).unwrap();
     let source = EpisodeSource::open(&episode).unwrap();
     assert_eq!(source.len(), 30);
+    // The station comes back from the episode's attachments.
+    let original = small_station();
+    let station = source.station();
+    assert_eq!(station.cameras.len(), original.cameras.len());
+    for (a, b) in station.cameras.iter().zip(&original.cameras) {
+        assert_eq!((&a.name, a.intrinsics), (&b.name, b.intrinsics));
+    }
+    assert_eq!(
+        station.arms[0].follower.links.len(),
+        original.arms[0].follower.links.len()
+    );
     let (chunks, summary) = replay_to_memory(&source, &policy, 11);
     assert_eq!(summary.frames, 30);
     assert_eq!(summary.queries.len(), 3);
@@ -338,8 +349,14 @@ fn a_saved_rrd_decodes_to_the_same_rows_as_memory() {
             .collect::<Result<_, _>>()
             .unwrap();
     let not_timing = |r: &Row| !r.entity.starts_with("plots/timings");
-    let from_file: Vec<Row> = rows(&chunks(&msgs)).into_iter().filter(not_timing).collect();
+    let from_file: Vec<Row> = rows(&chunks(&msgs))
+        .into_iter()
+        .filter(not_timing)
+        .collect();
     let from_memory: Vec<Row> = rows(&memory).into_iter().filter(not_timing).collect();
     assert_eq!(from_file.len(), from_memory.len());
-    assert!(from_file == from_memory, "the .rrd differs from the memory stream");
+    assert!(
+        from_file == from_memory,
+        "the .rrd differs from the memory stream"
+    );
 }

@@ -91,8 +91,10 @@ pub fn open_sink(
     let mut memory = None;
     let rec = match spec {
         SinkSpec::Spawn => builder.spawn().map_err(|e| {
+            let first = e.to_string().lines().next().unwrap_or_default().to_string();
             err(&format!(
-                "{e} (install the viewer with `cargo install rerun-cli --locked --version 0.36`)"
+                "cannot start the `rerun` viewer: {first} (install it with `cargo install \
+                 rerun-cli --locked --version 0.36`, or use --rerun save=FILE.rrd)"
             ))
         })?,
         SinkSpec::Connect(url) => builder
