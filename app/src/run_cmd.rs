@@ -1,9 +1,15 @@
 //! `geomvla run`: the policy in closed loop on the simulated station, streamed to Rerun.
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Args;
+use geomvla_recorder::cameras::{Camera, V4l2Camera};
+use geomvla_recorder::dynamixel::{DynamixelArm, RigConfig};
+use geomvla_recorder::leader::keyboard::KeyboardSource;
 use geomvla_recorder::sim::Task;
-use geomvla_viewer::closed_loop::{RunOptions, run_sim};
+use geomvla_recorder::teleop::{ArmRobot, Clock, Pacing};
+use geomvla_viewer::closed_loop::{
+    EpisodeOutcome, LiveFrames, LoopRobot, RunOptions, run_robot, run_sim,
+};
 use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::rerun_log::{
     DEFAULT_QUEUE, FrameLogOptions, Logger, SinkSpec, blueprint, open_sink,
@@ -19,9 +25,18 @@ use crate::record_cmd::RobotKind;
 pub struct RunArgs {
     #[arg(long, value_enum, default_value = "sim")]
     pub robot: RobotKind,
-    /// Task (`geomvla sim tasks`).
+    /// Task (`geomvla sim tasks`; on a real robot any name, with `--instruction`).
     #[arg(long)]
     pub task: String,
+    /// Instruction given to the policy (default: the simulated task's).
+    #[arg(long)]
+    pub instruction: Option<String>,
+    /// Dynamixel rig TOML (`--robot aloha`).
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// An RGB-D camera for a station camera, `NAME=DEVICE` (`--robot aloha`; repeatable).
+    #[arg(long = "camera", value_name = "NAME=DEVICE")]
+    pub cameras: Vec<String>,
     /// Checkpoint directory.
     #[arg(long)]
     pub policy: PathBuf,
@@ -49,14 +64,13 @@ pub struct RunArgs {
 
 /// Runs `geomvla run`; returns the text to print.
 pub fn run(args: RunArgs) -> Result<String> {
-    if args.robot == RobotKind::Aloha {
-        bail!(
-            "--robot aloha: closed-loop runs on the real robot need RGB-D cameras, and the \
-             recorder's real camera backend (V4L2) gives colour only; run on --robot sim"
-        );
-    }
     let station = crate::sim_cmd::load_station(args.station.as_deref())?;
-    let task = Task::from_name(&args.task)?;
+    let sim_task = Task::from_name(&args.task);
+    let instruction = match (&args.instruction, &sim_task) {
+        (Some(i), _) => i.clone(),
+        (None, Ok(t)) => t.instruction().to_string(),
+        (None, Err(e)) => bail!("{e}; on a real robot give --instruction"),
+    };
     let policy = PolicyRunner::load(&args.policy)?;
     let mut out = String::new();
     if !policy.trained() {
@@ -70,7 +84,7 @@ pub fn run(args: RunArgs) -> Result<String> {
     let arms: Vec<String> = station.arms.iter().map(|a| a.name.clone()).collect();
     let opened = open_sink(
         &args.rerun,
-        &format!("run-{}-seed{}", task.name(), args.seed),
+        &format!("run-{}-seed{}", args.task, args.seed),
         blueprint(&cameras, &arms),
     )?;
     let logger = Logger::start(opened.rec, FrameLogOptions::default(), DEFAULT_QUEUE);
@@ -81,16 +95,86 @@ pub fn run(args: RunArgs) -> Result<String> {
         execute: args.execute,
         cloud_stride: args.cloud_stride,
     };
-    let outcomes = run_sim(&station, task, &policy, Some(&logger), &options, |o| {
+    let report = |o: &EpisodeOutcome| {
         eprintln!(
-            "seed {}: {} after {} steps ({} queries, {:.1} ms each)",
+            "episode {}: {} after {} steps ({} queries, {:.1} ms each){}",
             o.seed,
             if o.success { "success" } else { "failure" },
             o.steps,
             o.queries,
-            o.mean_query_ms
+            o.mean_query_ms,
+            if o.emergency_stop {
+                " — EMERGENCY STOP"
+            } else {
+                ""
+            }
         );
-    })?;
+    };
+    let outcomes = match args.robot {
+        RobotKind::Sim => {
+            if !args.cameras.is_empty() || args.rig.is_some() {
+                bail!("--camera and --rig are for --robot aloha");
+            }
+            run_sim(
+                &station,
+                sim_task?,
+                &policy,
+                Some(&logger),
+                &options,
+                report,
+            )?
+        }
+        RobotKind::Aloha => {
+            let rig_path = args
+                .rig
+                .as_ref()
+                .context("--robot aloha needs --rig <rig.toml>")?;
+            if !std::io::IsTerminal::is_terminal(&std::io::stdin()) {
+                bail!("--robot aloha needs an interactive terminal: Q/Esc is the emergency stop");
+            }
+            let rig = RigConfig::load(rig_path)?;
+            let mut cams: Vec<Box<dyn Camera>> = Vec::new();
+            let clock = Clock::new();
+            for c in &args.cameras {
+                let (name, device) = c.split_once('=').with_context(|| {
+                    format!("--camera `{c}`: expected NAME=DEVICE, e.g. front=/dev/video0")
+                })?;
+                let cam = station.camera(name).with_context(|| {
+                    format!("--camera `{c}`: the station has no camera `{name}`")
+                })?;
+                cams.push(Box::new(V4l2Camera::open(
+                    device,
+                    name,
+                    cam.intrinsics,
+                    station.camera_hz,
+                    clock,
+                )?));
+            }
+            let mut frames = LiveFrames::start(&station, cams)?;
+            let mut robot = ArmRobot::new(
+                Box::new(DynamixelArm::connect(&rig.follower)?),
+                rig.follower.limits(),
+                Some(station.arms[0].follower.clone()),
+            )?;
+            let mut keys = KeyboardSource::terminal()?;
+            eprintln!("keys: N next episode · S/F mark success/failure · Q/Esc EMERGENCY STOP");
+            let mut r = LoopRobot {
+                robot: &mut robot,
+                frames: &mut frames,
+                events: Some(&mut keys),
+                pacing: Pacing::RealTime,
+                station: &station,
+            };
+            run_robot(
+                &mut r,
+                &instruction,
+                &policy,
+                Some(&logger),
+                &options,
+                report,
+            )?
+        }
+    };
     let stats = logger.finish()?;
     for o in &outcomes {
         writeln!(
@@ -108,7 +192,7 @@ pub fn run(args: RunArgs) -> Result<String> {
         )?;
     }
     let ok = outcomes.iter().filter(|o| o.success).count();
-    writeln!(out, "success: {ok}/{} on {}", outcomes.len(), task.name())?;
+    writeln!(out, "success: {ok}/{} on {}", outcomes.len(), args.task)?;
     writeln!(
         out,
         "rerun ({}): {} frames logged, {} dropped",

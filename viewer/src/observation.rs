@@ -29,6 +29,12 @@ pub fn observation(
                         have.join(", ")
                     )
                 })?;
+            if cam.depth_mm.iter().all(|&d| d == 0) {
+                return Err(format!(
+                    "camera `{name}` has no valid depth in this frame (a colour-only camera, or \
+                     nothing within its depth range): GeomVLA lifts its patch features with depth"
+                ));
+            }
             let k = &cam.intrinsics;
             Ok(CameraView {
                 name: cam.name.clone(),

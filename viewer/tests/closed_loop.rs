@@ -24,7 +24,7 @@ fn a_chunk_step_at_a_reachable_pose_gives_back_its_joints() {
         pose: arm.t_base_arm * arm.follower.ee_pose(&q6),
         gripper_open: 0.0,
     };
-    let (target, exact) = joint_targets(&world, 0, &step);
+    let (target, exact) = joint_targets(arm, &world.joint_state(0).position, &step);
     assert!(exact);
     for i in 0..6 {
         assert!(
@@ -70,12 +70,12 @@ fn a_closed_loop_run_stays_within_limits_and_logs_every_step() {
     assert!(o.queries >= 1);
     assert_eq!(o.steps, 2 * o.queries);
     assert_eq!(o.aborted.is_none(), o.steps == 8, "{:?}", o.aborted);
-    // One full frame per query, one robot-only frame between its two executed steps, and the
-    // refused observation when the episode stopped.
+    // One full frame per query, a robot-only frame after each executed step, and the refused
+    // observation when the episode stopped.
     assert_eq!(stats.dropped, 0);
     assert_eq!(
         stats.logged as usize,
-        2 * o.queries + usize::from(o.aborted.is_some())
+        3 * o.queries + usize::from(o.aborted.is_some())
     );
     let chunks = chunks(&opened.memory.unwrap().take());
     assert!(!chunks.is_empty());

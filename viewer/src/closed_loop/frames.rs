@@ -1,0 +1,178 @@
+//! Where a closed loop gets its camera frames: rendered from the simulated world, or the
+//! latest frames of live cameras captured on their own threads, placed by the station's
+//! camera mounts and the follower's current joint state.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use geomvla_recorder::arm::JointState;
+use geomvla_recorder::cameras::Camera;
+use geomvla_recorder::frame::RgbdFrame;
+use geomvla_recorder::sim::StationCameras;
+use geomvla_recorder::station::{CameraMount, StationConfig};
+use geomvla_recorder::teleop::Robot;
+use nalgebra::Isometry3;
+
+use crate::debug_frame::CameraFrame;
+use crate::error::ViewerError;
+use crate::scene::camera_frame;
+
+/// How long a live source waits for every camera's first frame.
+const FIRST_FRAME_WAIT: Duration = Duration::from_secs(5);
+
+/// Camera frames for the robot's current state.
+pub trait FrameSource {
+    /// The cameras' current frames (station order), each placed in the world frame.
+    fn frames(
+        &mut self,
+        robot: &dyn Robot,
+        state: &JointState,
+    ) -> Result<Vec<CameraFrame>, ViewerError>;
+}
+
+/// `T_base_cam` of a station camera for the first arm's joint state `state`.
+pub fn camera_pose(station: &StationConfig, camera: usize, state: &JointState) -> Isometry3<f64> {
+    match &station.cameras[camera].mount {
+        CameraMount::Base(t) => *t,
+        CameraMount::Wrist { arm, t_ee_cam } => {
+            let cfg = &station.arms[*arm];
+            let q: [f64; 6] = std::array::from_fn(|i| state.position[i]);
+            cfg.t_base_arm * cfg.follower.ee_pose(&q) * t_ee_cam
+        }
+    }
+}
+
+/// The simulated station's cameras, rendered on demand from the robot's world.
+#[derive(Default)]
+pub struct SimFrames {
+    cams: Option<StationCameras>,
+}
+
+impl FrameSource for SimFrames {
+    fn frames(
+        &mut self,
+        robot: &dyn Robot,
+        _state: &JointState,
+    ) -> Result<Vec<CameraFrame>, ViewerError> {
+        let world = robot
+            .world()
+            .ok_or_else(|| ViewerError::Sim("the robot is not the simulated station".into()))?;
+        let sim = |e: geomvla_recorder::sim::SimCameraError| ViewerError::Sim(e.to_string());
+        let cams = match &mut self.cams {
+            Some(c) => c,
+            None => self.cams.insert(StationCameras::new(world).map_err(sim)?),
+        };
+        world
+            .station
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(c, cfg)| {
+                let f = cams.render(world, c).map_err(sim)?;
+                Ok(camera_frame(&f, cfg.intrinsics, world.camera_pose(c)))
+            })
+            .collect()
+    }
+}
+
+/// Live cameras, each captured on its own thread; [`FrameSource::frames`] takes the latest.
+pub struct LiveFrames {
+    station: StationConfig,
+    latest: Vec<(String, Arc<Mutex<Option<RgbdFrame>>>)>,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl LiveFrames {
+    /// Starts a capture thread per camera; each must be a camera of `station` (by name).
+    pub fn start(
+        station: &StationConfig,
+        cameras: Vec<Box<dyn Camera>>,
+    ) -> Result<Self, ViewerError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut latest = Vec::new();
+        let mut threads = Vec::new();
+        for mut cam in cameras {
+            let name = cam.name().to_string();
+            if station.camera(&name).is_none() {
+                return Err(ViewerError::Robot(format!(
+                    "camera `{name}` is not in station `{}`",
+                    station.name
+                )));
+            }
+            let slot = Arc::new(Mutex::new(None));
+            let (s, st) = (slot.clone(), stop.clone());
+            threads.push(
+                std::thread::Builder::new()
+                    .name(format!("camera-{name}"))
+                    .spawn(move || {
+                        while !st.load(Ordering::Relaxed) {
+                            match cam.capture() {
+                                Ok(Some(f)) => {
+                                    *s.lock().expect("camera slot") = Some(f);
+                                    cam.frame_done();
+                                }
+                                Ok(None) | Err(_) => break,
+                            }
+                        }
+                    })
+                    .map_err(|e| ViewerError::Robot(format!("camera thread: {e}")))?,
+            );
+            latest.push((name, slot));
+        }
+        Ok(Self {
+            station: station.clone(),
+            latest,
+            stop,
+            threads,
+        })
+    }
+}
+
+impl FrameSource for LiveFrames {
+    fn frames(
+        &mut self,
+        _robot: &dyn Robot,
+        state: &JointState,
+    ) -> Result<Vec<CameraFrame>, ViewerError> {
+        let started = Instant::now();
+        let mut out = Vec::new();
+        for (name, slot) in &self.latest {
+            let frame = loop {
+                if let Some(f) = slot.lock().expect("camera slot").clone() {
+                    break f;
+                }
+                if started.elapsed() > FIRST_FRAME_WAIT {
+                    return Err(ViewerError::Robot(format!(
+                        "camera `{name}` delivered no frame in {} s",
+                        FIRST_FRAME_WAIT.as_secs()
+                    )));
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            };
+            let c = self
+                .station
+                .cameras
+                .iter()
+                .position(|c| &c.name == name)
+                .expect("checked in start");
+            out.push(camera_frame(
+                &frame,
+                self.station.cameras[c].intrinsics,
+                camera_pose(&self.station, c, state),
+            ));
+        }
+        Ok(out)
+    }
+}
+
+impl Drop for LiveFrames {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}

@@ -1,0 +1,388 @@
+//! `geomvla run`: the policy in closed loop on a robot — the simulated station or a real
+//! follower. Each query's action chunk is executed (through IK, clamped to the joint limits
+//! and the per-tick step limit) before the next query, as in the paper. On a real robot the
+//! loop runs at the control rate, `N` ends an episode, `S`/`F` mark it and `Q`/Esc is the
+//! emergency stop: the follower holds its position and the run ends.
+
+pub mod frames;
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use geomvla_recorder::arm::{JOINTS, JointState};
+use geomvla_recorder::lifecycle::{EventSource, LifecycleEvent};
+use geomvla_recorder::robot::IkOptions;
+use geomvla_recorder::sim::Task;
+use geomvla_recorder::station::{ArmConfig, StationConfig};
+use geomvla_recorder::teleop::{Clock, Pacing, Robot, SimRobot, Ticker};
+
+use crate::debug_frame::{DebugFrame, EePathStep};
+use crate::error::ViewerError;
+use crate::policy_runner::PolicyRunner;
+use crate::rerun_log::Logger;
+use crate::robot_pose::pose_arm;
+use crate::scene::{DEFAULT_CLOUD_STRIDE, lift_cloud};
+pub use frames::{FrameSource, LiveFrames, SimFrames, camera_pose};
+
+/// Settings of a closed-loop run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RunOptions {
+    /// Episodes to run; simulated episode `e` uses layout seed `seed + e`.
+    pub episodes: usize,
+    /// First layout seed (also seeds the policy's flow noise).
+    pub seed: u64,
+    /// End an episode after this many control steps.
+    pub max_steps: usize,
+    /// Steps of each chunk to execute before the next query (`None` = the whole chunk).
+    pub execute: Option<usize>,
+    /// Pixel stride of the lifted cloud that is logged.
+    pub cloud_stride: usize,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            episodes: 1,
+            seed: 0,
+            max_steps: 1500,
+            execute: None,
+            cloud_stride: DEFAULT_CLOUD_STRIDE,
+        }
+    }
+}
+
+/// How one closed-loop episode ended.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeOutcome {
+    /// Layout seed (simulation) or episode number (real robot).
+    pub seed: u64,
+    /// The task's success predicate (simulation) or the operator's mark (real robot).
+    pub success: bool,
+    /// Control steps executed.
+    pub steps: usize,
+    /// Policy queries made.
+    pub queries: usize,
+    /// Mean policy query time, milliseconds.
+    pub mean_query_ms: f64,
+    /// Steps whose IK target was not reached exactly (the closest pose was commanded).
+    pub ik_misses: usize,
+    /// Why the episode stopped early (the policy refused an observation), if it did.
+    pub aborted: Option<String>,
+    /// The emergency stop was pressed: the follower holds and the run ends.
+    pub emergency_stop: bool,
+}
+
+/// Joint targets that reach `step` (world frame) from the joints `now`: IK for the six arm
+/// joints (its closest solution when not exact; `false` then) and the gripper from the
+/// openness.
+pub fn joint_targets(
+    arm: &ArmConfig,
+    now: &[f64; JOINTS],
+    step: &EePathStep,
+) -> ([f64; JOINTS], bool) {
+    let seed: [f64; 6] = std::array::from_fn(|i| now[i]);
+    let target = arm.t_base_arm.inverse() * step.pose;
+    let opts = IkOptions {
+        restarts: 0,
+        ..IkOptions::default()
+    };
+    let (q, exact) = match arm.follower.solve_ik(&target, &seed, &opts) {
+        Ok(q) => (q, true),
+        Err(e) => (e.best, false),
+    };
+    let mut out = [0.0; JOINTS];
+    out[..6].copy_from_slice(&q);
+    out[6] = arm
+        .gripper
+        .follower_unnormalize(step.gripper_open.clamp(0.0, 1.0));
+    (out, exact)
+}
+
+/// One robot, its cameras and (for real robots) the operator's keys.
+pub struct LoopRobot<'a> {
+    /// The follower (arm 0 of `station`).
+    pub robot: &'a mut dyn Robot,
+    /// Its cameras.
+    pub frames: &'a mut dyn FrameSource,
+    /// Keys: `Next`, `MarkSuccess`/`MarkFailure`, `Stop` (emergency stop).
+    pub events: Option<&'a mut dyn EventSource>,
+    /// Real time for hardware, simulated time for the simulator.
+    pub pacing: Pacing,
+    /// The station (cameras, arm calibration).
+    pub station: &'a StationConfig,
+}
+
+fn robot_err(e: impl std::fmt::Display) -> ViewerError {
+    ViewerError::Robot(e.to_string())
+}
+
+/// What the operator asked for since the last poll.
+#[derive(Default)]
+struct Keys {
+    next: bool,
+    stop: bool,
+    mark: Option<bool>,
+}
+
+fn poll(events: &mut Option<&mut dyn EventSource>, keys: &mut Keys) {
+    if let Some(ev) = events {
+        for e in ev.poll_events() {
+            match e {
+                LifecycleEvent::Next => keys.next = true,
+                LifecycleEvent::Stop => keys.stop = true,
+                LifecycleEvent::MarkSuccess => keys.mark = Some(true),
+                LifecycleEvent::MarkFailure => keys.mark = Some(false),
+                LifecycleEvent::ReRecord | LifecycleEvent::LeaderDone => {}
+            }
+        }
+    }
+}
+
+/// Runs one episode on `r`; `success` is the task predicate where one exists.
+#[allow(clippy::too_many_arguments)]
+pub fn run_episode(
+    r: &mut LoopRobot,
+    policy: &PolicyRunner,
+    logger: Option<&Logger>,
+    options: &RunOptions,
+    instruction: &str,
+    seed: u64,
+    frame_no: &mut u64,
+    success: &dyn Fn(&dyn Robot) -> Option<bool>,
+) -> Result<EpisodeOutcome, ViewerError> {
+    let station = r.station;
+    let arm = &station.arms[0];
+    let model = Arc::new(arm.follower.clone());
+    let hz = station.control_hz;
+    let limits = r.robot.limits();
+    let mut out = EpisodeOutcome {
+        seed,
+        success: false,
+        steps: 0,
+        queries: 0,
+        mean_query_ms: 0.0,
+        ik_misses: 0,
+        aborted: None,
+        emergency_stop: false,
+    };
+    let mut keys = Keys::default();
+    let mut state: JointState = r.robot.read().map_err(robot_err)?;
+    let mut last_command = state.position;
+    let mut query_ms = 0.0;
+    let time = |n: u64| n as f64 / hz;
+    'episode: while out.steps < options.max_steps && success(&*r.robot) != Some(true) {
+        poll(&mut r.events, &mut keys);
+        if keys.stop || keys.next {
+            break;
+        }
+        let cameras = r.frames.frames(&*r.robot, &state)?;
+        let cloud = lift_cloud(&cameras, options.cloud_stride);
+        let mut frame = DebugFrame {
+            frame: *frame_no,
+            time_s: time(*frame_no),
+            instruction: instruction.to_string(),
+            cameras,
+            cloud,
+            arms: vec![pose_arm(arm, &model, &state.position)],
+            ..DebugFrame::default()
+        };
+        let t = Instant::now();
+        let policy_frame = match policy.query(&frame, station, seed ^ ((out.steps as u64) << 20)) {
+            Ok((_, p)) => p,
+            // An observation the policy cannot use (e.g. a view with no valid depth) ends
+            // this episode as a failure; the run goes on with the next one.
+            Err(e @ ViewerError::Policy { .. }) => {
+                out.aborted = Some(e.to_string());
+                if let Some(l) = logger {
+                    l.submit(frame);
+                }
+                break;
+            }
+            Err(e) => return Err(e),
+        };
+        query_ms += t.elapsed().as_secs_f64() * 1e3;
+        out.queries += 1;
+        let chunk = policy_frame.actions.first().cloned().unwrap_or_default();
+        let execute = options
+            .execute
+            .unwrap_or(chunk.len())
+            .clamp(1, chunk.len().max(1));
+        frame.prediction = Some(policy_frame);
+        if let Some(l) = logger {
+            l.submit(frame);
+        }
+        // The query's time is not the control loop's lateness: a fresh ticker per chunk.
+        let mut ticker = Ticker::new(Clock::new(), hz, r.pacing);
+        for step in chunk.iter().take(execute) {
+            ticker.wait();
+            poll(&mut r.events, &mut keys);
+            if keys.stop {
+                break 'episode;
+            }
+            let (target, exact) = joint_targets(arm, &state.position, step);
+            out.ik_misses += usize::from(!exact);
+            // Joint limits and the per-tick step before anything reaches the robot.
+            let target = limits.clamp_step(&last_command, &target);
+            r.robot.command(&target).map_err(robot_err)?;
+            last_command = target;
+            r.robot.step();
+            state = r.robot.read().map_err(robot_err)?;
+            out.steps += 1;
+            *frame_no += 1;
+            if let Some(l) = logger {
+                l.submit(DebugFrame {
+                    frame: *frame_no,
+                    time_s: time(*frame_no),
+                    arms: vec![pose_arm(arm, &model, &state.position)],
+                    ..DebugFrame::default()
+                });
+            }
+            if out.steps >= options.max_steps {
+                break;
+            }
+        }
+    }
+    if keys.stop {
+        // Emergency stop: hold where the follower is now.
+        out.emergency_stop = true;
+        if let Ok(s) = r.robot.read() {
+            let _ = r.robot.command(&s.position);
+        }
+    }
+    out.success = keys.mark.or(success(&*r.robot)).unwrap_or(false);
+    out.mean_query_ms = query_ms / out.queries.max(1) as f64;
+    if let Some(l) = logger {
+        l.text(
+            *frame_no,
+            time(*frame_no),
+            if out.success { "INFO" } else { "WARN" },
+            format!(
+                "episode {seed}: {} after {} steps{}{}",
+                if out.success { "success" } else { "failure" },
+                out.steps,
+                out.aborted
+                    .as_ref()
+                    .map_or(String::new(), |a| format!(" (stopped: {a})")),
+                if out.emergency_stop {
+                    " (EMERGENCY STOP)"
+                } else {
+                    ""
+                }
+            ),
+        );
+    }
+    Ok(out)
+}
+
+fn check_arms(policy: &PolicyRunner, station: &StationConfig) -> Result<(), ViewerError> {
+    let arms = policy.checkpoint().config.action.arms;
+    if arms != 1 {
+        return Err(ViewerError::Policy {
+            checkpoint: policy.dir().clone(),
+            message: format!(
+                "closed-loop runs drive one follower arm; this model controls {arms} (station `{}`)",
+                station.name
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Runs `policy` on the simulated station's `task` for `options.episodes` episodes, logging
+/// to `logger` (frames are dropped, never waited for, when it falls behind). `on_episode`
+/// sees each outcome.
+pub fn run_sim(
+    station: &StationConfig,
+    task: Task,
+    policy: &PolicyRunner,
+    logger: Option<&Logger>,
+    options: &RunOptions,
+    mut on_episode: impl FnMut(&EpisodeOutcome),
+) -> Result<Vec<EpisodeOutcome>, ViewerError> {
+    check_arms(policy, station)?;
+    let mut outcomes = Vec::new();
+    let mut frame_no = 0u64;
+    for e in 0..options.episodes {
+        let seed = options.seed + e as u64;
+        let mut robot = SimRobot::new(station.clone(), task, seed);
+        let mut frames = SimFrames::default();
+        if let Some(l) = logger {
+            l.text(
+                frame_no,
+                frame_no as f64 / station.control_hz,
+                "INFO",
+                format!("episode {e}: {} (seed {seed})", task.instruction()),
+            );
+        }
+        let mut r = LoopRobot {
+            robot: &mut robot,
+            frames: &mut frames,
+            events: None,
+            pacing: Pacing::Simulated,
+            station,
+        };
+        let success = |r: &dyn Robot| r.world().map(|w| task.success(w));
+        let out = run_episode(
+            &mut r,
+            policy,
+            logger,
+            options,
+            task.instruction(),
+            seed,
+            &mut frame_no,
+            &success,
+        )?;
+        on_episode(&out);
+        outcomes.push(out);
+    }
+    Ok(outcomes)
+}
+
+/// Runs `policy` on a real follower in real time. Between episodes the follower holds while
+/// the operator resets the scene and presses `N`; `Q`/Esc stops at once.
+pub fn run_robot(
+    r: &mut LoopRobot,
+    instruction: &str,
+    policy: &PolicyRunner,
+    logger: Option<&Logger>,
+    options: &RunOptions,
+    mut on_episode: impl FnMut(&EpisodeOutcome),
+) -> Result<Vec<EpisodeOutcome>, ViewerError> {
+    check_arms(policy, r.station)?;
+    let mut outcomes = Vec::new();
+    let mut frame_no = 0u64;
+    for e in 0..options.episodes {
+        if e > 0 {
+            // Wait for the operator: N starts the next episode, Q stops.
+            let mut keys = Keys::default();
+            let mut ticker = Ticker::new(Clock::new(), r.station.control_hz, r.pacing);
+            while !keys.next && !keys.stop {
+                ticker.wait();
+                poll(&mut r.events, &mut keys);
+                if r.events.is_none() {
+                    keys.next = true;
+                }
+            }
+            if keys.stop {
+                break;
+            }
+        }
+        let out = run_episode(
+            r,
+            policy,
+            logger,
+            options,
+            instruction,
+            e as u64,
+            &mut frame_no,
+            &|_| None,
+        )?;
+        let stop = out.emergency_stop;
+        on_episode(&out);
+        outcomes.push(out);
+        if stop {
+            break;
+        }
+    }
+    Ok(outcomes)
+}
