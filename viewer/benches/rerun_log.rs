@@ -100,6 +100,18 @@ fn full_frame(i: u64) -> DebugFrame {
     }
 }
 
+/// CPU time of the calling thread (it excludes time the thread was preempted, which on this
+/// shared 2-core machine dominates the wall-clock tail).
+fn thread_cpu() -> Duration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec for clock_gettime to fill.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
 fn quantile(v: &mut [Duration], q: f64) -> f64 {
     v.sort();
     v[((v.len() - 1) as f64 * q).round() as usize].as_secs_f64() * 1e3
@@ -136,17 +148,20 @@ fn main() {
     .unwrap();
     let logger = Logger::start(opened.rec, FrameLogOptions::default(), 4);
     let (mut submit, mut clone_submit) = (Vec::new(), Vec::new());
+    let (mut submit_cpu, mut clone_submit_cpu) = (Vec::new(), Vec::new());
     let started = Instant::now();
     for (i, f) in frames.iter().enumerate() {
         if i % 2 == 0 {
             let owned = f.clone();
-            let t = Instant::now();
+            let (t, c) = (Instant::now(), thread_cpu());
             logger.submit(owned);
             submit.push(t.elapsed());
+            submit_cpu.push(thread_cpu() - c);
         } else {
-            let t = Instant::now();
+            let (t, c) = (Instant::now(), thread_cpu());
             logger.submit(f.clone());
             clone_submit.push(t.elapsed());
+            clone_submit_cpu.push(thread_cpu() - c);
         }
         // A 10 Hz policy loop.
         let due = started + Duration::from_millis(100 * (i as u64 + 1));
@@ -156,11 +171,18 @@ fn main() {
     }
     let stats = logger.finish().unwrap();
     println!(
-        "caller: submit (move) p50 {:.4} ms p99 {:.4} ms; clone + submit p50 {:.3} ms p99 {:.3} ms (target <= 2 ms)",
+        "caller wall: submit (move) p50 {:.4} ms p99 {:.4} ms; clone + submit p50 {:.3} ms p99 {:.3} ms (target <= 2 ms)",
         quantile(&mut submit, 0.5),
         quantile(&mut submit, 0.99),
         quantile(&mut clone_submit, 0.5),
         quantile(&mut clone_submit, 0.99),
+    );
+    println!(
+        "caller CPU:  submit (move) p50 {:.4} ms p99 {:.4} ms; clone + submit p50 {:.3} ms p99 {:.3} ms",
+        quantile(&mut submit_cpu, 0.5),
+        quantile(&mut submit_cpu, 0.99),
+        quantile(&mut clone_submit_cpu, 0.5),
+        quantile(&mut clone_submit_cpu, 0.99),
     );
     println!(
         "at 10 Hz into .rrd: {} logged, {} dropped, logger thread busy {:.1} ms per frame, file {:.1} MB",
