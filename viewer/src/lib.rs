@@ -7,3 +7,4 @@ pub use geomvla_model as model;
 pub use geomvla_recorder as recorder;
 
 pub mod debug_frame;
+pub mod render3d;

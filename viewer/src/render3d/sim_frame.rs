@@ -1,0 +1,132 @@
+//! Debug frames straight from the simulated station: the cameras rendered, their depth lifted
+//! into a cloud, the follower posed, and what the scripted expert did over the next steps.
+//! The GUI's live sim view and the renderer's tests and benchmarks draw these.
+
+use super::Render3dError;
+use crate::debug_frame::{ArmPose, CameraFrame, DebugFrame, EePathStep, PointCloud};
+use geomvla_recorder::frame::RgbdFrame;
+use geomvla_recorder::sim::{SimWorld, StationCameras, Task, run_scripted};
+use geomvla_recorder::station::StationConfig;
+use std::sync::Arc;
+
+/// Steps of the recorded future stored with a sim frame.
+pub const FUTURE_STEPS: usize = 16;
+
+/// Lifts every `stride`-th pixel (in x and y) with valid depth of each camera into the world
+/// frame, coloured by the camera's pixel.
+pub fn lift_cloud(cameras: &[CameraFrame], stride: usize) -> PointCloud {
+    let stride = stride.max(1);
+    let mut cloud = PointCloud::default();
+    for c in cameras {
+        let k = &c.intrinsics;
+        for v in (0..k.height).step_by(stride) {
+            for u in (0..k.width).step_by(stride) {
+                let i = (v * k.width + u) as usize;
+                let d = c.depth_mm[i];
+                if d == 0 {
+                    continue;
+                }
+                let p = c.t_world_cam * k.unproject(u as f64, v as f64, d as f64 / 1000.0);
+                cloud.positions.push([p.x as f32, p.y as f32, p.z as f32]);
+                cloud
+                    .colors
+                    .push([c.rgb[3 * i], c.rgb[3 * i + 1], c.rgb[3 * i + 2]]);
+            }
+        }
+    }
+    cloud
+}
+
+/// The frame of `world` as it is now: every camera rendered, the cloud lifted with
+/// `cloud_stride`, every follower posed. `frame` numbers it on the timeline.
+pub fn world_frame(
+    world: &SimWorld,
+    cameras: &mut StationCameras,
+    frame: u64,
+    instruction: &str,
+    cloud_stride: usize,
+) -> Result<DebugFrame, Render3dError> {
+    let station = &world.station;
+    let rendered: Vec<RgbdFrame> = cameras
+        .render_all(world)
+        .map_err(|e| Render3dError::Sim(e.to_string()))?;
+    let cameras: Vec<CameraFrame> = rendered
+        .into_iter()
+        .enumerate()
+        .map(|(i, f)| CameraFrame {
+            name: f.camera,
+            intrinsics: station.cameras[i].intrinsics,
+            t_world_cam: world.camera_pose(i),
+            rgb: f.color,
+            depth_mm: f.depth_mm,
+        })
+        .collect();
+    let arms = station
+        .arms
+        .iter()
+        .enumerate()
+        .map(|(a, cfg)| ArmPose {
+            name: cfg.name.clone(),
+            model: Arc::new(cfg.follower.clone()),
+            t_world_base: cfg.t_base_arm,
+            joints: world.arms[a].position,
+            finger: world.arms[a].finger,
+            link_poses: world.link_poses(a),
+            ee_pose: world.ee_pose(a),
+        })
+        .collect();
+    Ok(DebugFrame {
+        frame,
+        time_s: world.time_ns as f64 * 1e-9,
+        instruction: instruction.to_string(),
+        cloud: lift_cloud(&cameras, cloud_stride),
+        cameras,
+        arms,
+        prediction: None,
+        recorded_future: Vec::new(),
+        action_error: None,
+    })
+}
+
+/// Step `step` (≥ 1) of the scripted demonstration of `task` with layout `seed`, with the
+/// expert's next [`FUTURE_STEPS`] end-effector poses as the recorded future.
+pub fn scripted_frame(
+    station: &StationConfig,
+    task: Task,
+    seed: u64,
+    step: usize,
+    cloud_stride: usize,
+) -> Result<DebugFrame, Render3dError> {
+    let mut world: Option<SimWorld> = None;
+    let mut future: Vec<Vec<EePathStep>> = vec![Vec::new(); station.arms.len()];
+    let outcome = run_scripted(station, task, seed, step + FUTURE_STEPS, |tick| {
+        if tick.step == step {
+            world = Some(tick.world.clone());
+        } else if tick.step > step {
+            for (a, path) in future.iter_mut().enumerate() {
+                let g = &tick.world.station.arms[a].gripper;
+                path.push(EePathStep {
+                    pose: tick.world.ee_pose(a),
+                    gripper_open: g.follower_normalize(tick.world.arms[a].position[6]),
+                });
+            }
+        }
+    });
+    let world = world.ok_or_else(|| {
+        Render3dError::Sim(format!(
+            "the {} expert finished after {} steps, before step {step}",
+            task.name(),
+            outcome.steps
+        ))
+    })?;
+    let mut cameras = StationCameras::new(&world).map_err(|e| Render3dError::Sim(e.to_string()))?;
+    let mut f = world_frame(
+        &world,
+        &mut cameras,
+        step as u64,
+        task.instruction(),
+        cloud_stride,
+    )?;
+    f.recorded_future = future;
+    Ok(f)
+}
