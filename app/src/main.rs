@@ -1,11 +1,10 @@
 //! `geomvla`: teleop recorder, GeomVLA policy runs and the visual debugger in one binary.
 
 mod demo;
-mod images;
 mod inspect_cmd;
 mod model_cmd;
-mod record_cmd;
-mod sim_cmd;
+mod snapshot_cmd;
+use geomvla_app::{gui, images, record_cmd, sim_cmd};
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -20,8 +19,9 @@ use std::path::PathBuf;
     about = "Record ALOHA2 demonstrations, run GeomVLA, see what it saw and predicted."
 )]
 struct Cli {
+    /// Without a command: the GUI when a display is available, else this help.
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand)]
@@ -53,6 +53,14 @@ enum Command {
         #[arg(long)]
         recover: Option<PathBuf>,
     },
+    /// The eframe GUI: Collect (record demonstrations) and Debug (3D view of episodes).
+    Gui {
+        /// Station TOML (default: the built-in simulated ALOHA2 station).
+        #[arg(long)]
+        station: Option<PathBuf>,
+    },
+    /// Render one frame's debug view to PNG, headless (3D views and camera panels).
+    Snapshot(snapshot_cmd::SnapshotArgs),
     /// The simulated station.
     Sim {
         #[command(subcommand)]
@@ -123,7 +131,22 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    match cli.command {
+    let Some(command) = cli.command else {
+        if gui::display_available() {
+            return gui::run(
+                sim_cmd::load_station(None)?,
+                gui::source::Loaders::default(),
+            );
+        }
+        <Cli as clap::CommandFactory>::command().print_help()?;
+        return Ok(());
+    };
+    match command {
+        Command::Gui { station } => gui::run(
+            sim_cmd::load_station(station.as_deref())?,
+            gui::source::Loaders::default(),
+        )?,
+        Command::Snapshot(args) => print!("{}", snapshot_cmd::run(&args)?),
         Command::Demo {
             out,
             task,

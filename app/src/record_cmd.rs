@@ -2,6 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
+use crossbeam_channel::{Receiver, Sender};
 use geomvla_recorder::arm::Arm;
 use geomvla_recorder::cameras::V4l2Camera;
 use geomvla_recorder::dynamixel::{DynamixelArm, RigConfig};
@@ -92,8 +93,15 @@ fn secs(s: f64, what: &str) -> Result<u64> {
     Ok((s * 1e9) as u64)
 }
 
-/// Runs a recording session; returns the text to print.
-pub fn run(args: RecordArgs) -> Result<String> {
+/// Builds the recorder of a session (robot, leader, cameras, lifecycle) reporting progress to
+/// `status`: `geomvla record` and the GUI's Collect screen both run what this returns. With
+/// `keys`, the keyboard leader reads key presses from that channel instead of the terminal.
+/// Also returns whether lifecycle keys still need a source (every leader but the keyboard).
+pub fn recorder(
+    args: &RecordArgs,
+    status: Sender<RecorderStatus>,
+    keys: Option<Receiver<u8>>,
+) -> Result<(Recorder, bool)> {
     let station = crate::sim_cmd::load_station(args.station.as_deref())?;
     let sim_task = Task::from_name(&args.task).ok();
     let rig = match &args.rig {
@@ -165,10 +173,14 @@ pub fn run(args: RecordArgs) -> Result<String> {
         )),
         LeaderKind::Keyboard => {
             keyboard_events = false;
+            let source = match keys {
+                Some(rx) => KeyboardSource::from_keys(rx),
+                None => KeyboardSource::terminal()?,
+            };
             Box::new(CartesianLeader::new(
                 arm.follower.clone(),
                 gripper,
-                Box::new(KeyboardSource::terminal()?),
+                Box::new(source),
             ))
         }
     };
@@ -207,9 +219,8 @@ pub fn run(args: RecordArgs) -> Result<String> {
         write: true,
         out: args.out.clone(),
     };
-    let (tx, rx) = crossbeam_channel::unbounded();
     let control = ControlLoop::new(robot, leader, gripper, control_hz);
-    let mut recorder = Recorder::new(station, control, options).with_status(tx);
+    let mut recorder = Recorder::new(station, control, options).with_status(status);
     if args.robot == RobotKind::Sim {
         if !args.cameras.is_empty() {
             bail!("--camera is for --robot aloha; the simulated station renders its own cameras");
@@ -227,6 +238,13 @@ pub fn run(args: RecordArgs) -> Result<String> {
         let v4l2 = V4l2Camera::open(device, name, cam.intrinsics, camera_hz, recorder.clock())?;
         recorder = recorder.add_camera(Box::new(v4l2));
     }
+    Ok((recorder, keyboard_events))
+}
+
+/// Runs a recording session; returns the text to print.
+pub fn run(args: RecordArgs) -> Result<String> {
+    let (tx, rx) = crossbeam_channel::unbounded();
+    let (mut recorder, keyboard_events) = recorder(&args, tx, None)?;
     // Lifecycle keys from the terminal when it is interactive (the keyboard leader has them).
     if keyboard_events && std::io::IsTerminal::is_terminal(&std::io::stdin()) {
         recorder = recorder.add_events(Box::new(KeyboardSource::terminal()?));

@@ -1,0 +1,478 @@
+//! The Collect screen: set up a session (station, leader, task, instruction), then record it
+//! with the recorder's own lifecycle — countdown, record, next, re-record, success marks,
+//! stop — watching the cameras, the posed follower and the joints live.
+
+use super::labelled;
+use super::panels::{CameraPanel, show_row};
+use super::session::CollectSession;
+use crate::record_cmd::{LeaderKind, RecordArgs, RobotKind};
+use geomvla_recorder::arm::ARM_JOINTS;
+use geomvla_recorder::episode::{IndexEntry, Tick};
+use geomvla_recorder::lifecycle::LifecycleEvent;
+use geomvla_recorder::record::RecorderStatus;
+use geomvla_recorder::sim::{SimWorld, Task};
+use geomvla_recorder::station::StationConfig;
+use geomvla_viewer::debug_frame::{ArmPose, CameraFrame, DebugFrame};
+use geomvla_viewer::render3d::egui_view::view3d;
+use geomvla_viewer::render3d::{Layers, OrbitCamera, Scene3d};
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Seconds of joint history in the plots.
+const PLOT_SECONDS: f64 = 10.0;
+const JOINT_NAMES: [&str; 7] = [
+    "waist",
+    "shoulder",
+    "elbow",
+    "forearm_roll",
+    "wrist_angle",
+    "wrist_rotate",
+    "gripper",
+];
+
+/// The Collect screen's state.
+pub struct CollectScreen {
+    /// The session settings, as `geomvla record` takes them.
+    pub args: RecordArgs,
+    /// Rig file typed in (robot or leader `aloha`).
+    pub rig_path: String,
+    /// Station file typed in (empty: the built-in simulated station).
+    pub station_path: String,
+    station: StationConfig,
+    session: Option<CollectSession>,
+    /// Where the session stands, from the recorder.
+    pub phase: String,
+    /// Every status line of the session so far.
+    pub log: Vec<String>,
+    /// Episodes kept so far.
+    pub episodes: Vec<IndexEntry>,
+    /// The recorder's summary once the session ended.
+    pub finished: Option<String>,
+    /// The last error.
+    pub error: Option<String>,
+    history: VecDeque<(f64, [f64; 7])>,
+    last_tick: Option<Tick>,
+    panels: Vec<CameraPanel>,
+    camera: OrbitCamera,
+    scene: Arc<Scene3d>,
+    scene_id: u64,
+}
+
+impl CollectScreen {
+    /// A screen set up for the scripted expert on `station`, the follower shown at the
+    /// start pose.
+    pub fn new(station: StationConfig) -> Self {
+        let start: Vec<[f64; 7]> = SimWorld::new(station.clone(), Vec::new())
+            .arms
+            .iter()
+            .map(|a| a.position)
+            .collect();
+        let mut screen = Self {
+            args: RecordArgs {
+                robot: RobotKind::Sim,
+                leader: LeaderKind::Scripted,
+                task: Task::StackBlocks.name().into(),
+                instruction: None,
+                episodes: 3,
+                out: PathBuf::from("geomvla-session"),
+                seed: 0,
+                rig: None,
+                station: None,
+                episode_time: 60.0,
+                countdown: None,
+                reset_time: None,
+                cameras: Vec::new(),
+                fast: false,
+            },
+            rig_path: String::new(),
+            station_path: String::new(),
+            station,
+            session: None,
+            phase: "not started".into(),
+            log: Vec::new(),
+            episodes: Vec::new(),
+            finished: None,
+            error: None,
+            history: VecDeque::new(),
+            last_tick: None,
+            panels: Vec::new(),
+            camera: OrbitCamera::station_default(),
+            scene: Arc::new(Scene3d::default()),
+            scene_id: 0,
+        };
+        screen.pose_arms(&start);
+        screen
+    }
+
+    /// Whether a session is running.
+    pub fn running(&self) -> bool {
+        self.session.is_some()
+    }
+
+    /// Starts the session with the current settings.
+    pub fn start(&mut self) {
+        self.error = None;
+        self.finished = None;
+        self.episodes.clear();
+        self.log.clear();
+        self.history.clear();
+        let path = |s: &str| (!s.trim().is_empty()).then(|| PathBuf::from(s.trim()));
+        self.args.rig = path(&self.rig_path);
+        self.args.station = path(&self.station_path);
+        let station = match crate::sim_cmd::load_station(self.args.station.as_deref()) {
+            Ok(s) => s,
+            Err(e) => {
+                self.error = Some(format!("{e:#}"));
+                return;
+            }
+        };
+        match CollectSession::start(&self.args) {
+            Ok(s) => {
+                self.station = station;
+                self.session = Some(s);
+                self.phase = "starting".into();
+            }
+            Err(e) => self.error = Some(format!("{e:#}")),
+        }
+    }
+
+    /// Sends a lifecycle event to the running session.
+    pub fn send(&self, event: LifecycleEvent) {
+        if let Some(s) = &self.session {
+            s.send(event);
+        }
+    }
+
+    fn poll(&mut self, ctx: &egui::Context) {
+        let Some(s) = &self.session else { return };
+        for st in s.status.try_iter() {
+            self.phase = match st {
+                RecorderStatus::Countdown { slot } => format!("countdown to episode {slot}"),
+                RecorderStatus::Recording { episode } => format!("recording episode {episode}"),
+                RecorderStatus::Saved(e) => {
+                    let text = format!("saved {}", e.file);
+                    self.episodes.push(e);
+                    text
+                }
+                RecorderStatus::Discarded { episode } => {
+                    // Re-record between episodes discards the last kept one.
+                    self.episodes.retain(|e| e.episode != episode);
+                    format!("discarded episode {episode}")
+                }
+                RecorderStatus::Reset => "reset period".into(),
+                RecorderStatus::Stopped => "stopped".into(),
+            };
+            self.log.push(self.phase.clone());
+        }
+        let mut moved = false;
+        for t in s.ticks.try_iter() {
+            if let Some(a) = t.arms.first() {
+                self.history
+                    .push_back((t.stamp_ns as f64 * 1e-9, a.follower.position));
+            }
+            self.last_tick = Some(t);
+            moved = true;
+        }
+        if let Some(&(latest, _)) = self.history.back() {
+            while self
+                .history
+                .front()
+                .is_some_and(|(t, _)| latest - t > PLOT_SECONDS)
+            {
+                self.history.pop_front();
+            }
+        }
+        let mut latest: Vec<Option<_>> = vec![None; self.station.cameras.len()];
+        for f in s.frames.try_iter() {
+            if let Some(i) = self.station.cameras.iter().position(|c| c.name == f.camera) {
+                latest[i] = Some(f);
+            }
+        }
+        for (i, f) in latest.into_iter().enumerate() {
+            let Some(f) = f else { continue };
+            let cam = CameraFrame {
+                name: f.camera,
+                intrinsics: self.station.cameras[i].intrinsics,
+                t_world_cam: nalgebra::Isometry3::identity(),
+                rgb: f.color,
+                depth_mm: f.depth_mm,
+            };
+            let panel = CameraPanel::new(ctx, &cam);
+            match self.panels.iter_mut().find(|p| p.name == panel.name) {
+                Some(p) => *p = panel,
+                None => self.panels.push(panel),
+            }
+        }
+        let done = s.done.poll(|| Err("the recorder thread crashed".into()));
+        if moved {
+            self.pose_follower();
+        }
+        if let Some(r) = done {
+            self.session = None;
+            match r {
+                Ok(report) => {
+                    let unhealthy = report.episodes.iter().filter(|e| !e.health.healthy).count();
+                    self.finished = Some(format!(
+                        "session {}: {} episodes kept, {unhealthy} unhealthy",
+                        report.dir.display(),
+                        report.episodes.len()
+                    ));
+                    self.episodes = report.episodes;
+                    self.phase = "stopped".into();
+                }
+                Err(e) => {
+                    self.error = Some(e);
+                    self.phase = "failed".into();
+                }
+            }
+        }
+    }
+
+    /// Poses the follower of the last tick in the 3D view.
+    fn pose_follower(&mut self) {
+        let Some(t) = &self.last_tick else { return };
+        let joints: Vec<[f64; 7]> = t.arms.iter().map(|a| a.follower.position).collect();
+        self.pose_arms(&joints);
+    }
+
+    /// Shows the followers at `joints` (per arm) in the 3D view.
+    fn pose_arms(&mut self, joints: &[[f64; 7]]) {
+        let arms = self
+            .station
+            .arms
+            .iter()
+            .zip(joints)
+            .map(|(cfg, &q)| {
+                let arm: [f64; ARM_JOINTS] = std::array::from_fn(|i| q[i]);
+                let finger = cfg.gripper.follower_to_finger(q[6]);
+                ArmPose {
+                    name: cfg.name.clone(),
+                    model: Arc::new(cfg.follower.clone()),
+                    t_world_base: cfg.t_base_arm,
+                    joints: q,
+                    finger,
+                    link_poses: cfg
+                        .follower
+                        .link_poses(&arm, finger)
+                        .into_iter()
+                        .map(|p| cfg.t_base_arm * p)
+                        .collect(),
+                    ee_pose: cfg.t_base_arm * cfg.follower.ee_pose(&arm),
+                }
+            })
+            .collect();
+        let frame = DebugFrame {
+            arms,
+            ..Default::default()
+        };
+        self.scene = Arc::new(Scene3d::from_frame(&frame, &Layers::default()));
+        self.scene_id += 1;
+    }
+
+    fn keys(&self, ui: &egui::Ui) {
+        let Some(s) = &self.session else { return };
+        if ui.ctx().egui_wants_keyboard_input() {
+            return;
+        }
+        ui.input(|i| {
+            for e in &i.events {
+                match e {
+                    egui::Event::Text(t) => t.bytes().for_each(|b| s.key(b)),
+                    egui::Event::Key {
+                        key: egui::Key::Escape,
+                        pressed: true,
+                        ..
+                    } => s.key(0x1b),
+                    _ => {}
+                }
+            }
+        });
+    }
+
+    /// Draws the screen.
+    pub fn ui(&mut self, ui: &mut egui::Ui) {
+        self.poll(ui.ctx());
+        self.keys(ui);
+        if self.session.is_some() {
+            ui.ctx().request_repaint();
+        }
+        egui::Panel::top("collect_setup").show(ui, |ui| self.setup_ui(ui));
+        egui::Panel::left("collect_episodes")
+            .default_size(300.0)
+            .show(ui, |ui| self.episodes_ui(ui));
+        egui::Panel::bottom("collect_live").show(ui, |ui| {
+            self.plots_ui(ui);
+            show_row(ui, &self.panels, 160.0);
+        });
+        egui::CentralPanel::default().show(ui, |ui| {
+            let size = ui.available_size();
+            view3d(
+                ui,
+                size,
+                self.scene.clone(),
+                self.scene_id,
+                &mut self.camera,
+            );
+        });
+    }
+
+    fn setup_ui(&mut self, ui: &mut egui::Ui) {
+        let idle = self.session.is_none();
+        ui.add_enabled_ui(idle, |ui| {
+            ui.horizontal(|ui| {
+                ui.label("Station:");
+                ui.radio_value(&mut self.args.robot, RobotKind::Sim, "simulated");
+                ui.radio_value(&mut self.args.robot, RobotKind::Aloha, "Dynamixel rig");
+                if self.args.robot == RobotKind::Aloha || self.args.leader == LeaderKind::Aloha {
+                    labelled(ui, "Rig:", |ui| {
+                        ui.add(egui::TextEdit::singleline(&mut self.rig_path).hint_text("rig.toml"))
+                    });
+                }
+                let leader = &mut self.args.leader;
+                labelled(ui, "Leader:", |ui| {
+                    egui::ComboBox::from_id_salt("collect_leader")
+                        .selected_text(format!("{leader:?}").to_lowercase())
+                        .show_ui(ui, |ui| {
+                            for (k, name) in [
+                                (LeaderKind::Scripted, "scripted"),
+                                (LeaderKind::Keyboard, "keyboard"),
+                                (LeaderKind::Gamepad, "gamepad"),
+                                (LeaderKind::Aloha, "aloha"),
+                            ] {
+                                ui.selectable_value(leader, k, name);
+                            }
+                        })
+                        .response
+                });
+            });
+            ui.horizontal(|ui| {
+                let task = &mut self.args.task;
+                labelled(ui, "Task:", |ui| {
+                    egui::ComboBox::from_id_salt("collect_task")
+                        .selected_text(task.clone())
+                        .show_ui(ui, |ui| {
+                            for t in Task::ALL {
+                                ui.selectable_value(task, t.name().to_string(), t.name());
+                            }
+                        })
+                        .response
+                });
+                let mut instruction = self.args.instruction.clone().unwrap_or_default();
+                let hint = Task::from_name(&self.args.task)
+                    .map(|t| t.instruction())
+                    .unwrap_or("instruction");
+                let edit = labelled(ui, "Instruction:", |ui| {
+                    ui.add(
+                        egui::TextEdit::singleline(&mut instruction)
+                            .hint_text(hint)
+                            .desired_width(260.0),
+                    )
+                });
+                if edit.changed() {
+                    self.args.instruction = (!instruction.trim().is_empty()).then_some(instruction);
+                }
+            });
+            ui.horizontal(|ui| {
+                labelled(ui, "Episodes:", |ui| {
+                    ui.add(egui::DragValue::new(&mut self.args.episodes).range(1..=1000))
+                });
+                let mut out = self.args.out.display().to_string();
+                if labelled(ui, "Session folder:", |ui| {
+                    ui.text_edit_singleline(&mut out)
+                })
+                .changed()
+                {
+                    self.args.out = PathBuf::from(out);
+                }
+                labelled(ui, "Episode time (s):", |ui| {
+                    ui.add(egui::DragValue::new(&mut self.args.episode_time).range(1.0..=600.0))
+                });
+            });
+        });
+        ui.horizontal(|ui| {
+            if ui
+                .add_enabled(idle, egui::Button::new("Start session"))
+                .clicked()
+            {
+                self.start();
+            }
+            let live = !idle;
+            for (label, event) in [
+                ("Next (N)", LifecycleEvent::Next),
+                ("Re-record (R)", LifecycleEvent::ReRecord),
+                ("Success (S)", LifecycleEvent::MarkSuccess),
+                ("Failure (F)", LifecycleEvent::MarkFailure),
+                ("Stop (Q)", LifecycleEvent::Stop),
+            ] {
+                if ui.add_enabled(live, egui::Button::new(label)).clicked() {
+                    self.send(event);
+                }
+            }
+            ui.label(format!("Phase: {}", self.phase));
+        });
+        if let Some(f) = &self.finished {
+            ui.label(f);
+        }
+        if let Some(e) = &self.error {
+            ui.colored_label(egui::Color32::from_rgb(255, 90, 90), format!("Error: {e}"));
+        }
+    }
+
+    fn episodes_ui(&mut self, ui: &mut egui::Ui) {
+        ui.heading("Episodes");
+        let unhealthy = self.episodes.iter().filter(|e| !e.health.healthy).count();
+        if unhealthy > 0 {
+            ui.colored_label(
+                egui::Color32::from_rgb(255, 170, 0),
+                format!("Warning: {unhealthy} unhealthy recording(s): control rate low or frames dropped"),
+            );
+        }
+        egui::Grid::new("collect_episode_list")
+            .striped(true)
+            .show(ui, |ui| {
+                for h in ["#", "success", "s", "Hz", "drops", "health"] {
+                    ui.strong(h);
+                }
+                ui.end_row();
+                for e in &self.episodes {
+                    ui.label(e.episode.to_string());
+                    ui.label(if e.success { "yes" } else { "no" });
+                    ui.label(format!("{:.1}", e.duration_s));
+                    ui.label(format!("{:.1}", e.health.control_hz));
+                    ui.label(e.health.dropped_frames.to_string());
+                    if e.health.healthy {
+                        ui.label("ok");
+                    } else {
+                        ui.colored_label(egui::Color32::from_rgb(255, 170, 0), "UNHEALTHY");
+                    }
+                    ui.end_row();
+                }
+            });
+    }
+
+    fn plots_ui(&self, ui: &mut egui::Ui) {
+        use egui_plot::{Legend, Line, Plot, PlotPoints};
+        ui.horizontal(|ui| {
+            let width = (ui.available_width() / 2.0 - 8.0).max(100.0);
+            Plot::new("collect_joints")
+                .legend(Legend::default())
+                .width(width)
+                .height(120.0)
+                .show(ui, |plot| {
+                    for (j, name) in JOINT_NAMES.iter().enumerate().take(ARM_JOINTS) {
+                        let pts: PlotPoints =
+                            self.history.iter().map(|(t, q)| [*t, q[j]]).collect();
+                        plot.line(Line::new(*name, pts));
+                    }
+                });
+            Plot::new("collect_gripper")
+                .width(width)
+                .height(120.0)
+                .show(ui, |plot| {
+                    let pts: PlotPoints = self.history.iter().map(|(t, q)| [*t, q[6]]).collect();
+                    plot.line(Line::new(JOINT_NAMES[6], pts));
+                });
+        });
+    }
+}

@@ -1,0 +1,102 @@
+//! `geomvla gui`: the eframe app (wgpu backend) with the Collect and Debug screens.
+
+pub mod collect;
+pub mod debug;
+pub mod jobs;
+pub mod panels;
+pub mod session;
+pub mod sim_source;
+pub mod source;
+
+use collect::CollectScreen;
+use debug::DebugScreen;
+use geomvla_recorder::station::StationConfig;
+use source::Loaders;
+
+/// Which screen is shown.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Screen {
+    Collect,
+    Debug,
+}
+
+/// The whole GUI; eframe and the kittest harness both draw it with [`Gui::ui`].
+pub struct Gui {
+    pub screen: Screen,
+    pub collect: CollectScreen,
+    pub debug: DebugScreen,
+}
+
+impl Gui {
+    /// The GUI on `station`, with the Debug screen's `loaders`.
+    pub fn new(station: StationConfig, loaders: Loaders) -> Self {
+        Self {
+            screen: Screen::Collect,
+            collect: CollectScreen::new(station.clone()),
+            debug: DebugScreen::new(station, loaders),
+        }
+    }
+
+    /// Draws one frame.
+    pub fn ui(&mut self, ui: &mut egui::Ui) {
+        egui::Panel::top("screens").show(ui, |ui| {
+            ui.horizontal(|ui| {
+                ui.strong("geomvla");
+                ui.selectable_value(&mut self.screen, Screen::Collect, "Collect");
+                ui.selectable_value(&mut self.screen, Screen::Debug, "Debug");
+            });
+        });
+        match self.screen {
+            Screen::Collect => self.collect.ui(ui),
+            Screen::Debug => self.debug.ui(ui),
+        }
+    }
+}
+
+impl eframe::App for Gui {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        Gui::ui(self, ui);
+    }
+}
+
+/// Opens the GUI in a window (wgpu backend) and runs it until it is closed.
+pub fn run(station: StationConfig, loaders: Loaders) -> anyhow::Result<()> {
+    let options = eframe::NativeOptions {
+        renderer: eframe::Renderer::Wgpu,
+        viewport: egui::ViewportBuilder::default()
+            .with_title("geomvla")
+            .with_inner_size([1400.0, 900.0]),
+        ..Default::default()
+    };
+    eframe::run_native(
+        "geomvla",
+        options,
+        Box::new(move |cc| {
+            let rs = cc
+                .wgpu_render_state
+                .as_ref()
+                .ok_or("eframe started without the wgpu renderer")?;
+            geomvla_viewer::render3d::egui_view::install(rs, 1);
+            Ok(Box::new(Gui::new(station, loaders)))
+        }),
+    )
+    .map_err(|e| anyhow::anyhow!("the GUI could not start: {e}"))
+}
+
+/// A label followed by the widget `add` makes, the label naming the widget for screen
+/// readers (and for tests that find widgets by label).
+pub fn labelled(
+    ui: &mut egui::Ui,
+    text: &str,
+    add: impl FnOnce(&mut egui::Ui) -> egui::Response,
+) -> egui::Response {
+    let label = ui.label(text);
+    add(ui).labelled_by(label.id)
+}
+
+/// Whether a window can be opened here (a display server is reachable).
+pub fn display_available() -> bool {
+    ["DISPLAY", "WAYLAND_DISPLAY"]
+        .iter()
+        .any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()))
+}

@@ -1,0 +1,44 @@
+//! Where the Debug screen's frames and predictions come from. The screen only knows these
+//! traits; the app plugs in the simulated station here and the viewer's episode reader and
+//! policy runner where they are available ([`Loaders`]).
+
+use geomvla_viewer::debug_frame::DebugFrame;
+use std::path::Path;
+use std::sync::Arc;
+
+/// A sequence of debug frames (an episode, a simulated rollout).
+pub trait FrameSource: Send {
+    /// What it is, for the title bar (file name, task and seed).
+    fn describe(&self) -> String;
+    /// Number of frames.
+    fn len(&self) -> usize;
+    /// Whether it has no frames.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Frame `index` (< `len`); the error says what is wrong with the data.
+    fn frame(&mut self, index: usize) -> Result<DebugFrame, String>;
+}
+
+/// A policy that fills a frame's prediction (and its error against the recorded future).
+pub trait Annotator: Send {
+    /// The checkpoint, for the status line.
+    fn describe(&self) -> String;
+    /// Queries the policy on `frame` with `seed` and stores what it predicted in it.
+    fn annotate(&mut self, frame: &mut DebugFrame, seed: u64) -> Result<(), String>;
+}
+
+/// Opens an episode file as a frame source.
+pub type OpenEpisode = Arc<dyn Fn(&Path) -> Result<Box<dyn FrameSource>, String> + Send + Sync>;
+/// Loads a checkpoint directory as an annotator.
+pub type LoadPolicy = Arc<dyn Fn(&Path) -> Result<Box<dyn Annotator>, String> + Send + Sync>;
+/// Sends one frame to Rerun.
+pub type SendToRerun = Arc<dyn Fn(&DebugFrame) -> Result<String, String> + Send + Sync>;
+
+/// The loaders the Debug screen offers; a control is shown only when its loader is set.
+#[derive(Clone, Default)]
+pub struct Loaders {
+    pub open_episode: Option<OpenEpisode>,
+    pub load_policy: Option<LoadPolicy>,
+    pub send_to_rerun: Option<SendToRerun>,
+}

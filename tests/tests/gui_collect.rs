@@ -1,0 +1,97 @@
+//! The Collect screen drives the recorder's own lifecycle on the simulated station: clicking
+//! record → next → re-record and pressing Q (stop, as in `geomvla record`) leaves exactly the
+//! kept episodes in the session directory. Plus a golden of the screen before a session.
+
+mod gui_common;
+
+use egui_kittest::kittest::Queryable;
+use geomvla_app::gui::collect::CollectScreen;
+use geomvla_app::record_cmd::{LeaderKind, RobotKind};
+use geomvla_recorder::episode::EpisodeReader;
+use gui_common::*;
+use std::time::Duration;
+
+const TIMEOUT: Duration = Duration::from_secs(90);
+
+#[test]
+fn collect_screen_before_a_session() {
+    let mut h = harness(
+        [1280.0, 800.0],
+        CollectScreen::new(small_station()),
+        |ui, s| s.ui(ui),
+    );
+    h.run_steps(3);
+    h.snapshot_options("collect_screen", &snapshot_options());
+}
+
+#[test]
+fn record_next_rerecord_stop_leaves_the_kept_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("session");
+    let mut screen = CollectScreen::new(small_station());
+    screen.station_path = write_small_station(dir.path()).display().to_string();
+    screen.args.robot = RobotKind::Sim;
+    screen.args.leader = LeaderKind::Scripted;
+    screen.args.task = "stack_blocks".into();
+    screen.args.episodes = 10;
+    screen.args.out = session.clone();
+    screen.args.countdown = Some(0.0);
+    screen.args.reset_time = Some(0.3);
+    screen.args.episode_time = 30.0;
+    let mut h = harness([1280.0, 800.0], screen, |ui, s| s.ui(ui));
+    h.step();
+    h.get_by_label("Start session").click();
+    step_until(&mut h, TIMEOUT, "episode 0", |s| {
+        s.log.iter().any(|l| l == "recording episode 0")
+    });
+    std::thread::sleep(Duration::from_millis(400));
+    h.get_by_label("Next (N)").click();
+    step_until(
+        &mut h,
+        TIMEOUT,
+        "episode 0 saved, episode 1 recording",
+        |s| s.episodes.len() == 1 && s.log.iter().any(|l| l == "recording episode 1"),
+    );
+    std::thread::sleep(Duration::from_millis(400));
+    h.get_by_label("Re-record (R)").click();
+    step_until(
+        &mut h,
+        TIMEOUT,
+        "episode 1 discarded and recorded again",
+        |s| {
+            let recs = s.log.iter().filter(|l| *l == "recording episode 1").count();
+            s.log.iter().any(|l| l == "discarded episode 1") && recs == 2
+        },
+    );
+    std::thread::sleep(Duration::from_millis(400));
+    // Q stops the session, the same key as in `geomvla record`.
+    h.event(egui::Event::Text("Q".into()));
+    step_until(&mut h, TIMEOUT, "the session to end", |s| !s.running());
+    let s = h.state();
+    assert!(s.error.is_none(), "{:?}", s.error);
+    assert_eq!(
+        s.episodes.iter().map(|e| e.episode).collect::<Vec<_>>(),
+        [0, 1],
+        "{:?}",
+        s.log
+    );
+    let mut files: Vec<String> = std::fs::read_dir(&session)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    files.sort();
+    assert_eq!(
+        files,
+        ["episode_000000.mcap", "episode_000001.mcap", "index.jsonl"]
+    );
+    let index = std::fs::read_to_string(session.join("index.jsonl")).unwrap();
+    assert_eq!(index.lines().count(), 2, "{index}");
+    for f in &files[..2] {
+        let r = EpisodeReader::open(session.join(f)).unwrap();
+        assert!(r.is_complete(), "{f}");
+        assert_eq!(r.meta().task, "stack_blocks");
+    }
+    // The screen lists both episodes with their health.
+    let rows = h.query_all_by_label("ok").count() + h.query_all_by_label("UNHEALTHY").count();
+    assert_eq!(rows, 2);
+}

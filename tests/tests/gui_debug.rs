@@ -1,0 +1,146 @@
+//! The Debug screen on a seeded simulated demonstration: golden images of the screen and of
+//! the 3D view, the timeline, and errors from a corrupt episode and a wrong-preset checkpoint
+//! shown in the UI.
+
+mod gui_common;
+
+use candle_core::Device;
+use egui_kittest::kittest::Queryable;
+use geomvla_app::gui::debug::DebugScreen;
+use geomvla_app::gui::source::{Annotator, FrameSource, Loaders};
+use geomvla_model::checkpoint;
+use geomvla_model::config::GeomVlaConfig;
+use geomvla_recorder::episode::EpisodeReader;
+use geomvla_recorder::sim::Task;
+use geomvla_viewer::render3d::egui_view::view3d;
+use geomvla_viewer::render3d::fixture::synthetic_prediction;
+use geomvla_viewer::render3d::sim_frame::scripted_frame;
+use geomvla_viewer::render3d::{Layers, OrbitCamera, Scene3d};
+use gui_common::*;
+use std::sync::Arc;
+use std::time::Duration;
+
+const MINUTE: Duration = Duration::from_secs(60);
+
+fn screen(loaders: Loaders) -> DebugScreen {
+    let mut s = DebugScreen::new(small_station(), loaders);
+    s.timings_visible = false;
+    s
+}
+
+#[test]
+fn debug_screen_shows_a_simulated_demonstration() {
+    let mut h = harness([1280.0, 800.0], screen(Loaders::default()), |ui, s| {
+        s.ui(ui)
+    });
+    h.step();
+    h.state_mut().sim_seed = 1;
+    h.get_by_label("Run").click();
+    step_until(&mut h, MINUTE, "the first frame", |s| {
+        !s.busy() && s.frame().is_some()
+    });
+    let f = h.state().frame().unwrap();
+    assert_eq!(f.frame, 0);
+    assert_eq!(f.cameras.len(), 3);
+    assert!(!f.cloud.is_empty() && !f.recorded_future[0].is_empty());
+    assert!(h.state().error.is_none());
+    h.snapshot_options("debug_screen", &snapshot_options());
+
+    // Stepping the timeline moves to the next frame, half a control-second later.
+    h.get_by_label("Step >").click();
+    step_until(&mut h, MINUTE, "frame 1", |s| {
+        !s.busy() && s.frame().is_some_and(|f| f.frame == 1)
+    });
+    assert!(h.state().frame().unwrap().time_s > 0.0);
+    // A layer toggle takes the cloud out of the view without touching the frame.
+    h.get_by_label("point cloud").click();
+    h.run_steps(2);
+    assert!(!h.state().layers.cloud);
+}
+
+#[test]
+fn view3d_draws_a_seeded_frame_with_prediction() {
+    let station = small_station();
+    let mut frame = scripted_frame(&station, Task::StackBlocks, 2, 60, 1).unwrap();
+    frame.prediction = Some(synthetic_prediction(&frame, 16, 7));
+    let scene = Arc::new(Scene3d::from_frame(&frame, &Layers::default()));
+    let mut h = harness(
+        [640.0, 480.0],
+        OrbitCamera::station_default(),
+        move |ui, cam| {
+            egui::CentralPanel::default()
+                .frame(egui::Frame::NONE)
+                .show(ui, |ui| {
+                    let size = ui.available_size();
+                    view3d(ui, size, scene.clone(), 1, cam);
+                });
+        },
+    );
+    h.run_steps(2);
+    h.snapshot_options("view3d", &snapshot_options());
+    // Dragging orbits the camera; double-click resets it.
+    let home = *h.state();
+    h.drag_at(egui::pos2(320.0, 240.0));
+    h.hover_at(egui::pos2(360.0, 250.0));
+    h.drop_at(egui::pos2(360.0, 250.0));
+    h.run_steps(2);
+    assert_ne!(h.state().yaw, home.yaw);
+}
+
+/// Opens episodes with the recorder's reader: a corrupt file gives the reader's error.
+fn reader_loaders() -> Loaders {
+    Loaders {
+        open_episode: Some(Arc::new(|p| -> Result<Box<dyn FrameSource>, String> {
+            match EpisodeReader::open(p) {
+                Err(e) => Err(e.to_string()),
+                Ok(_) => panic!("{} is not corrupt", p.display()),
+            }
+        })),
+        load_policy: Some(Arc::new(|p| -> Result<Box<dyn Annotator>, String> {
+            match checkpoint::load(p, &Device::Cpu) {
+                Err(e) => Err(e.to_string()),
+                Ok(_) => panic!("{} loaded", p.display()),
+            }
+        })),
+        send_to_rerun: None,
+    }
+}
+
+#[test]
+fn a_corrupt_episode_shows_an_error_not_a_crash() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("episode_000000.mcap");
+    std::fs::write(&bad, b"\x89MCAP0\r\nthis is not an episode").unwrap();
+    let mut h = harness([1000.0, 700.0], screen(reader_loaders()), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().episode_path = bad.display().to_string();
+    h.get_by_label("Open episode").click();
+    step_until(&mut h, MINUTE, "the open to fail", |s| s.error.is_some());
+    let e = h.state().error.clone().unwrap();
+    assert!(e.contains("episode_000000.mcap"), "{e}");
+    h.get_by_label_contains("Error: ");
+    // The screen still works: a simulated run replaces the error.
+    h.get_by_label("Run").click();
+    step_until(&mut h, MINUTE, "a frame", |s| s.frame().is_some());
+    assert!(h.state().error.is_none());
+}
+
+#[test]
+fn a_checkpoint_of_the_wrong_preset_shows_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    checkpoint::init_random("tiny", 0, dir.path()).unwrap();
+    // The tiny weights under a config.json that says `libero` (the configuration is
+    // flattened into config.json beside `trained`).
+    let mut cfg: serde_json::Value =
+        serde_json::from_str(&GeomVlaConfig::preset("libero").unwrap().to_json()).unwrap();
+    cfg["trained"] = false.into();
+    std::fs::write(dir.path().join("config.json"), cfg.to_string()).unwrap();
+    let mut h = harness([1000.0, 700.0], screen(reader_loaders()), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().checkpoint_path = dir.path().display().to_string();
+    h.get_by_label("Load checkpoint").click();
+    step_until(&mut h, MINUTE, "the load to fail", |s| s.error.is_some());
+    let e = h.state().error.clone().unwrap();
+    assert!(e.contains("libero"), "{e}");
+    h.get_by_label_contains("Error: ");
+}
