@@ -72,6 +72,28 @@ fn main() {
         "Debug screen frame while scrubbing (scene build + frame): ≈ {:.1} ms median",
         build + render
     );
+    for (what, layers) in [
+        (
+            "without the cloud",
+            Layers {
+                cloud: false,
+                ..Layers::default()
+            },
+        ),
+        (
+            "without trajectories",
+            Layers {
+                trajectories: false,
+                ..Layers::default()
+            },
+        ),
+    ] {
+        let part = Scene3d::from_frame(&frame, &layers);
+        let (ms, _) = time(ITERATIONS, || {
+            r.render(&part, &orbit.camera()).expect("render");
+        });
+        println!("  same frame {what}: median {ms:.1} ms");
+    }
 
     let t = Instant::now();
     let mut snap = Snapshotter::new(SNAPSHOT_SIZE.0, SNAPSHOT_SIZE.1).expect("snapshotter");

@@ -13,6 +13,8 @@ pub const BACKGROUND: [u8; 3] = [28, 30, 34];
 
 const SHADER: &str = include_str!("scene.wgsl");
 const UNIFORM_BYTES: u64 = 80;
+/// Point vertex: position, colour, corner offset in pixels.
+const POINT_VERTEX_BYTES: usize = 24;
 
 /// A vertex buffer that grows as needed.
 struct GrowBuffer {
@@ -67,7 +69,7 @@ pub struct SceneRenderer {
     bind_group: wgpu::BindGroup,
     triangle_vertices: GrowBuffer,
     line_vertices: GrowBuffer,
-    point_instances: GrowBuffer,
+    point_vertices: GrowBuffer,
 }
 
 fn vertex_attributes(first_location: u32) -> [wgpu::VertexAttribute; 2] {
@@ -135,14 +137,16 @@ impl SceneRenderer {
             a,
             b,
             wgpu::VertexAttribute {
-                format: wgpu::VertexFormat::Float32,
+                format: wgpu::VertexFormat::Float32x2,
                 offset: 16,
                 shader_location: 2,
             },
         ];
+        // Six vertices per point rather than one instance per point: on llvmpipe a 100 k-point
+        // frame took 77 instead of 89 ms (render3d bench).
         let point_buffers = [Some(wgpu::VertexBufferLayout {
-            array_stride: 20,
-            step_mode: wgpu::VertexStepMode::Instance,
+            array_stride: POINT_VERTEX_BYTES as u64,
+            step_mode: wgpu::VertexStepMode::Vertex,
             attributes: &point_attrs,
         })];
         let pipeline = |label, entry, buffers: &[Option<wgpu::VertexBufferLayout>], topology| {
@@ -200,7 +204,7 @@ impl SceneRenderer {
             bind_group,
             triangle_vertices: GrowBuffer::new("render3d triangles"),
             line_vertices: GrowBuffer::new("render3d lines"),
-            point_instances: GrowBuffer::new("render3d points"),
+            point_vertices: GrowBuffer::new("render3d points"),
         }
     }
 
@@ -241,14 +245,19 @@ impl SceneRenderer {
         self.line_vertices
             .upload(device, queue, &vertex_bytes(lines), lines.len());
         let count: usize = scene.points.iter().map(|b| b.points.len()).sum();
-        let mut bytes = Vec::with_capacity(count * 20);
+        let mut bytes = Vec::with_capacity(count * 6 * POINT_VERTEX_BYTES);
         for batch in &scene.points {
+            let h = batch.size_px / 2.0;
+            let corners = [[-h, -h], [h, -h], [h, h], [-h, -h], [h, h], [-h, h]];
             for p in &batch.points {
-                p.write_to(&mut bytes);
-                bytes.extend_from_slice(&batch.size_px.to_le_bytes());
+                for c in corners {
+                    p.write_to(&mut bytes);
+                    bytes.extend_from_slice(&c[0].to_le_bytes());
+                    bytes.extend_from_slice(&c[1].to_le_bytes());
+                }
             }
         }
-        self.point_instances.upload(device, queue, &bytes, count);
+        self.point_vertices.upload(device, queue, &bytes, count * 6);
     }
 
     /// Draws what [`SceneRenderer::prepare`] uploaded: triangles, then lines, then points.
@@ -264,10 +273,10 @@ impl SceneRenderer {
             pass.set_vertex_buffer(0, s);
             pass.draw(0..self.line_vertices.count, 0..1);
         }
-        if let Some(s) = self.point_instances.slice() {
+        if let Some(s) = self.point_vertices.slice() {
             pass.set_pipeline(&self.points);
             pass.set_vertex_buffer(0, s);
-            pass.draw(0..6, 0..self.point_instances.count);
+            pass.draw(0..self.point_vertices.count, 0..1);
         }
     }
 }

@@ -21,22 +21,18 @@ fn vs_mesh(@location(0) position: vec3<f32>, @location(1) color: vec4<f32>) -> V
     return out;
 }
 
-// One instance per point; six vertices make the two triangles of its square.
+// Points are squares: six vertices per point (two triangles), each carrying the point's
+// position and its corner's offset from it in pixels.
 @vertex
 fn vs_point(
-    @builtin(vertex_index) corner: u32,
     @location(0) position: vec3<f32>,
     @location(1) color: vec4<f32>,
-    @location(2) size_px: f32,
+    @location(2) offset_px: vec2<f32>,
 ) -> VertexOut {
-    var corners = array<vec2<f32>, 6>(
-        vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, -1.0), vec2<f32>(1.0, 1.0),
-        vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, 1.0), vec2<f32>(-1.0, 1.0),
-    );
     var out: VertexOut;
     let clip = u.view_proj * vec4<f32>(position, 1.0);
-    // Half a square of `size_px` pixels is size_px / viewport in NDC units (NDC spans 2).
-    let offset = corners[corner] * size_px / u.viewport.xy;
+    // A pixel is 2 / viewport in NDC (NDC spans 2); scaled by w to undo the perspective divide.
+    let offset = offset_px * 2.0 / u.viewport.xy;
     out.clip = vec4<f32>(clip.xy + offset * clip.w, clip.zw);
     out.color = color;
     return out;
