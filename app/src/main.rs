@@ -133,19 +133,13 @@ fn main() -> std::process::ExitCode {
 fn run(cli: Cli) -> Result<()> {
     let Some(command) = cli.command else {
         if gui::display_available() {
-            return gui::run(
-                sim_cmd::load_station(None)?,
-                gui::source::Loaders::default(),
-            );
+            return gui::run(sim_cmd::load_station(None)?);
         }
         <Cli as clap::CommandFactory>::command().print_help()?;
         return Ok(());
     };
     match command {
-        Command::Gui { station } => gui::run(
-            sim_cmd::load_station(station.as_deref())?,
-            gui::source::Loaders::default(),
-        )?,
+        Command::Gui { station } => gui::run(sim_cmd::load_station(station.as_deref())?)?,
         Command::Snapshot(args) => print!("{}", snapshot_cmd::run(&args)?),
         Command::Demo {
             out,

@@ -4,17 +4,13 @@
 
 mod gui_common;
 
-use candle_core::Device;
 use egui_kittest::kittest::Queryable;
 use geomvla_app::gui::debug::DebugScreen;
-use geomvla_app::gui::source::{Annotator, FrameSource, Loaders};
+use geomvla_app::gui::source::{FrameSource, Loaders};
 use geomvla_model::checkpoint;
 use geomvla_model::config::GeomVlaConfig;
-use geomvla_model::observation::{ArmProprio, CameraView, Observation};
-use geomvla_model::policy::GeomVla;
 use geomvla_recorder::episode::EpisodeReader;
 use geomvla_recorder::sim::Task;
-use geomvla_viewer::debug_frame::{DebugFrame, EePathStep, PolicyFrame, StageTimings};
 use geomvla_viewer::render3d::egui_view::view3d;
 use geomvla_viewer::render3d::fixture::synthetic_prediction;
 use geomvla_viewer::render3d::sim_frame::scripted_frame;
@@ -90,7 +86,8 @@ fn view3d_draws_a_seeded_frame_with_prediction() {
     assert_ne!(h.state().yaw, home.yaw);
 }
 
-/// Opens episodes with the recorder's reader: a corrupt file gives the reader's error.
+/// The app's loaders, with episodes opened by the recorder's reader (a corrupt file gives
+/// the reader's error) until the viewer's episode source is wired in.
 fn reader_loaders() -> Loaders {
     Loaders {
         open_episode: Some(Arc::new(|p| -> Result<Box<dyn FrameSource>, String> {
@@ -99,12 +96,8 @@ fn reader_loaders() -> Loaders {
                 Ok(_) => panic!("{} is not corrupt", p.display()),
             }
         })),
-        load_policy: Some(Arc::new(|p| -> Result<Box<dyn Annotator>, String> {
-            match checkpoint::load(p, &Device::Cpu) {
-                Err(e) => Err(e.to_string()),
-                Ok(_) => panic!("{} loaded", p.display()),
-            }
-        })),
+        load_policy: geomvla_app::gui::loaders(&small_station()).load_policy,
+
         send_to_rerun: None,
     }
 }
@@ -148,112 +141,11 @@ fn a_checkpoint_of_the_wrong_preset_shows_an_error() {
     h.get_by_label_contains("Error: ");
 }
 
-/// A tiny-preset checkpoint queried on the frame's cameras that the preset names. Test glue
-/// until the viewer's policy runner is wired into the GUI's loaders (it does the same
-/// conversion for the app).
-struct TinyPolicy(GeomVla);
-
-impl Annotator for TinyPolicy {
-    fn describe(&self) -> String {
-        format!("{} (untrained)", self.0.config().preset)
-    }
-
-    fn annotate(&mut self, frame: &mut DebugFrame, seed: u64) -> Result<(), String> {
-        let views = self
-            .0
-            .config()
-            .views
-            .iter()
-            .map(|name| {
-                let c = frame
-                    .cameras
-                    .iter()
-                    .find(|c| &c.name == name)
-                    .ok_or_else(|| format!("the frame has no camera `{name}`"))?;
-                let k = &c.intrinsics;
-                Ok(CameraView {
-                    name: c.name.clone(),
-                    width: k.width,
-                    height: k.height,
-                    rgb: c.rgb.clone(),
-                    depth_m: c.depth_mm.iter().map(|&d| d as f32 / 1000.0).collect(),
-                    fx: k.fx,
-                    fy: k.fy,
-                    cx: k.cx,
-                    cy: k.cy,
-                    t_base_cam: c.t_world_cam,
-                })
-            })
-            .collect::<Result<Vec<_>, String>>()?;
-        let arm = &frame.arms[0];
-        let g = small_station().arms[0].gripper;
-        let obs = Observation {
-            views,
-            proprio: vec![ArmProprio {
-                ee_pose_base: arm.ee_pose,
-                gripper_open: g.follower_normalize(arm.joints[6]).clamp(0.0, 1.0),
-            }],
-            instruction: frame.instruction.clone(),
-        };
-        let p = self.0.step(&obs, seed).map_err(|e| e.to_string())?;
-        let f32s = |v: &[f64; 3]| v.map(|c| c as f32);
-        let t = &p.timings;
-        frame.prediction = Some(PolicyFrame {
-            anchors: p.anchors.iter().map(f32s).collect(),
-            anchor_valid: p.anchor_valid.clone(),
-            trajectories: p
-                .anchors
-                .iter()
-                .zip(&p.trajectories)
-                .map(|(a, traj)| std::iter::once(a).chain(traj).map(f32s).collect())
-                .collect(),
-            tokens: p
-                .scene_tokens
-                .iter()
-                .map(|t| f32s(&t.position_base))
-                .collect(),
-            token_norms: p
-                .scene_tokens
-                .iter()
-                .map(|t| t.feature_norm as f32)
-                .collect(),
-            actions: p
-                .actions
-                .iter()
-                .map(|chunk| {
-                    chunk
-                        .iter()
-                        .map(|a| EePathStep {
-                            pose: arm.t_world_base * a.ee_pose_base,
-                            gripper_open: a.gripper_open,
-                        })
-                        .collect()
-                })
-                .collect(),
-            trained: false,
-            timings: StageTimings {
-                vlm_ms: t.vlm_ms,
-                trajectory_ms: t.trajectory_ms,
-                action_ms: t.action_ms,
-                display_ms: t.display_ms,
-                total_ms: t.total_ms,
-            },
-        });
-        Ok(())
-    }
-}
-
 #[test]
 fn debug_screen_with_a_tiny_model() {
     let dir = tempfile::tempdir().unwrap();
     checkpoint::init_random("tiny", 3, dir.path()).unwrap();
-    let loaders = Loaders {
-        load_policy: Some(Arc::new(|p| -> Result<Box<dyn Annotator>, String> {
-            let c = checkpoint::load(p, &Device::Cpu).map_err(|e| e.to_string())?;
-            Ok(Box::new(TinyPolicy(c.model)))
-        })),
-        ..Loaders::default()
-    };
+    let loaders = geomvla_app::gui::loaders(&small_station());
     let mut h = harness([1280.0, 800.0], screen(loaders), |ui, s| s.ui(ui));
     h.step();
     h.state_mut().checkpoint_path = dir.path().display().to_string();

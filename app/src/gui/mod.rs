@@ -4,6 +4,7 @@ pub mod collect;
 pub mod debug;
 pub mod jobs;
 pub mod panels;
+pub mod policy;
 pub mod session;
 pub mod sim_source;
 pub mod source;
@@ -59,8 +60,10 @@ impl eframe::App for Gui {
     }
 }
 
-/// Opens the GUI in a window (wgpu backend) and runs it until it is closed.
-pub fn run(station: StationConfig, loaders: Loaders) -> anyhow::Result<()> {
+/// Opens the GUI on `station` in a window (wgpu backend), with the app's [`loaders`], and runs
+/// it until it is closed.
+pub fn run(station: StationConfig) -> anyhow::Result<()> {
+    let loaders = loaders(&station);
     let options = eframe::NativeOptions {
         renderer: eframe::Renderer::Wgpu,
         viewport: egui::ViewportBuilder::default()
@@ -81,6 +84,18 @@ pub fn run(station: StationConfig, loaders: Loaders) -> anyhow::Result<()> {
         }),
     )
     .map_err(|e| anyhow::anyhow!("the GUI could not start: {e}"))
+}
+
+/// The loaders the app offers on `station`: checkpoints through [`policy::CheckpointPolicy`].
+pub fn loaders(station: &StationConfig) -> Loaders {
+    let grippers: Vec<_> = station.arms.iter().map(|a| a.gripper).collect();
+    Loaders {
+        load_policy: Some(std::sync::Arc::new(move |dir| {
+            policy::CheckpointPolicy::load(dir, grippers.clone())
+                .map(|p| Box::new(p) as Box<dyn source::Annotator>)
+        })),
+        ..Loaders::default()
+    }
 }
 
 /// A label followed by the widget `add` makes, the label naming the widget for screen
