@@ -4,8 +4,9 @@
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use geomvla_app::gui::jobs::Progress;
+use geomvla_app::gui::policy::CheckpointPolicy;
 use geomvla_app::gui::sim_source::SimRollout;
-use geomvla_app::gui::source::FrameSource;
+use geomvla_app::gui::source::{Annotator, FrameSource};
 use geomvla_recorder::sim::Task;
 use geomvla_viewer::render3d::write_snapshots;
 use std::path::PathBuf;
@@ -25,6 +26,12 @@ pub struct SnapshotArgs {
     /// Output folder (created).
     #[arg(long)]
     pub out: PathBuf,
+    /// A checkpoint directory: its prediction on the frame is drawn too.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Seed of the policy query.
+    #[arg(long, default_value_t = 0)]
+    pub policy_seed: u64,
     /// Station TOML (default: the built-in simulated ALOHA2 station).
     #[arg(long)]
     pub station: Option<PathBuf>,
@@ -44,10 +51,18 @@ pub fn run(args: &SnapshotArgs) -> Result<String> {
             source.len()
         );
     }
-    let frame = source
+    let mut frame = source
         .frame(args.frame)
         .map_err(anyhow::Error::msg)
         .with_context(|| format!("frame {} of {}", args.frame, source.describe()))?;
+    if let Some(dir) = &args.policy {
+        let grippers = station.arms.iter().map(|a| a.gripper).collect();
+        let mut policy = CheckpointPolicy::load(dir, grippers).map_err(anyhow::Error::msg)?;
+        policy
+            .annotate(&mut frame, args.policy_seed)
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("querying {}", dir.display()))?;
+    }
     let files = write_snapshots(&frame, &args.out)?;
     Ok(files.iter().map(|f| format!("{}\n", f.display())).collect())
 }
