@@ -51,6 +51,17 @@ fn debug_screen_shows_a_simulated_demonstration() {
         !s.busy() && s.frame().is_some_and(|f| f.frame == 1)
     });
     assert!(h.state().frame().unwrap().time_s > 0.0);
+    // Play runs through the frames (10 per second); pause stops there.
+    h.get_by_label("Play").click();
+    step_until(&mut h, MINUTE, "playback to reach frame 4", |s| {
+        s.frame().is_some_and(|f| f.frame >= 4)
+    });
+    h.get_by_label("Pause").click();
+    h.run_steps(2);
+    step_until(&mut h, MINUTE, "the last frame job", |s| !s.busy());
+    let paused_at = h.state().frame().unwrap().frame;
+    h.run_steps(30);
+    assert_eq!(h.state().frame().unwrap().frame, paused_at);
     // A layer toggle takes the cloud out of the view without touching the frame.
     h.get_by_label("point cloud").click();
     h.run_steps(2);

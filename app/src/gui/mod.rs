@@ -71,6 +71,8 @@ pub fn run(station: StationConfig) -> anyhow::Result<()> {
             .with_inner_size([1400.0, 900.0]),
         ..Default::default()
     };
+    // The 3D view's blit must match egui's render pass (no MSAA unless asked for).
+    let msaa = u32::from(options.multisampling).max(1);
     eframe::run_native(
         "geomvla",
         options,
@@ -79,7 +81,7 @@ pub fn run(station: StationConfig) -> anyhow::Result<()> {
                 .wgpu_render_state
                 .as_ref()
                 .ok_or("eframe started without the wgpu renderer")?;
-            geomvla_viewer::render3d::egui_view::install(rs, 1);
+            geomvla_viewer::render3d::egui_view::install(rs, msaa);
             Ok(Box::new(Gui::new(station, loaders)))
         }),
     )
