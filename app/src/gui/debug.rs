@@ -61,7 +61,8 @@ pub struct DebugScreen {
     frame_ms: f64,
     scene: Arc<Scene3d>,
     scene_id: u64,
-    scene_layers: Layers,
+    /// The layers the scene was built with; `None` when the frame changed since.
+    scene_layers: Option<Layers>,
     scene_ms: f64,
     panels: Vec<CameraPanel>,
     /// The last error, shown until the next action.
@@ -99,7 +100,7 @@ impl DebugScreen {
             frame_ms: 0.0,
             scene: Arc::new(Scene3d::default()),
             scene_id: 0,
-            scene_layers: Layers::default(),
+            scene_layers: None,
             scene_ms: 0.0,
             panels: Vec::new(),
             error: None,
@@ -224,11 +225,7 @@ impl DebugScreen {
                     self.frame = Some(Arc::new(f));
                     self.shown = Some(index);
                     self.panels.clear();
-                    self.scene_layers = Layers {
-                        // Forces a rebuild below.
-                        cloud: !self.layers.cloud,
-                        ..self.layers
-                    };
+                    self.scene_layers = None;
                 }
                 Err(e) => {
                     self.error = Some(format!("frame {index}: {e}"));
@@ -268,12 +265,12 @@ impl DebugScreen {
                 .map(|c| CameraPanel::new(ctx, c))
                 .collect();
         }
-        if self.scene_layers != self.layers {
+        if self.scene_layers != Some(self.layers) {
             let t = Instant::now();
             self.scene = Arc::new(Scene3d::from_frame(frame, &self.layers));
             self.scene_ms = t.elapsed().as_secs_f64() * 1e3;
             self.scene_id += 1;
-            self.scene_layers = self.layers;
+            self.scene_layers = Some(self.layers);
         }
     }
 
