@@ -72,6 +72,14 @@ fn main() {
         "Debug screen frame while scrubbing (scene build + frame): ≈ {:.1} ms median",
         build + render
     );
+    r.render(&scene, &orbit.camera()).expect("upload");
+    let (redraw, redraw_max) = time(ITERATIONS, || {
+        orbit.orbit(3.0, 0.0);
+        r.redraw(&orbit.camera()).expect("redraw");
+    });
+    println!(
+        "Debug screen frame while orbiting (scene stays uploaded, draw only, no readback): median {redraw:.1} ms, worst {redraw_max:.1} ms"
+    );
     for (what, layers) in [
         (
             "without the cloud",

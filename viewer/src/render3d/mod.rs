@@ -33,6 +33,8 @@ pub enum Render3dError {
     Device(String),
     #[error("reading the rendered image back from the GPU: {0}")]
     Readback(String),
+    #[error("waiting for the GPU to finish drawing: {0}")]
+    Wait(String),
     #[error("simulated station: {0}")]
     Sim(String),
     #[error("creating {}: {source}", path.display())]

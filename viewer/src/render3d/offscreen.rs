@@ -48,6 +48,22 @@ impl OffscreenRenderer {
         (self.target.width, self.target.height)
     }
 
+    /// Draws the scene uploaded by the last [`OffscreenRenderer::render`] from another camera
+    /// and waits for the GPU, without reading back: what a GUI frame costs while the view
+    /// orbits (the scene stays on the GPU).
+    pub fn redraw(&mut self, camera: &VirtualCamera) -> Result<(), Render3dError> {
+        let (w, h) = self.size();
+        let Gpu { device, queue, .. } = &self.gpu;
+        self.renderer.set_camera(queue, camera, w, h);
+        let mut encoder = device.create_command_encoder(&Default::default());
+        self.target.draw(&mut encoder, &self.renderer);
+        queue.submit([encoder.finish()]);
+        device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| Render3dError::Wait(e.to_string()))
+    }
+
     /// Draws `scene` seen by `camera` and reads the image back.
     pub fn render(
         &mut self,
@@ -82,7 +98,7 @@ impl OffscreenRenderer {
         });
         device
             .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Render3dError::Readback(e.to_string()))?;
+            .map_err(|e| Render3dError::Wait(e.to_string()))?;
         rx.recv()
             .map_err(|e| Render3dError::Readback(e.to_string()))?
             .map_err(|e| Render3dError::Readback(e.to_string()))?;
