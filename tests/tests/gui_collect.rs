@@ -1,13 +1,17 @@
 //! The Collect screen drives the recorder's own lifecycle on the simulated station: clicking
 //! record → next → re-record and pressing Q (stop, as in `geomvla record`) leaves exactly the
-//! kept episodes in the session directory. Plus a golden of the screen before a session.
+//! kept episodes in the session directory. Plus a golden of the screen before a session, and
+//! the Debug screen attached to a running session.
 
 mod gui_common;
 
 use egui_kittest::kittest::Queryable;
+use geomvla_app::gui::Gui;
 use geomvla_app::gui::collect::CollectScreen;
+use geomvla_app::gui::source::Loaders;
 use geomvla_app::record_cmd::{LeaderKind, RobotKind};
 use geomvla_recorder::episode::EpisodeReader;
+use geomvla_recorder::lifecycle::LifecycleEvent;
 use gui_common::*;
 use std::time::Duration;
 
@@ -94,4 +98,45 @@ fn record_next_rerecord_stop_leaves_the_kept_episodes() {
     // The screen lists both episodes with their health.
     let rows = h.query_all_by_label("ok").count() + h.query_all_by_label("UNHEALTHY").count();
     assert_eq!(rows, 2);
+}
+
+#[test]
+fn the_debug_screen_attaches_to_a_running_session() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut gui = Gui::new(small_station(), Loaders::default());
+    gui.debug.timings_visible = false;
+    let c = &mut gui.collect;
+    c.station_path = write_small_station(dir.path()).display().to_string();
+    c.args.out = dir.path().join("session");
+    c.args.countdown = Some(0.0);
+    c.args.episodes = 3;
+    let mut h = harness([1280.0, 800.0], gui, |ui, g| g.ui(ui));
+    h.step();
+    h.get_by_label("Start session").click();
+    step_until(&mut h, TIMEOUT, "episode 0", |g| {
+        g.collect.log.iter().any(|l| l == "recording episode 0")
+    });
+    h.get_by_label("Debug").click();
+    h.step();
+    h.get_by_label("Attach to the Collect session").click();
+    step_until(&mut h, TIMEOUT, "a live frame with cameras", |g| {
+        g.debug
+            .frame()
+            .is_some_and(|f| f.cameras.len() == 3 && !f.cloud.is_empty())
+    });
+    let f = h.state().debug.frame().unwrap();
+    assert_eq!(f.arms.len(), 1);
+    // The wrist camera rides on the tool: its pose follows the posed end effector.
+    let wrist = f.cameras.iter().find(|c| c.name == "wrist").unwrap();
+    let gap = (wrist.t_world_cam.translation.vector - f.arms[0].ee_pose.translation.vector).norm();
+    assert!(gap < 0.2, "wrist camera {gap} m from the tool");
+    h.state().collect.send(LifecycleEvent::Stop);
+    step_until(&mut h, TIMEOUT, "the session to end", |g| {
+        !g.collect.running()
+    });
+    assert!(
+        h.state().collect.error.is_none(),
+        "{:?}",
+        h.state().collect.error
+    );
 }

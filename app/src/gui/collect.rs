@@ -3,17 +3,20 @@
 //! stop — watching the cameras, the posed follower and the joints live.
 
 use super::labelled;
+use super::live::{LiveSlot, LiveSource};
 use super::panels::{CameraPanel, show_row};
 use super::session::CollectSession;
+use super::sim_source::CLOUD_STRIDE;
 use crate::record_cmd::{LeaderKind, RecordArgs, RobotKind};
 use geomvla_recorder::arm::ARM_JOINTS;
 use geomvla_recorder::episode::{IndexEntry, Tick};
 use geomvla_recorder::lifecycle::LifecycleEvent;
 use geomvla_recorder::record::RecorderStatus;
 use geomvla_recorder::sim::{SimWorld, Task};
-use geomvla_recorder::station::StationConfig;
+use geomvla_recorder::station::{CameraMount, StationConfig};
 use geomvla_viewer::debug_frame::{ArmPose, CameraFrame, DebugFrame};
 use geomvla_viewer::render3d::egui_view::view3d;
+use geomvla_viewer::render3d::sim_frame::lift_cloud;
 use geomvla_viewer::render3d::{Layers, OrbitCamera, Scene3d};
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -57,6 +60,9 @@ pub struct CollectScreen {
     camera: OrbitCamera,
     scene: Arc<Scene3d>,
     scene_id: u64,
+    arms: Vec<ArmPose>,
+    cameras: Vec<CameraFrame>,
+    live: LiveSlot,
 }
 
 impl CollectScreen {
@@ -100,6 +106,9 @@ impl CollectScreen {
             camera: OrbitCamera::station_default(),
             scene: Arc::new(Scene3d::default()),
             scene_id: 0,
+            arms: Vec::new(),
+            cameras: Vec::new(),
+            live: LiveSlot::default(),
         };
         screen.pose_arms(&start);
         screen
@@ -144,7 +153,9 @@ impl CollectScreen {
         }
     }
 
-    fn poll(&mut self, ctx: &egui::Context) {
+    /// Takes in what the session reported (the GUI calls this every frame, whichever screen
+    /// is shown).
+    pub fn poll(&mut self, ctx: &egui::Context) {
         let Some(s) = &self.session else { return };
         for st in s.status.try_iter() {
             self.phase = match st {
@@ -183,6 +194,7 @@ impl CollectScreen {
                 self.history.pop_front();
             }
         }
+        let mut updated = false;
         let mut latest: Vec<Option<_>> = vec![None; self.station.cameras.len()];
         for f in s.frames.try_iter() {
             if let Some(i) = self.station.cameras.iter().position(|c| c.name == f.camera) {
@@ -191,10 +203,18 @@ impl CollectScreen {
         }
         for (i, f) in latest.into_iter().enumerate() {
             let Some(f) = f else { continue };
+            let cfg = &self.station.cameras[i];
+            let t_world_cam = match &cfg.mount {
+                CameraMount::Base(t) => *t,
+                CameraMount::Wrist { arm, t_ee_cam } => match self.arms.get(*arm) {
+                    Some(a) => a.ee_pose * t_ee_cam,
+                    None => continue,
+                },
+            };
             let cam = CameraFrame {
                 name: f.camera,
-                intrinsics: self.station.cameras[i].intrinsics,
-                t_world_cam: nalgebra::Isometry3::identity(),
+                intrinsics: cfg.intrinsics,
+                t_world_cam,
                 rgb: f.color,
                 depth_mm: f.depth_mm,
             };
@@ -203,10 +223,19 @@ impl CollectScreen {
                 Some(p) => *p = panel,
                 None => self.panels.push(panel),
             }
+            match self.cameras.iter_mut().find(|c| c.name == cam.name) {
+                Some(c) => *c = cam,
+                None => self.cameras.push(cam),
+            }
+            updated = true;
         }
         let done = s.done.poll(|| Err("the recorder thread crashed".into()));
         if moved {
             self.pose_follower();
+        }
+        // Only while the Debug screen is attached: lifting the cloud costs a few ms.
+        if updated && Arc::strong_count(&self.live) > 1 {
+            self.publish_live();
         }
         if let Some(r) = done {
             self.session = None;
@@ -262,12 +291,41 @@ impl CollectScreen {
                 }
             })
             .collect();
+        self.arms = arms;
         let frame = DebugFrame {
-            arms,
+            arms: self.arms.clone(),
             ..Default::default()
         };
         self.scene = Arc::new(Scene3d::from_frame(&frame, &Layers::default()));
         self.scene_id += 1;
+    }
+
+    /// The session as a frame source (its latest pose and cameras).
+    pub fn live_source(&self) -> LiveSource {
+        LiveSource(self.live.clone())
+    }
+
+    fn publish_live(&self) {
+        let (frame, time_s) = self.last_tick.as_ref().map_or((0, 0.0), |t| {
+            (self.history.len() as u64, t.stamp_ns as f64 * 1e-9)
+        });
+        let instruction = self.args.instruction.clone().unwrap_or_else(|| {
+            Task::from_name(&self.args.task)
+                .map(|t| t.instruction().to_string())
+                .unwrap_or_default()
+        });
+        let live = DebugFrame {
+            frame,
+            time_s,
+            instruction,
+            cloud: lift_cloud(&self.cameras, CLOUD_STRIDE),
+            cameras: self.cameras.clone(),
+            arms: self.arms.clone(),
+            ..Default::default()
+        };
+        if let Ok(mut slot) = self.live.lock() {
+            *slot = Some(live);
+        }
     }
 
     fn keys(&self, ui: &egui::Ui) {

@@ -65,6 +65,8 @@ pub struct DebugScreen {
     scene_layers: Option<Layers>,
     scene_ms: f64,
     panels: Vec<CameraPanel>,
+    /// Whether the source is live (its one frame is read again and again).
+    live: bool,
     /// The last error, shown until the next action.
     pub error: Option<String>,
     status: Option<String>,
@@ -103,9 +105,26 @@ impl DebugScreen {
             scene_layers: None,
             scene_ms: 0.0,
             panels: Vec::new(),
+            live: false,
             error: None,
             status: None,
         }
+    }
+
+    /// Shows `source`, keeping the loaded policy; a `live` source is read again at the play
+    /// rate, its read errors shown as status (a live frame may not be there yet).
+    pub fn attach(&mut self, source: Box<dyn FrameSource>, live: bool) {
+        self.error = None;
+        self.playing = false;
+        self.open_job = None;
+        self.frame_job = None;
+        self.source_name = source.describe();
+        self.len = source.len();
+        let policy = self.loaded.take().and_then(|l| l.policy);
+        self.loaded = Some(Loaded { source, policy });
+        self.index = 0;
+        self.shown = None;
+        self.live = live;
     }
 
     /// Whether background work is running (loading, rendering a frame).
@@ -178,14 +197,8 @@ impl DebugScreen {
                     self.error = Some(format!("{} has no frames", source.describe()));
                 }
                 Ok(source) => {
-                    self.source_name = source.describe();
-                    self.len = source.len();
-                    let policy = self.loaded.take().and_then(|l| l.policy);
                     // A frame job still running holds the old source: its result is dropped.
-                    self.frame_job = None;
-                    self.loaded = Some(Loaded { source, policy });
-                    self.index = 0;
-                    self.shown = None;
+                    self.attach(source, false);
                     self.camera.reset();
                 }
                 Err(e) => self.error = Some(e),
@@ -222,10 +235,17 @@ impl DebugScreen {
             self.frame_ms = ms;
             match result {
                 Ok(f) => {
+                    if self.live {
+                        self.status = None;
+                    }
                     self.frame = Some(Arc::new(f));
                     self.shown = Some(index);
                     self.panels.clear();
                     self.scene_layers = None;
+                }
+                Err(e) if self.live => {
+                    self.status = Some(e);
+                    self.shown = Some(index);
                 }
                 Err(e) => {
                     self.error = Some(format!("frame {index}: {e}"));
@@ -286,9 +306,13 @@ impl DebugScreen {
             }
             self.last_advance = now;
         }
+        if self.live && self.frame_job.is_none() && now - self.last_advance >= 1.0 / PLAY_FPS {
+            self.shown = None;
+            self.last_advance = now;
+        }
         self.request_frame();
         self.rebuild_scene(ui.ctx());
-        if self.busy() || self.playing {
+        if self.busy() || self.playing || self.live {
             ui.ctx().request_repaint();
         }
         self.keys(ui);

@@ -3,6 +3,7 @@
 pub mod collect;
 pub mod debug;
 pub mod jobs;
+pub mod live;
 pub mod panels;
 pub mod policy;
 pub mod session;
@@ -45,11 +46,25 @@ impl Gui {
                 ui.strong("geomvla");
                 ui.selectable_value(&mut self.screen, Screen::Collect, "Collect");
                 ui.selectable_value(&mut self.screen, Screen::Debug, "Debug");
+                if self.screen == Screen::Debug
+                    && self.collect.running()
+                    && ui.button("Attach to the Collect session").clicked()
+                {
+                    self.debug
+                        .attach(Box::new(self.collect.live_source()), true);
+                }
             });
         });
         match self.screen {
             Screen::Collect => self.collect.ui(ui),
-            Screen::Debug => self.debug.ui(ui),
+            Screen::Debug => {
+                // The session keeps recording (and feeding an attached Debug view) off screen.
+                self.collect.poll(ui.ctx());
+                if self.collect.running() {
+                    ui.ctx().request_repaint();
+                }
+                self.debug.ui(ui)
+            }
         }
     }
 }
