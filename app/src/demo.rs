@@ -1,5 +1,6 @@
 //! `geomvla demo`: records a scripted episode on the simulated station, replays it through a
-//! tiny random-initialised GeomVLA into an `.rrd`, and writes camera PNGs and a summary —
+//! tiny random-initialised GeomVLA into an `.rrd`, renders headless snapshots of the debug
+//! view, and writes camera PNGs and a summary —
 //! headless, no viewer needed.
 
 use crate::images::write_frame_pngs;
@@ -10,6 +11,7 @@ use geomvla_model::checkpoint;
 use geomvla_recorder::sim::Task;
 use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::policy_runner::PolicyRunner;
+use geomvla_viewer::render3d::write_snapshots;
 use geomvla_viewer::replay::ReplayOptions;
 use geomvla_viewer::rerun_log::SinkSpec;
 use serde_json::json;
@@ -97,6 +99,14 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
         &options,
     )?;
     let replay_s = t.elapsed().as_secs_f64();
+
+    // 4. Headless snapshots of the debug view at the middle of the episode.
+    let mid = source.len() / 2;
+    let mut frame = source.frame(mid, DEMO_CLOUD_STRIDE / 2, policy.horizon())?;
+    policy.annotate(&mut frame, source.station(), seed + mid as u64)?;
+    let t = Instant::now();
+    let snapshots = write_snapshots(&frame, &out.join("snapshots"))?;
+    let snapshot_s = t.elapsed().as_secs_f64();
     let rrd_bytes = std::fs::metadata(&rrd)
         .with_context(|| format!("reading {}", rrd.display()))?
         .len();
@@ -127,6 +137,9 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
         "rerun_frames_dropped": stats.dropped,
         "mean_cloud_points": replay.mean_cloud_points,
         "replay_wall_seconds": replay_s,
+        "snapshot_step": mid,
+        "snapshots": snapshots.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "snapshot_wall_seconds": snapshot_s,
         "wall_seconds": wall,
     });
     std::fs::write(
@@ -138,6 +151,7 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
         "task: {} (seed {seed})\ninstruction: {}\n{}episode: {} ({} steps, success: {})\n\
          frames: {saved} PNG pairs in {}\ncheckpoint: {} (tiny, UNTRAINED random weights)\n{}\
          rerun: {} ({:.1} MB, {} frames logged, {} dropped); open it with `rerun {}`\n\
+         snapshots: {} PNGs of step {mid} in {} ({snapshot_s:.2} s)\n\
          wall time: {wall:.1} s (record {record_s:.1} s, replay {replay_s:.1} s)\n",
         task.name(),
         task.instruction(),
@@ -153,6 +167,8 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
         stats.logged,
         stats.dropped,
         rrd.display(),
+        snapshots.len(),
+        out.join("snapshots").display(),
     );
     std::fs::write(out.join("summary.txt"), &text)
         .with_context(|| format!("writing {}", out.join("summary.txt").display()))?;

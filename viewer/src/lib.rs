@@ -14,6 +14,7 @@ pub mod episode_source;
 pub mod error;
 pub mod observation;
 pub mod policy_runner;
+pub mod render3d;
 pub mod replay;
 pub mod rerun_log;
 pub mod robot_pose;

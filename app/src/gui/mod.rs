@@ -1,0 +1,138 @@
+//! `geomvla gui`: the eframe app (wgpu backend) with the Collect and Debug screens.
+
+pub mod collect;
+pub mod debug;
+pub mod jobs;
+pub mod live;
+pub mod panels;
+pub mod session;
+pub mod sim_source;
+pub mod source;
+pub mod viewer_sources;
+
+use collect::CollectScreen;
+use debug::DebugScreen;
+use geomvla_recorder::station::StationConfig;
+use geomvla_viewer::rerun_log::SinkSpec;
+use source::Loaders;
+
+/// Which screen is shown.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Screen {
+    Collect,
+    Debug,
+}
+
+/// The whole GUI; eframe and the kittest harness both draw it with [`Gui::ui`].
+pub struct Gui {
+    pub screen: Screen,
+    pub collect: CollectScreen,
+    pub debug: DebugScreen,
+}
+
+impl Gui {
+    /// The GUI on `station`, with the Debug screen's `loaders`.
+    pub fn new(station: StationConfig, loaders: Loaders) -> Self {
+        Self {
+            screen: Screen::Collect,
+            collect: CollectScreen::new(station.clone()),
+            debug: DebugScreen::new(station, loaders),
+        }
+    }
+
+    /// Draws one frame.
+    pub fn ui(&mut self, ui: &mut egui::Ui) {
+        egui::Panel::top("screens").show(ui, |ui| {
+            ui.horizontal(|ui| {
+                ui.strong("geomvla");
+                ui.selectable_value(&mut self.screen, Screen::Collect, "Collect");
+                ui.selectable_value(&mut self.screen, Screen::Debug, "Debug");
+                if self.screen == Screen::Debug
+                    && self.collect.running()
+                    && ui.button("Attach to the Collect session").clicked()
+                {
+                    self.debug
+                        .attach(Box::new(self.collect.live_source()), true);
+                }
+            });
+        });
+        match self.screen {
+            Screen::Collect => self.collect.ui(ui),
+            Screen::Debug => {
+                // The session keeps recording (and feeding an attached Debug view) off screen.
+                self.collect.poll(ui.ctx());
+                if self.collect.running() {
+                    ui.ctx().request_repaint();
+                }
+                self.debug.ui(ui)
+            }
+        }
+    }
+}
+
+impl eframe::App for Gui {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        Gui::ui(self, ui);
+    }
+}
+
+/// Opens the GUI on `station` in a window (wgpu backend), with the app's [`loaders`], and runs
+/// it until it is closed.
+pub fn run(station: StationConfig, sink: SinkSpec) -> anyhow::Result<()> {
+    let loaders = loaders(&station, sink);
+    let options = eframe::NativeOptions {
+        renderer: eframe::Renderer::Wgpu,
+        viewport: egui::ViewportBuilder::default()
+            .with_title("geomvla")
+            .with_inner_size([1400.0, 900.0]),
+        ..Default::default()
+    };
+    // The 3D view's blit must match egui's render pass (no MSAA unless asked for).
+    let msaa = u32::from(options.multisampling).max(1);
+    eframe::run_native(
+        "geomvla",
+        options,
+        Box::new(move |cc| {
+            let rs = cc
+                .wgpu_render_state
+                .as_ref()
+                .ok_or("eframe started without the wgpu renderer")?;
+            geomvla_viewer::render3d::egui_view::install(rs, msaa);
+            Ok(Box::new(Gui::new(station, loaders)))
+        }),
+    )
+    .map_err(|e| anyhow::anyhow!("the GUI could not start: {e}"))
+}
+
+/// The loaders the app offers on `station`: episodes through the viewer's episode reader,
+/// checkpoints through its policy runner, and single frames to the Rerun `sink`.
+pub fn loaders(station: &StationConfig, sink: SinkSpec) -> Loaders {
+    let station = station.clone();
+    let sender = viewer_sources::RerunSender::new(sink);
+    Loaders {
+        open_episode: Some(std::sync::Arc::new(viewer_sources::open_episode)),
+        load_policy: Some(std::sync::Arc::new(move |dir| {
+            viewer_sources::RunnerPolicy::load(dir, &station)
+                .map(|p| Box::new(p) as Box<dyn source::Annotator>)
+        })),
+        send_to_rerun: Some(std::sync::Arc::new(move |f| sender.send(f))),
+    }
+}
+
+/// A label followed by the widget `add` makes, the label naming the widget for screen
+/// readers (and for tests that find widgets by label).
+pub fn labelled(
+    ui: &mut egui::Ui,
+    text: &str,
+    add: impl FnOnce(&mut egui::Ui) -> egui::Response,
+) -> egui::Response {
+    let label = ui.label(text);
+    add(ui).labelled_by(label.id)
+}
+
+/// Whether a window can be opened here (a display server is reachable).
+pub fn display_available() -> bool {
+    ["DISPLAY", "WAYLAND_DISPLAY"]
+        .iter()
+        .any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()))
+}

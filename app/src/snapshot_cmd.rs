@@ -1,0 +1,88 @@
+//! `geomvla snapshot`: the debug view of one frame rendered headless to PNG (3D views from the
+//! fixed virtual cameras and the camera panels).
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use geomvla_app::gui::jobs::Progress;
+use geomvla_app::gui::sim_source::SimRollout;
+use geomvla_app::gui::source::{Annotator, FrameSource};
+use geomvla_app::gui::viewer_sources::{EpisodeFrames, RunnerPolicy};
+use geomvla_recorder::sim::Task;
+use geomvla_viewer::episode_source::EpisodeSource;
+use geomvla_viewer::render3d::write_snapshots;
+use std::path::PathBuf;
+
+/// `geomvla snapshot` arguments.
+#[derive(Args, Debug)]
+pub struct SnapshotArgs {
+    /// The episode (`episode_NNNNNN.mcap`) to draw a step of.
+    #[arg(required_unless_present = "sim")]
+    pub episode: Option<PathBuf>,
+    /// Instead of an episode: a simulated task whose scripted demonstration is the source
+    /// (`geomvla sim tasks`).
+    #[arg(long, conflicts_with = "episode")]
+    pub sim: Option<String>,
+    /// Layout seed of the simulated demonstration.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Frame index: the episode step, or (with `--sim`) 10 frames per second of the
+    /// demonstration.
+    #[arg(long, default_value_t = 0)]
+    pub frame: usize,
+    /// Output folder (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A checkpoint directory: its prediction on the frame is drawn too.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Seed of the policy query.
+    #[arg(long, default_value_t = 0)]
+    pub policy_seed: u64,
+    /// Station TOML (default: the built-in simulated ALOHA2 station).
+    #[arg(long)]
+    pub station: Option<PathBuf>,
+}
+
+/// Renders the snapshots; returns the files written, one per line.
+pub fn run(args: &SnapshotArgs) -> Result<String> {
+    // An episode brings its own station (its attachments); `--sim` uses `--station`.
+    let (mut source, station): (Box<dyn FrameSource>, _) = match (&args.episode, &args.sim) {
+        (Some(path), _) => {
+            let episode = EpisodeSource::open(path)?;
+            let station = episode.station().clone();
+            (Box::new(EpisodeFrames(episode)), station)
+        }
+        (None, Some(sim)) => {
+            let station = crate::sim_cmd::load_station(args.station.as_deref())?;
+            let rollout = SimRollout::run(
+                &station,
+                Task::from_name(sim)?,
+                args.seed,
+                &Progress::default(),
+            );
+            (Box::new(rollout), station)
+        }
+        (None, None) => bail!("give an episode file or --sim TASK"),
+    };
+    if args.frame >= source.len() {
+        bail!(
+            "--frame {}: {} has {} frames",
+            args.frame,
+            source.describe(),
+            source.len()
+        );
+    }
+    let mut frame = source
+        .frame(args.frame)
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("frame {} of {}", args.frame, source.describe()))?;
+    if let Some(dir) = &args.policy {
+        let mut policy = RunnerPolicy::load(dir, &station).map_err(anyhow::Error::msg)?;
+        policy
+            .annotate(&mut frame, args.policy_seed)
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("querying {}", dir.display()))?;
+    }
+    let files = write_snapshots(&frame, &args.out)?;
+    Ok(files.iter().map(|f| format!("{}\n", f.display())).collect())
+}

@@ -1,0 +1,223 @@
+//! The Debug screen on a seeded simulated demonstration: golden images of the screen and of
+//! the 3D view, the timeline, and errors from a corrupt episode and a wrong-preset checkpoint
+//! shown in the UI.
+
+mod gui_common;
+
+use egui_kittest::kittest::Queryable;
+use geomvla_app::gui::debug::DebugScreen;
+use geomvla_app::gui::source::Loaders;
+use geomvla_model::checkpoint;
+use geomvla_model::config::GeomVlaConfig;
+use geomvla_recorder::sim::Task;
+use geomvla_viewer::render3d::egui_view::view3d;
+use geomvla_viewer::render3d::fixture::synthetic_prediction;
+use geomvla_viewer::render3d::sim_frame::scripted_frame;
+use geomvla_viewer::render3d::{Layers, OrbitCamera, Scene3d};
+use gui_common::*;
+use std::sync::Arc;
+use std::time::Duration;
+
+const MINUTE: Duration = Duration::from_secs(60);
+
+fn screen(loaders: Loaders) -> DebugScreen {
+    let mut s = DebugScreen::new(small_station(), loaders);
+    s.timings_visible = false;
+    s
+}
+
+#[test]
+fn debug_screen_shows_a_simulated_demonstration() {
+    let mut h = harness([1280.0, 800.0], screen(Loaders::default()), |ui, s| {
+        s.ui(ui)
+    });
+    h.step();
+    h.state_mut().sim_seed = 1;
+    h.get_by_label("Run").click();
+    step_until(&mut h, MINUTE, "the first frame", |s| {
+        !s.busy() && s.frame().is_some()
+    });
+    let f = h.state().frame().unwrap();
+    assert_eq!(f.frame, 0);
+    assert_eq!(f.cameras.len(), 3);
+    assert!(!f.cloud.is_empty() && !f.recorded_future[0].is_empty());
+    assert!(h.state().error.is_none());
+    h.snapshot_options("debug_screen", &snapshot_options());
+
+    // Stepping the timeline moves to the next frame, half a control-second later.
+    h.get_by_label("Step >").click();
+    step_until(&mut h, MINUTE, "frame 1", |s| {
+        !s.busy() && s.frame().is_some_and(|f| f.frame == 1)
+    });
+    assert!(h.state().frame().unwrap().time_s > 0.0);
+    // Play runs through the frames (10 per second); pause stops there.
+    h.get_by_label("Play").click();
+    step_until(&mut h, MINUTE, "playback to reach frame 4", |s| {
+        s.frame().is_some_and(|f| f.frame >= 4)
+    });
+    h.get_by_label("Pause").click();
+    h.run_steps(2);
+    step_until(&mut h, MINUTE, "the last frame job", |s| !s.busy());
+    let paused_at = h.state().frame().unwrap().frame;
+    h.run_steps(30);
+    assert_eq!(h.state().frame().unwrap().frame, paused_at);
+    // A layer toggle takes the cloud out of the view without touching the frame.
+    h.get_by_label("point cloud").click();
+    h.run_steps(2);
+    assert!(!h.state().layers.cloud);
+}
+
+#[test]
+fn view3d_draws_a_seeded_frame_with_prediction() {
+    let station = small_station();
+    let mut frame = scripted_frame(&station, Task::StackBlocks, 2, 60, 1).unwrap();
+    frame.prediction = Some(synthetic_prediction(&frame, 16, 7));
+    let scene = Arc::new(Scene3d::from_frame(&frame, &Layers::default()));
+    let mut h = harness(
+        [640.0, 480.0],
+        OrbitCamera::station_default(),
+        move |ui, cam| {
+            egui::CentralPanel::default()
+                .frame(egui::Frame::NONE)
+                .show(ui, |ui| {
+                    let size = ui.available_size();
+                    view3d(ui, size, scene.clone(), 1, cam);
+                });
+        },
+    );
+    h.run_steps(2);
+    h.snapshot_options("view3d", &snapshot_options());
+    // Dragging orbits the camera; double-click resets it.
+    let home = *h.state();
+    h.drag_at(egui::pos2(320.0, 240.0));
+    h.hover_at(egui::pos2(360.0, 250.0));
+    h.drop_at(egui::pos2(360.0, 250.0));
+    h.run_steps(2);
+    assert_ne!(h.state().yaw, home.yaw);
+}
+
+/// The app's own loaders (the viewer's episode source and policy runner), Rerun in memory.
+fn app_loaders() -> Loaders {
+    geomvla_app::gui::loaders(
+        &small_station(),
+        geomvla_viewer::rerun_log::SinkSpec::Memory,
+    )
+}
+
+#[test]
+fn a_corrupt_episode_shows_an_error_not_a_crash() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("episode_000000.mcap");
+    std::fs::write(&bad, b"\x89MCAP0\r\nthis is not an episode").unwrap();
+    let mut h = harness([1000.0, 700.0], screen(app_loaders()), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().episode_path = bad.display().to_string();
+    h.get_by_label("Open episode").click();
+    step_until(&mut h, MINUTE, "the open to fail", |s| s.error.is_some());
+    let e = h.state().error.clone().unwrap();
+    assert!(e.contains("episode_000000.mcap"), "{e}");
+    h.get_by_label_contains("Error: ");
+    // The screen still works: a simulated run replaces the error.
+    h.get_by_label("Run").click();
+    step_until(&mut h, MINUTE, "a frame", |s| s.frame().is_some());
+    assert!(h.state().error.is_none());
+}
+
+#[test]
+fn a_checkpoint_of_the_wrong_preset_shows_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    checkpoint::init_random("tiny", 0, dir.path()).unwrap();
+    // The tiny weights under a config.json that says `libero` (the configuration is
+    // flattened into config.json beside `trained`).
+    let mut cfg: serde_json::Value =
+        serde_json::from_str(&GeomVlaConfig::preset("libero").unwrap().to_json()).unwrap();
+    cfg["trained"] = false.into();
+    std::fs::write(dir.path().join("config.json"), cfg.to_string()).unwrap();
+    let mut h = harness([1000.0, 700.0], screen(app_loaders()), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().checkpoint_path = dir.path().display().to_string();
+    h.get_by_label("Load checkpoint").click();
+    step_until(&mut h, MINUTE, "the load to fail", |s| s.error.is_some());
+    let e = h.state().error.clone().unwrap();
+    assert!(e.contains("libero"), "{e}");
+    h.get_by_label_contains("Error: ");
+}
+
+#[test]
+fn debug_screen_with_a_tiny_model() {
+    let dir = tempfile::tempdir().unwrap();
+    checkpoint::init_random("tiny", 3, dir.path()).unwrap();
+    let loaders = geomvla_app::gui::loaders(
+        &small_station(),
+        geomvla_viewer::rerun_log::SinkSpec::Memory,
+    );
+    let mut h = harness([1280.0, 800.0], screen(loaders), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().checkpoint_path = dir.path().display().to_string();
+    h.get_by_label("Load checkpoint").click();
+    h.step();
+    h.get_by_label("Run").click();
+    step_until(&mut h, MINUTE, "a predicted frame", |s| {
+        !s.busy() && s.frame().is_some_and(|f| f.prediction.is_some())
+    });
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
+    let p = h.state().frame().unwrap().prediction.clone().unwrap();
+    assert!(!p.anchors.is_empty() && !p.actions[0].is_empty());
+    assert_eq!(
+        p.trajectories[0].len(),
+        GeomVlaConfig::preset("tiny").unwrap().trajectory.horizon + 1
+    );
+    h.get_by_label_contains("untrained weights");
+    // The checkpoint's temporary path differs run to run.
+    let path_field = h.get_by_label("Checkpoint:").rect();
+    h.mask(path_field);
+    h.snapshot_options("debug_screen_tiny_model", &snapshot_options());
+}
+
+#[test]
+fn a_recorded_episode_opens_with_its_prediction_error_and_goes_to_rerun() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = geomvla_app::record_cmd::record(geomvla_app::record_cmd::RecordArgs {
+        robot: geomvla_app::record_cmd::RobotKind::Sim,
+        leader: geomvla_app::record_cmd::LeaderKind::Scripted,
+        task: "stack_blocks".into(),
+        instruction: None,
+        episodes: 1,
+        out: dir.path().join("session"),
+        seed: 2,
+        rig: None,
+        station: Some(write_small_station(dir.path())),
+        episode_time: 0.4,
+        countdown: None,
+        reset_time: None,
+        cameras: vec![],
+        fast: true,
+    })
+    .unwrap();
+    let episode = dir.path().join("session").join(&report.episodes[0].file);
+    let ckpt = dir.path().join("tiny");
+    checkpoint::init_random("tiny", 0, &ckpt).unwrap();
+
+    let mut h = harness([1000.0, 700.0], screen(app_loaders()), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().episode_path = episode.display().to_string();
+    h.get_by_label("Open episode").click();
+    step_until(&mut h, MINUTE, "the episode's first frame", |s| {
+        s.frame().is_some_and(|f| !f.cameras.is_empty())
+    });
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
+    h.state_mut().checkpoint_path = ckpt.display().to_string();
+    h.get_by_label("Load checkpoint").click();
+    step_until(&mut h, MINUTE, "the prediction", |s| {
+        s.frame().is_some_and(|f| f.prediction.is_some())
+    });
+    let f = h.state().frame().unwrap();
+    assert!(
+        f.action_error.is_some(),
+        "the prediction is compared with what the demonstrator did next"
+    );
+    h.get_by_label("Send to Rerun").click();
+    h.step();
+    let status = h.state().status().unwrap_or_default().to_string();
+    assert!(status.contains("sent to Rerun (memory)"), "{status:?}");
+}
