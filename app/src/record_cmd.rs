@@ -302,6 +302,11 @@ pub fn report_text(report: &SessionReport) -> String {
         report.control.skipped,
         report.control.dropped_ticks
     );
+    match &report.control.realtime {
+        Some(Ok(())) => text += "control thread: SCHED_FIFO (real-time)\n",
+        Some(Err(e)) => text += &format!("control thread: normal scheduling ({e})\n"),
+        None => {}
+    }
     for c in &report.cameras {
         text += &format!(
             "camera {}: {} frames recorded, {} dropped",

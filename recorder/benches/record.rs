@@ -91,6 +91,7 @@ fn run(seconds: f64, write: bool) -> (SessionReport, f64) {
         report.control.dropped_ticks
     );
     let j = &report.control.jitter;
+    println!("  control thread real-time: {:?}", report.control.realtime);
     println!(
         "  control jitter: p50 {:.3} ms, p99 {:.3} ms, worst {:.3} ms",
         j.quantile(0.5) * 1e3,

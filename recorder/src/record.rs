@@ -297,9 +297,13 @@ impl ControlThread {
 
     fn run(mut self) -> Result<(Session, ControlReport), RecordError> {
         let hz = self.station.control_hz;
+        let realtime = (self.options.pacing == Pacing::RealTime).then(|| {
+            crate::teleop::realtime::make_realtime(crate::teleop::realtime::CONTROL_PRIORITY)
+        });
         let mut ticker = Ticker::new(self.clock, hz, self.options.pacing);
         let mut report = ControlReport {
             jitter: crate::teleop::JitterStats::new(hz),
+            realtime,
             ..Default::default()
         };
         let first = ticker.wait();
@@ -348,6 +352,7 @@ impl ControlThread {
         }
         let settled = self.settle(&mut ep);
         report.skipped = ticker.skipped;
+        report.dropped_ticks += self.sink.deferred_dropped_ticks();
         result?;
         settled?;
         self.say(RecorderStatus::Stopped);

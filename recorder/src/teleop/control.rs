@@ -2,11 +2,11 @@
 //! and the [`RecordingSink`] through which ticks and frames reach the open episode without
 //! blocking.
 
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Mutex, TryLockError};
 use std::time::Duration;
 
-use crossbeam_channel::Sender;
+use crossbeam_channel::{Receiver, Sender, bounded};
 use nalgebra::Isometry3;
 use thiserror::Error;
 
@@ -165,6 +165,9 @@ pub struct ControlReport {
     pub jitter: JitterStats,
     /// Ticks the writer dropped.
     pub dropped_ticks: u64,
+    /// `Ok` when the loop ran under `SCHED_FIFO`, else why it could not (real-time pacing
+    /// only; `None` in simulated time).
+    pub realtime: Option<Result<(), String>>,
 }
 
 struct Open {
@@ -175,12 +178,70 @@ struct Open {
 /// The open episode, shared by the control thread and the camera threads. Every call only
 /// takes a short lock and queues (the writer never blocks); without an open episode items are
 /// ignored. Taps copy what is queued (tests compare files against them).
-#[derive(Default)]
+///
+/// The control thread never waits for that lock in real time: a camera thread can hold it
+/// for milliseconds (queueing a frame wakes an encoder thread, which the scheduler may run
+/// at once on the camera thread's core). When the lock is taken, the control thread's items
+/// go to a lock-free side queue that the next holder of the lock writes first, in order.
 pub struct RecordingSink {
     open: Mutex<Option<Open>>,
     wait_for_room: AtomicBool,
+    deferred_tx: Sender<Deferred>,
+    deferred_rx: Receiver<Deferred>,
+    /// Deferred ticks the writer then dropped (its queue was full).
+    deferred_dropped_ticks: AtomicU64,
     tick_tap: Mutex<Option<Sender<Tick>>>,
     frame_tap: Mutex<Option<Sender<RgbdFrame>>>,
+}
+
+/// Side-queue length: about five seconds of the control thread's items at 50 Hz.
+const DEFERRED_CAPACITY: usize = 768;
+
+/// An item of the control thread that waits in the side queue.
+enum Deferred {
+    Tick(Tick),
+    Transforms(u64, Vec<Transform>),
+    Bodies(u64, String, Vec<BodyPose>),
+}
+
+impl Deferred {
+    fn stamp_ns(&self) -> u64 {
+        match self {
+            Self::Tick(t) => t.stamp_ns,
+            Self::Transforms(s, _) | Self::Bodies(s, _, _) => *s,
+        }
+    }
+
+    /// Queues the item in `o`'s writer: `None` when it predates the episode, `Some(false)`
+    /// when the writer dropped it.
+    fn write(self, o: &mut Open) -> Option<bool> {
+        if self.stamp_ns() < o.start_ns {
+            return None;
+        }
+        let w = &mut o.writer;
+        let r = match self {
+            Self::Tick(t) => w.record_tick(t),
+            Self::Transforms(s, t) => w.record_transforms(s, t),
+            Self::Bodies(s, frame, b) => w.record_body_poses(s, &frame, b),
+        };
+        // A writer whose threads died reports it at finish; here it only drops.
+        Some(r.unwrap_or(false))
+    }
+}
+
+impl Default for RecordingSink {
+    fn default() -> Self {
+        let (deferred_tx, deferred_rx) = bounded(DEFERRED_CAPACITY);
+        Self {
+            open: Mutex::default(),
+            wait_for_room: AtomicBool::new(false),
+            deferred_tx,
+            deferred_rx,
+            deferred_dropped_ticks: AtomicU64::new(0),
+            tick_tap: Mutex::default(),
+            frame_tap: Mutex::default(),
+        }
+    }
 }
 
 impl RecordingSink {
@@ -201,13 +262,53 @@ impl RecordingSink {
         *self.open.lock().expect("sink poisoned") = Some(Open { writer, start_ns });
     }
 
-    /// Closes the episode and returns its writer.
+    /// Closes the episode (after writing what waits in the side queue) and returns its
+    /// writer.
     pub fn take(&self) -> Option<EpisodeWriter> {
-        self.open
-            .lock()
-            .expect("sink poisoned")
-            .take()
-            .map(|o| o.writer)
+        let mut g = self.open.lock().expect("sink poisoned");
+        self.drain(&mut g);
+        g.take().map(|o| o.writer)
+    }
+
+    /// Deferred ticks that the writer dropped when they were written (queue full).
+    pub fn deferred_dropped_ticks(&self) -> u64 {
+        self.deferred_dropped_ticks.load(Ordering::Relaxed)
+    }
+
+    /// Writes the side queue into the open episode (or discards it when none is open).
+    fn drain(&self, g: &mut Option<Open>) {
+        while let Ok(item) = self.deferred_rx.try_recv() {
+            let tick = matches!(item, Deferred::Tick(_));
+            if let Some(o) = g.as_mut()
+                && item.write(o) == Some(false)
+                && tick
+            {
+                self.deferred_dropped_ticks.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// The control thread's way in: never waits for a camera thread in real time. `None`
+    /// without an open episode (when that is known), `Some(false)` when dropped.
+    fn hand_over(&self, item: Deferred) -> Option<bool> {
+        if self.wait_for_room.load(Ordering::Relaxed) {
+            // Simulated time: nothing runs against a wall clock, so wait (exact results).
+            let mut g = self.open.lock().expect("sink poisoned");
+            self.drain(&mut g);
+            let o = g.as_mut()?;
+            while !o.writer.has_room() {
+                std::thread::sleep(Duration::from_micros(200));
+            }
+            return item.write(o);
+        }
+        match self.open.try_lock() {
+            Ok(mut g) => {
+                self.drain(&mut g);
+                item.write(g.as_mut()?)
+            }
+            Err(TryLockError::WouldBlock) => Some(self.deferred_tx.try_send(item).is_ok()),
+            Err(TryLockError::Poisoned(_)) => panic!("sink poisoned"),
+        }
     }
 
     /// Whether an episode is open.
@@ -221,6 +322,7 @@ impl RecordingSink {
         f: impl FnOnce(&mut EpisodeWriter) -> Result<bool, EpisodeError>,
     ) -> Option<bool> {
         let mut g = self.open.lock().expect("sink poisoned");
+        self.drain(&mut g);
         let o = g.as_mut()?;
         if stamp_ns < o.start_ns {
             return None;
@@ -238,7 +340,7 @@ impl RecordingSink {
     pub fn record_tick(&self, tick: Tick) -> Option<bool> {
         let tap = self.tick_tap.lock().expect("sink poisoned").clone();
         let copy = tap.as_ref().map(|_| tick.clone());
-        let r = self.with(tick.stamp_ns, |w| w.record_tick(tick));
+        let r = self.hand_over(Deferred::Tick(tick));
         if r == Some(true)
             && let (Some(tx), Some(t)) = (tap, copy)
         {
@@ -262,7 +364,7 @@ impl RecordingSink {
 
     /// Queues `/tf` transforms.
     pub fn record_transforms(&self, stamp_ns: u64, t: Vec<Transform>) -> Option<bool> {
-        self.with(stamp_ns, |w| w.record_transforms(stamp_ns, t))
+        self.hand_over(Deferred::Transforms(stamp_ns, t))
     }
 
     /// Queues simulator body poses in frame `frame_id`.
@@ -272,8 +374,6 @@ impl RecordingSink {
         frame_id: &str,
         bodies: Vec<BodyPose>,
     ) -> Option<bool> {
-        self.with(stamp_ns, |w| {
-            w.record_body_poses(stamp_ns, frame_id, bodies)
-        })
+        self.hand_over(Deferred::Bodies(stamp_ns, frame_id.to_string(), bodies))
     }
 }

@@ -5,6 +5,7 @@
 
 pub mod clock;
 pub mod control;
+pub mod realtime;
 pub mod robot;
 
 pub use clock::{Clock, JitterStats, Pacing, TickTiming, Ticker};
