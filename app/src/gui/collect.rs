@@ -8,7 +8,7 @@ use super::panels::{CameraPanel, show_row};
 use super::session::CollectSession;
 use super::sim_source::CLOUD_STRIDE;
 use crate::record_cmd::{LeaderKind, RecordArgs, RobotKind};
-use geomvla_recorder::arm::ARM_JOINTS;
+use geomvla_recorder::arm::{ARM_JOINTS, JOINT_NAMES};
 use geomvla_recorder::episode::{IndexEntry, Tick};
 use geomvla_recorder::lifecycle::LifecycleEvent;
 use geomvla_recorder::record::RecorderStatus;
@@ -24,15 +24,6 @@ use std::sync::Arc;
 
 /// Seconds of joint history in the plots.
 const PLOT_SECONDS: f64 = 10.0;
-const JOINT_NAMES: [&str; 7] = [
-    "waist",
-    "shoulder",
-    "elbow",
-    "forearm_roll",
-    "wrist_angle",
-    "wrist_rotate",
-    "gripper",
-];
 
 /// The Collect screen's state.
 pub struct CollectScreen {

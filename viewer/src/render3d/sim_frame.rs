@@ -3,7 +3,7 @@
 //! The GUI's live sim view and the renderer's tests and benchmarks draw these.
 
 use super::Render3dError;
-use crate::debug_frame::{ArmPose, CameraFrame, DebugFrame, EePathStep, PointCloud};
+use crate::debug_frame::{ArmPose, CameraFrame, DebugFrame, EePathStep};
 use geomvla_recorder::frame::RgbdFrame;
 use geomvla_recorder::sim::{SimWorld, StationCameras, Task, run_scripted};
 use geomvla_recorder::station::StationConfig;
@@ -12,30 +12,7 @@ use std::sync::Arc;
 /// Steps of the recorded future stored with a sim frame.
 pub const FUTURE_STEPS: usize = 16;
 
-/// Lifts every `stride`-th pixel (in x and y) with valid depth of each camera into the world
-/// frame, coloured by the camera's pixel.
-pub fn lift_cloud(cameras: &[CameraFrame], stride: usize) -> PointCloud {
-    let stride = stride.max(1);
-    let mut cloud = PointCloud::default();
-    for c in cameras {
-        let k = &c.intrinsics;
-        for v in (0..k.height).step_by(stride) {
-            for u in (0..k.width).step_by(stride) {
-                let i = (v * k.width + u) as usize;
-                let d = c.depth_mm[i];
-                if d == 0 {
-                    continue;
-                }
-                let p = c.t_world_cam * k.unproject(u as f64, v as f64, d as f64 / 1000.0);
-                cloud.positions.push([p.x as f32, p.y as f32, p.z as f32]);
-                cloud
-                    .colors
-                    .push([c.rgb[3 * i], c.rgb[3 * i + 1], c.rgb[3 * i + 2]]);
-            }
-        }
-    }
-    cloud
-}
+pub use crate::scene::lift_cloud;
 
 /// The frame of `world` as it is now: every camera rendered, the cloud lifted with
 /// `cloud_stride`, every follower posed. `frame` numbers it on the timeline.
