@@ -377,3 +377,73 @@ impl RecordingSink {
         self.hand_over(Deferred::Bodies(stamp_ns, frame_id.to_string(), bodies))
     }
 }
+
+#[cfg(test)]
+mod sink_tests {
+    use super::*;
+    use crate::episode::{ArmSample, EpisodeMeta, EpisodeReader, EpisodeStatus, WriterOptions};
+
+    fn meta() -> EpisodeMeta {
+        EpisodeMeta {
+            episode: 0,
+            task: "stack_blocks".into(),
+            instruction: "stack".into(),
+            robot: "aloha2-sim".into(),
+            station: "test".into(),
+            arms: vec!["right".into()],
+            cameras: vec![],
+            control_hz: 50.0,
+            camera_fps: 30.0,
+            status: EpisodeStatus::Recording,
+            success: None,
+            health: None,
+        }
+    }
+
+    fn tick(k: u64) -> Tick {
+        let mut follower = JointState::default();
+        follower.position[0] = k as f64 * 0.01;
+        Tick {
+            stamp_ns: 1_000 + k * 20_000_000,
+            arms: vec![ArmSample {
+                follower,
+                leader: None,
+                action: None,
+                ee_pose: None,
+            }],
+        }
+    }
+
+    #[test]
+    fn ticks_handed_over_while_a_camera_holds_the_lock_reach_the_file_in_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("episode_000000.mcap");
+        let writer = EpisodeWriter::create(&path, meta(), &[], WriterOptions::default()).unwrap();
+        let sink = std::sync::Arc::new(RecordingSink::default());
+        sink.open(writer, 0);
+        assert_eq!(sink.record_tick(tick(0)), Some(true));
+        // A camera thread holds the episode lock: the control thread's ticks do not wait.
+        let held = sink.open.lock().unwrap();
+        let s = sink.clone();
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        std::thread::spawn(move || {
+            let r: Vec<Option<bool>> = (1..4).map(|k| s.record_tick(tick(k))).collect();
+            let _ = tx.send(r);
+        });
+        let results = rx
+            .recv_timeout(Duration::from_secs(10))
+            .expect("record_tick waited for the camera thread's lock");
+        assert_eq!(results, vec![Some(true); 3], "queued without waiting");
+        drop(held);
+        // The next holder writes them first; closing drains the rest.
+        assert_eq!(sink.record_tick(tick(4)), Some(true));
+        sink.take().unwrap().finish(true, None).unwrap();
+        assert_eq!(sink.deferred_dropped_ticks(), 0);
+        let reader = EpisodeReader::open(&path).unwrap();
+        let q: Vec<f64> = reader
+            .steps()
+            .map(|s| s.unwrap().arms[0].follower.position[0])
+            .collect();
+        assert_eq!(q, [0.0, 0.01, 0.02, 0.03, 0.04]);
+    }
+}
