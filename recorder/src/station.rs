@@ -152,6 +152,20 @@ pub enum CameraMount {
     },
 }
 
+impl CameraMount {
+    /// `T_base_cam`, given a way to get `T_base_ee` of the arm a wrist camera rides on;
+    /// `None` when that pose is unknown.
+    pub fn t_base_cam(
+        &self,
+        t_base_ee: impl FnOnce(usize) -> Option<Isometry3<f64>>,
+    ) -> Option<Isometry3<f64>> {
+        match self {
+            Self::Base(t) => Some(*t),
+            Self::Wrist { arm, t_ee_cam } => t_base_ee(*arm).map(|ee| ee * t_ee_cam),
+        }
+    }
+}
+
 /// One RGB-D camera.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CameraConfig {

@@ -13,7 +13,7 @@ use geomvla_recorder::episode::{IndexEntry, Tick};
 use geomvla_recorder::lifecycle::LifecycleEvent;
 use geomvla_recorder::record::RecorderStatus;
 use geomvla_recorder::sim::{SimWorld, Task};
-use geomvla_recorder::station::{CameraMount, StationConfig};
+use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::debug_frame::{ArmPose, CameraFrame, DebugFrame};
 use geomvla_viewer::render3d::egui_view::view3d;
 use geomvla_viewer::render3d::sim_frame::lift_cloud;
@@ -195,12 +195,11 @@ impl CollectScreen {
         for (i, f) in latest.into_iter().enumerate() {
             let Some(f) = f else { continue };
             let cfg = &self.station.cameras[i];
-            let t_world_cam = match &cfg.mount {
-                CameraMount::Base(t) => *t,
-                CameraMount::Wrist { arm, t_ee_cam } => match self.arms.get(*arm) {
-                    Some(a) => a.ee_pose * t_ee_cam,
-                    None => continue,
-                },
+            let Some(t_world_cam) = cfg
+                .mount
+                .t_base_cam(|arm| self.arms.get(arm).map(|a| a.ee_pose))
+            else {
+                continue;
             };
             let cam = CameraFrame {
                 name: f.camera,

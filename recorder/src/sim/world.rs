@@ -10,7 +10,7 @@
 use super::objects::{ObjectRole, ObjectShape};
 use super::settle::settle;
 use crate::arm::{ARM_JOINTS, JOINTS, JointLimits, JointState, START_POSE};
-use crate::station::{CameraMount, StationConfig};
+use crate::station::StationConfig;
 use nalgebra::{Isometry3, Unit, Vector3};
 
 /// Pull along the marker axis that separates a joined cap (m).
@@ -205,10 +205,10 @@ impl SimWorld {
 
     /// T_base_cam of a camera now (wrist cameras move with their arm).
     pub fn camera_pose(&self, camera: usize) -> Isometry3<f64> {
-        match &self.station.cameras[camera].mount {
-            CameraMount::Base(t) => *t,
-            CameraMount::Wrist { arm, t_ee_cam } => self.ee_pose(*arm) * t_ee_cam,
-        }
+        self.station.cameras[camera]
+            .mount
+            .t_base_cam(|arm| Some(self.ee_pose(arm)))
+            .expect("a wrist camera's arm exists (checked when the station loads)")
     }
 
     /// T_base_link of every link of `arm`'s follower.

@@ -11,7 +11,7 @@ use geomvla_recorder::arm::JointState;
 use geomvla_recorder::cameras::Camera;
 use geomvla_recorder::frame::RgbdFrame;
 use geomvla_recorder::sim::StationCameras;
-use geomvla_recorder::station::{CameraMount, StationConfig};
+use geomvla_recorder::station::StationConfig;
 use geomvla_recorder::teleop::Robot;
 use nalgebra::Isometry3;
 
@@ -32,16 +32,20 @@ pub trait FrameSource {
     ) -> Result<Vec<CameraFrame>, ViewerError>;
 }
 
-/// `T_base_cam` of a station camera for the first arm's joint state `state`.
-pub fn camera_pose(station: &StationConfig, camera: usize, state: &JointState) -> Isometry3<f64> {
-    match &station.cameras[camera].mount {
-        CameraMount::Base(t) => *t,
-        CameraMount::Wrist { arm, t_ee_cam } => {
-            let cfg = &station.arms[*arm];
+/// `T_base_cam` of a station camera with the first arm (the driven follower) at `state`;
+/// `None` for a wrist camera on another arm.
+pub fn camera_pose(
+    station: &StationConfig,
+    camera: usize,
+    state: &JointState,
+) -> Option<Isometry3<f64>> {
+    station.cameras[camera].mount.t_base_cam(|arm| {
+        (arm == 0).then(|| {
+            let cfg = &station.arms[0];
             let q: [f64; 6] = std::array::from_fn(|i| state.position[i]);
-            cfg.t_base_arm * cfg.follower.ee_pose(&q) * t_ee_cam
-        }
-    }
+            cfg.t_base_arm * cfg.follower.ee_pose(&q)
+        })
+    })
 }
 
 /// The simulated station's cameras, rendered on demand from the robot's world.
@@ -158,10 +162,15 @@ impl FrameSource for LiveFrames {
                 .iter()
                 .position(|c| &c.name == name)
                 .expect("checked in start");
+            let pose = camera_pose(&self.station, c, state).ok_or_else(|| {
+                ViewerError::Robot(format!(
+                    "camera `{name}` rides on an arm other than the driven follower"
+                ))
+            })?;
             out.push(camera_frame(
                 &frame,
                 self.station.cameras[c].intrinsics,
-                camera_pose(&self.station, c, state),
+                pose,
             ));
         }
         Ok(out)

@@ -12,6 +12,8 @@ use std::sync::Arc;
 /// Steps of the recorded future stored with a sim frame.
 pub const FUTURE_STEPS: usize = 16;
 
+use crate::robot_pose::gripper_open;
+use crate::scene::camera_frame;
 pub use crate::scene::lift_cloud;
 
 /// The frame of `world` as it is now: every camera rendered, the cloud lifted with
@@ -28,15 +30,9 @@ pub fn world_frame(
         .render_all(world)
         .map_err(|e| Render3dError::Sim(e.to_string()))?;
     let cameras: Vec<CameraFrame> = rendered
-        .into_iter()
+        .iter()
         .enumerate()
-        .map(|(i, f)| CameraFrame {
-            name: f.camera,
-            intrinsics: station.cameras[i].intrinsics,
-            t_world_cam: world.camera_pose(i),
-            rgb: f.color,
-            depth_mm: f.depth_mm,
-        })
+        .map(|(i, f)| camera_frame(f, station.cameras[i].intrinsics, world.camera_pose(i)))
         .collect();
     let arms = station
         .arms
@@ -81,10 +77,12 @@ pub fn scripted_frame(
             world = Some(tick.world.clone());
         } else if tick.step > step {
             for (a, path) in future.iter_mut().enumerate() {
-                let g = &tick.world.station.arms[a].gripper;
                 path.push(EePathStep {
                     pose: tick.world.ee_pose(a),
-                    gripper_open: g.follower_normalize(tick.world.arms[a].position[6]),
+                    gripper_open: gripper_open(
+                        &tick.world.station.arms[a],
+                        tick.world.arms[a].position[6],
+                    ),
                 });
             }
         }
