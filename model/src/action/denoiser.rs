@@ -163,7 +163,7 @@ impl ActionDenoiser {
                 "step_embed",
                 Init::Randn {
                     mean: 0.0,
-                    stdev: 0.02,
+                    stdev: 1.0,
                 },
             )?,
             blocks,
@@ -251,12 +251,16 @@ impl ActionDenoiser {
         }
         let positions = self.token_positions(x, ctx)?;
         let tables: RopeTables = self.rope.tables(&positions)?;
+        let temb = flow::sinusoidal_embedding(tau, self.cfg.hidden_dim)?.to_dtype(x.dtype())?;
+        let cond = (self.time_mlp.forward(&temb)? + &ctx.cond)?;
+        // Each token starts from its noisy action, its chunk step and the flow time (with
+        // proprioception): the step embedding is as large as the action's own projection, so
+        // the steps of a chunk are told apart from the first update on.
         let mut h = self
             .action_in
             .forward(x)?
-            .broadcast_add(&self.step_embed.unsqueeze(0)?)?;
-        let temb = flow::sinusoidal_embedding(tau, self.cfg.hidden_dim)?.to_dtype(x.dtype())?;
-        let cond = (self.time_mlp.forward(&temb)? + &ctx.cond)?;
+            .broadcast_add(&self.step_embed.unsqueeze(0)?)?
+            .broadcast_add(&cond.unsqueeze(1)?)?;
         for (blk, kv) in self.blocks.iter().zip(&ctx.kv) {
             h = blk.forward(&h, &tables, kv, &cond)?;
         }
