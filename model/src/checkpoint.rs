@@ -35,6 +35,10 @@ pub const TOKENIZER_FILE: &str = "tokenizer.json";
 pub struct CheckpointConfig {
     /// `false` for randomly initialised weights (commands should say so).
     pub trained: bool,
+    /// Whether the Florence-2 encoder holds pretrained `microsoft/Florence-2-*` weights
+    /// (training freezes it in stage one, as the paper does) rather than random ones.
+    #[serde(default)]
+    pub pretrained_vlm: bool,
     /// The model configuration.
     #[serde(flatten)]
     pub model: GeomVlaConfig,
@@ -81,6 +85,8 @@ pub struct Checkpoint {
     pub config: GeomVlaConfig,
     /// Whether the weights were trained.
     pub trained: bool,
+    /// Whether Florence-2 holds pretrained weights.
+    pub pretrained_vlm: bool,
     /// The directory it was read from.
     pub dir: PathBuf,
 }
@@ -232,13 +238,26 @@ pub fn save(
     tensors: &HashMap<String, Tensor>,
     trained: bool,
 ) -> Result<(), CheckpointError> {
+    write(
+        dir,
+        &CheckpointConfig {
+            trained,
+            pretrained_vlm: false,
+            model: cfg.clone(),
+        },
+        tensors,
+    )
+}
+
+/// Writes `config.json` (from `meta`) and `model.safetensors` into `dir`.
+fn write(
+    dir: &Path,
+    meta: &CheckpointConfig,
+    tensors: &HashMap<String, Tensor>,
+) -> Result<(), CheckpointError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let cfg_path = dir.join(CONFIG_FILE);
-    let json = serde_json::to_string_pretty(&CheckpointConfig {
-        trained,
-        model: cfg.clone(),
-    })
-    .map_err(|e| CheckpointError::Config {
+    let json = serde_json::to_string_pretty(meta).map_err(|e| CheckpointError::Config {
         path: cfg_path.clone(),
         message: e.to_string(),
     })?;
@@ -329,7 +348,15 @@ pub fn init_with_florence2(
             .map_err(|e| err(format!("tensor {name}: {e}")))?;
         tensors.insert(format!("florence2.{name}"), t);
     }
-    save(dir, cfg, &tensors, false)?;
+    write(
+        dir,
+        &CheckpointConfig {
+            trained: false,
+            pretrained_vlm: true,
+            model: cfg.clone(),
+        },
+        &tensors,
+    )?;
     if let Some(tok) = tokenizer {
         let dst = dir.join(TOKENIZER_FILE);
         std::fs::copy(tok, &dst).map_err(io(tok))?;
@@ -364,12 +391,64 @@ pub fn load(dir: &Path, device: &Device) -> Result<Checkpoint, CheckpointError> 
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "weights file not found"),
         });
     }
+    let tensors =
+        candle_core::safetensors::load(&w_path, device).map_err(|e| CheckpointError::Weights {
+            path: w_path.clone(),
+            message: format!("cannot read safetensors: {e}"),
+        })?;
+    let tok_path = dir.join(TOKENIZER_FILE);
+    let tokenizer = if tok_path.exists() {
+        let tok = load_tokenizer(&tok_path).map_err(|e| CheckpointError::Config {
+            path: tok_path.clone(),
+            message: e.to_string(),
+        })?;
+        Some(TextTokenizer::HuggingFace(Box::new(tok)))
+    } else {
+        None
+    };
+    assemble(dir, cfg, tensors, tokenizer, device)
+}
+
+/// Loads a checkpoint held in memory (`config.json` text and `model.safetensors` bytes, e.g.
+/// one embedded in the binary); `label` stands for its directory in messages.
+pub fn load_from_memory(
+    label: &Path,
+    config_json: &str,
+    weights: &[u8],
+    device: &Device,
+) -> Result<Checkpoint, CheckpointError> {
+    let path = label.join(CONFIG_FILE);
+    let cfg: CheckpointConfig =
+        serde_json::from_str(config_json).map_err(|e| CheckpointError::Config {
+            path: path.clone(),
+            message: format!("not a GeomVLA configuration: {e}"),
+        })?;
+    cfg.model.validate().map_err(|e| CheckpointError::Config {
+        path,
+        message: e.to_string(),
+    })?;
+    let tensors = candle_core::safetensors::load_buffer(weights, device).map_err(|e| {
+        CheckpointError::Weights {
+            path: label.join(WEIGHTS_FILE),
+            message: format!("cannot read safetensors: {e}"),
+        }
+    })?;
+    assemble(label, cfg, tensors, None, device)
+}
+
+/// Builds the policy of `cfg` from `tensors`, checking that every tensor is used.
+fn assemble(
+    dir: &Path,
+    cfg: CheckpointConfig,
+    tensors: HashMap<String, Tensor>,
+    tokenizer: Option<TextTokenizer>,
+    device: &Device,
+) -> Result<Checkpoint, CheckpointError> {
+    let w_path = dir.join(WEIGHTS_FILE);
     let weights_err = |message: String| CheckpointError::Weights {
         path: w_path.clone(),
         message,
     };
-    let tensors = candle_core::safetensors::load(&w_path, device)
-        .map_err(|e| weights_err(format!("cannot read safetensors: {e}")))?;
     let names: BTreeSet<String> = tensors.keys().cloned().collect();
     let read = Arc::new(Mutex::new(BTreeSet::new()));
     let vb = VarBuilder::from_backend(
@@ -394,20 +473,15 @@ pub fn load(dir: &Path, device: &Device) -> Result<Checkpoint, CheckpointError> 
             unused.len()
         )));
     }
-    let tok_path = dir.join(TOKENIZER_FILE);
-    let model = if tok_path.exists() {
-        let tok = load_tokenizer(&tok_path).map_err(|e| CheckpointError::Config {
-            path: tok_path.clone(),
-            message: e.to_string(),
-        })?;
-        model.with_tokenizer(TextTokenizer::HuggingFace(Box::new(tok)))
-    } else {
-        model
+    let model = match tokenizer {
+        Some(t) => model.with_tokenizer(t),
+        None => model,
     };
     Ok(Checkpoint {
         model,
         config: cfg.model,
         trained: cfg.trained,
+        pretrained_vlm: cfg.pretrained_vlm,
         dir: dir.to_path_buf(),
     })
 }

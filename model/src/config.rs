@@ -10,7 +10,7 @@ use crate::rotation::RotationFormat;
 use crate::trajectory::TrajectoryConfig;
 
 /// Names accepted by [`GeomVlaConfig::preset`].
-pub const PRESETS: [&str; 5] = ["calvin", "libero", "robotwin", "real_world", "tiny"];
+pub const PRESETS: [&str; 6] = ["calvin", "libero", "robotwin", "real_world", "sim", "tiny"];
 
 /// Configuration errors.
 #[derive(Debug, Error)]
@@ -161,7 +161,13 @@ fn action(hidden: usize, horizon: usize, rotation: RotationFormat, arms: usize) 
 }
 
 impl GeomVlaConfig {
-    /// A preset by name: `calvin`, `libero`, `robotwin`, `real_world` or `tiny`.
+    /// A preset by name: `calvin`, `libero`, `robotwin`, `real_world`, `sim` or `tiny`.
+    ///
+    /// `sim` is the simulated station's policy, sized to train on a 2-core CPU within an hour
+    /// while keeping the paper's geometry (20×20 anchors, H = 15): the front and wrist views,
+    /// the tiny Florence-2 (192 px, width 32), a 48-wide trajectory denoiser and a 64-wide,
+    /// 4-block action denoiser predicting 16 control steps (0.32 s at 50 Hz) relative to the
+    /// current pose.
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
         let views = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
         let (views, trajectory, action, florence2) = match name {
@@ -189,6 +195,23 @@ impl GeomVlaConfig {
                 action(256, 8, RotationFormat::SixD, 1),
                 Florence2Config::base(),
             ),
+            "sim" => (
+                views(&["front", "wrist"]),
+                TrajectoryConfig::sim(),
+                ActionConfig {
+                    hidden_dim: 64,
+                    layers: 4,
+                    heads: 4,
+                    ffn_dim: 128,
+                    horizon: 16,
+                    arms: 1,
+                    rotation: RotationFormat::SixD,
+                    mode: ActionMode::CurrentRelative,
+                    normalizer: ActionNormalizer::new([-0.1; 3], [0.1; 3]),
+                    inference_steps: 5,
+                },
+                Florence2Config::tiny(),
+            ),
             "tiny" => (
                 views(&["front", "wrist"]),
                 TrajectoryConfig::tiny(),
@@ -212,7 +235,11 @@ impl GeomVlaConfig {
                 });
             }
         };
-        let motion_heads = if name == "tiny" { 4 } else { 16 };
+        let motion_heads = if matches!(name, "tiny" | "sim") {
+            4
+        } else {
+            16
+        };
         Ok(Self {
             preset: name.to_string(),
             views,

@@ -15,4 +15,5 @@ pub mod observation;
 pub mod policy;
 pub mod rope3d;
 pub mod rotation;
+pub mod train;
 pub mod trajectory;

@@ -125,6 +125,7 @@ pub struct GeomVla {
     action: ActionDenoiser,
     joint: Option<JointDenoiser>,
     tokenizer: TextTokenizer,
+    frozen_vlm: bool,
 }
 
 /// Seeded standard-normal tensor (f32) drawn from `rng` in row-major order.
@@ -163,6 +164,18 @@ fn ms(since: Instant) -> f64 {
 fn points_tensor(points: &[[f32; 3]], device: &Device) -> candle_core::Result<Tensor> {
     let flat: Vec<f32> = points.iter().flatten().copied().collect();
     Tensor::from_vec(flat, (1, points.len(), 3), device)
+}
+
+/// What Florence-2 gives one observation.
+pub(super) struct VlmFeatures {
+    /// Patch tokens of every view `(V, P, D)`.
+    pub(super) patches: Tensor,
+    /// The front view's pooled token `(1, 1, D)`.
+    pub(super) pooled_front: Tensor,
+    /// Language tokens `(1, L, D)`.
+    pub(super) language: Tensor,
+    /// `L`.
+    pub(super) text_tokens: usize,
 }
 
 /// The action denoiser's conditioning for one observation.
@@ -218,7 +231,15 @@ impl GeomVla {
             motion,
             action,
             joint,
+            frozen_vlm: false,
         })
+    }
+
+    /// With `frozen`, the VLM's outputs are detached: no gradient (and no backward work)
+    /// reaches Florence-2 from either training loss.
+    pub fn with_frozen_vlm(mut self, frozen: bool) -> Self {
+        self.frozen_vlm = frozen;
+        self
     }
 
     /// Uses `tokenizer` for instructions.
@@ -454,17 +475,10 @@ impl GeomVla {
         })
     }
 
-    /// Everything the action denoiser is conditioned on: VLM tokens, lifted scene tokens,
-    /// the motion latent fused into them, proprioception. Draws the trajectory noise from `rng`.
-    fn condition(
-        &self,
-        obs: &Observation,
-        rng: &mut ChaCha8Rng,
-        timings: &mut StepTimings,
-    ) -> Result<Conditioned, PolicyError> {
+    /// Florence-2 over every view with the instruction: patch tokens `(V, P, D)`, the front
+    /// view's pooled token `(1, 1, D)` and the language tokens `(1, L, D)`.
+    pub(super) fn encode_vlm(&self, obs: &Observation) -> Result<VlmFeatures, PolicyError> {
         let dev = &self.device;
-        // --- VLM: Florence-2 over every view with the instruction.
-        let t0 = Instant::now();
         let fcfg = self.florence.config();
         let (s, grid, d) = (fcfg.image_size(), fcfg.patch_grid(), fcfg.hidden_size());
         let views = obs.views.len();
@@ -488,9 +502,38 @@ impl GeomVla {
             .broadcast_as((views, l, d))?
             .contiguous()?;
         let encoded = self.florence.encode(&image, &text)?;
-        let language = encoded.narrow(0, 0, 1)?.narrow(1, n_img, l)?.contiguous()?;
-        let pooled_front = encoded.narrow(0, 0, 1)?.narrow(1, 0, 1)?;
-        let patches = encoded.narrow(1, 1, grid * grid)?; // (V, P, D)
+        let encoded = if self.frozen_vlm {
+            encoded.detach()
+        } else {
+            encoded
+        };
+        Ok(VlmFeatures {
+            language: encoded.narrow(0, 0, 1)?.narrow(1, n_img, l)?.contiguous()?,
+            pooled_front: encoded.narrow(0, 0, 1)?.narrow(1, 0, 1)?,
+            patches: encoded.narrow(1, 1, grid * grid)?,
+            text_tokens: l,
+        })
+    }
+
+    /// Everything the action denoiser is conditioned on: VLM tokens, lifted scene tokens,
+    /// the motion latent fused into them, proprioception. Draws the trajectory noise from `rng`.
+    fn condition(
+        &self,
+        obs: &Observation,
+        rng: &mut ChaCha8Rng,
+        timings: &mut StepTimings,
+    ) -> Result<Conditioned, PolicyError> {
+        let dev = &self.device;
+        let t0 = Instant::now();
+        let fcfg = self.florence.config();
+        let (grid, d) = (fcfg.patch_grid(), fcfg.hidden_size());
+        let views = obs.views.len();
+        let VlmFeatures {
+            patches,
+            pooled_front,
+            language,
+            text_tokens: l,
+        } = self.encode_vlm(obs)?;
         timings.vlm_ms = ms(t0);
 
         // --- Lifted scene tokens.

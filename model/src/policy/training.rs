@@ -1,4 +1,7 @@
-//! Training: the action loss of Eq. (action_loss) through the whole policy.
+//! Training losses through the whole policy: the action loss of Eq. (action_loss) (stage
+//! two) and the motion-weighted trajectory flow loss (stage one).
+
+use std::borrow::Cow;
 
 use candle_core::Tensor;
 use nalgebra::Isometry3;
@@ -8,7 +11,9 @@ use rand_chacha::ChaCha8Rng;
 use super::{GeomVla, PolicyError, StepTimings, arbitrary_frame, normal, transform_observation};
 use crate::action::{ActionConditioning, ActionLoss};
 use crate::config::Ablation;
+use crate::lifting::{lift_anchors, project};
 use crate::observation::Observation;
+use crate::train::TrackTarget;
 
 /// The demonstrated chunk of one training sample.
 #[derive(Clone, Debug, PartialEq)]
@@ -41,9 +46,12 @@ impl GeomVla {
                         .collect(),
                     gripper_open: target.gripper_open.clone(),
                 };
-                (transform_observation(obs, &t), moved)
+                (
+                    Cow::Owned(transform_observation(obs, &t)),
+                    Cow::Owned(moved),
+                )
             }
-            _ => (obs.clone(), target.clone()),
+            _ => (Cow::Borrowed(obs), Cow::Borrowed(target)),
         };
         self.check(&obs)?;
         let acfg = &self.cfg.action;
@@ -87,4 +95,103 @@ impl GeomVla {
         let tau = Tensor::new(&[rng.random::<f32>()], dev)?;
         Ok(self.action.loss(&x1, &grip, &noise, &tau, &actx)?)
     }
+}
+
+impl GeomVla {
+    /// The motion-weighted rectified-flow loss of the 3D scene trajectory denoiser for one
+    /// sample (stage one): the front view's anchors are lifted as in [`GeomVla::step`], the
+    /// targets are `tracks` (metric base-frame increments with their validity mask). Noise
+    /// and flow time come from `ChaCha8Rng(seed)`. Freeze the VLM with
+    /// [`GeomVla::with_frozen_vlm`], as the paper does with pretrained Florence-2 weights.
+    pub fn trajectory_loss(
+        &self,
+        obs: &Observation,
+        tracks: &TrackTarget,
+        seed: u64,
+    ) -> Result<candle_core::Tensor, PolicyError> {
+        let Some(traj) = &self.trajectory else {
+            return Err(PolicyError::Target(format!(
+                "the `{}` ablation has no trajectory denoiser to train",
+                self.cfg.ablation.name()
+            )));
+        };
+        let (obs, tracks) = match self.cfg.ablation {
+            Ablation::ArbitraryFrame { translation, rpy } => {
+                let t = arbitrary_frame(translation, rpy);
+                let mut moved = tracks.clone();
+                for d in &mut moved.increments {
+                    let v =
+                        t.rotation * nalgebra::Vector3::new(d[0] as f64, d[1] as f64, d[2] as f64);
+                    *d = [v.x as f32, v.y as f32, v.z as f32];
+                }
+                (
+                    Cow::Owned(transform_observation(obs, &t)),
+                    Cow::Owned(moved),
+                )
+            }
+            _ => (Cow::Borrowed(obs), Cow::Borrowed(tracks)),
+        };
+        self.check(&obs)?;
+        tracks.validate().map_err(PolicyError::Target)?;
+        let tcfg = &self.cfg.trajectory;
+        let (n, h) = (tcfg.num_anchors(), tcfg.horizon);
+        if tracks.anchors != n || tracks.horizon != h {
+            return Err(PolicyError::Target(format!(
+                "tracks of {} anchors × {} steps, the `{}` model predicts {n} × {h}",
+                tracks.anchors, tracks.horizon, self.cfg.preset
+            )));
+        }
+        let dev = &self.device;
+        let vlm = self.encode_vlm(&obs)?;
+        let anchors = lift_anchors(&obs.views[0], tcfg.anchor_grid)?;
+        let ctx = self.trajectory_context(
+            traj,
+            &anchors,
+            &vlm.patches,
+            &vlm.pooled_front,
+            &vlm.language,
+        )?;
+        let increments = if self.cfg.ablation == Ablation::ImageSpaceMotion {
+            image_space_increments(&obs, &anchors.positions, &tracks)
+        } else {
+            tracks.increments.clone()
+        };
+        let flat: Vec<f32> = increments.iter().flatten().copied().collect();
+        let target = Tensor::from_vec(flat, (1, n, h, 3), dev)?;
+        let mask = Tensor::from_vec(tracks.mask.clone(), (1, n, h), dev)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let noise = normal(&mut rng, &[1, n, h, 3], dev)?;
+        let tau = Tensor::new(&[rng.random::<f32>()], dev)?;
+        Ok(traj.loss(&target, &mask, &noise, &tau, &ctx)?)
+    }
+}
+
+/// Metric tracks → `(Δu, Δv, Δdepth)` increments of the front view (normalised image
+/// coordinates, metres), the targets of the image-space-motion ablation.
+fn image_space_increments(
+    obs: &Observation,
+    anchors: &[[f32; 3]],
+    tracks: &TrackTarget,
+) -> Vec<[f32; 3]> {
+    let front = &obs.views[0];
+    let (w, h) = (front.width as f64, front.height as f64);
+    let image = |p: &nalgebra::Point3<f64>| {
+        project(front, p).map(|q| [(q[0] + 0.5) / w, (q[1] + 0.5) / h, q[2]])
+    };
+    let mut out = Vec::with_capacity(tracks.increments.len());
+    for (i, a) in anchors.iter().enumerate() {
+        let mut p = nalgebra::Point3::new(a[0] as f64, a[1] as f64, a[2] as f64);
+        let mut prev = image(&p);
+        for t in 0..tracks.horizon {
+            let d = tracks.increments[i * tracks.horizon + t];
+            p += nalgebra::Vector3::new(d[0] as f64, d[1] as f64, d[2] as f64);
+            let next = image(&p);
+            out.push(match (prev, next) {
+                (Some(a), Some(b)) => std::array::from_fn(|k| (b[k] - a[k]) as f32),
+                _ => [0.0; 3],
+            });
+            prev = next;
+        }
+    }
+    out
 }

@@ -129,6 +129,17 @@ impl TrajectoryConfig {
         Self::preset(128, 4, 8, 8)
     }
 
+    /// The `sim` preset, sized to train on a 2-core CPU at the paper's geometry: 20×20 anchors,
+    /// H = 15; hidden 48, 1 encoder / 2 decoder layers, 4 heads, 8 neighbours, 5 flow steps.
+    pub fn sim() -> Self {
+        Self {
+            knn_k: 8,
+            flow_steps: 5,
+            ffn_mult: 2,
+            ..Self::preset(48, 1, 2, 4)
+        }
+    }
+
     /// A small configuration for tests: hidden 32, 1 / 2 layers, 4 heads, 4×4 anchors, H = 4.
     pub fn tiny() -> Self {
         Self {
