@@ -33,6 +33,10 @@ pub enum ViewerError {
     /// The robot refused a command or stopped answering.
     #[error("robot: {0}")]
     Robot(String),
+    /// Training samples could not be built: the file or folder at fault (an episode, a session
+    /// folder, a pseudo-label file) and what is wrong with it.
+    #[error("{path}: {message}")]
+    TrainingData { path: PathBuf, message: String },
 }
 
 impl From<EpisodeError> for ViewerError {

@@ -19,5 +19,6 @@ pub mod replay;
 pub mod rerun_log;
 pub mod robot_pose;
 pub mod scene;
+pub mod training_samples;
 
 pub use error::ViewerError;

@@ -2,9 +2,9 @@
 //! end-effector pose and gripper openness.
 
 use geomvla_model::observation::{ArmProprio, CameraView, Observation};
-use geomvla_recorder::station::StationConfig;
+use geomvla_recorder::station::{ArmConfig, StationConfig};
 
-use crate::debug_frame::DebugFrame;
+use crate::debug_frame::{CameraFrame, DebugFrame};
 use crate::robot_pose::gripper_open;
 
 /// The observation of `frame` for a model that expects `views` (in its order) and `arms`
@@ -15,20 +15,45 @@ pub fn observation(
     views: &[String],
     arms: usize,
 ) -> Result<Observation, String> {
-    let views = views
+    let views = camera_views(&frame.cameras, views)?;
+    if frame.arms.len() < arms {
+        return Err(format!(
+            "the model controls {arms} arm(s); this frame has {}",
+            frame.arms.len()
+        ));
+    }
+    let proprio = frame.arms[..arms]
+        .iter()
+        .map(|a| {
+            let cfg = station
+                .arms
+                .iter()
+                .find(|c| c.name == a.name)
+                .ok_or_else(|| format!("arm `{}` is not in station `{}`", a.name, station.name))?;
+            Ok(arm_proprio(cfg, &a.joints))
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    Ok(Observation {
+        views,
+        proprio,
+        instruction: frame.instruction.clone(),
+    })
+}
+
+/// The model's camera views `views` (in that order) picked by name from `cameras`, depth in
+/// metres. A missing view is an error listing the cameras there are; so is a view without any
+/// valid depth.
+pub fn camera_views(cameras: &[CameraFrame], views: &[String]) -> Result<Vec<CameraView>, String> {
+    views
         .iter()
         .map(|name| {
-            let cam = frame
-                .cameras
-                .iter()
-                .find(|c| &c.name == name)
-                .ok_or_else(|| {
-                    let have: Vec<&str> = frame.cameras.iter().map(|c| c.name.as_str()).collect();
-                    format!(
-                        "the model needs camera view `{name}`; this frame has [{}]",
-                        have.join(", ")
-                    )
-                })?;
+            let cam = cameras.iter().find(|c| &c.name == name).ok_or_else(|| {
+                let have: Vec<&str> = cameras.iter().map(|c| c.name.as_str()).collect();
+                format!(
+                    "the model needs camera view `{name}`; this frame has [{}]",
+                    have.join(", ")
+                )
+            })?;
             if cam.depth_mm.iter().all(|&d| d == 0) {
                 return Err(format!(
                     "camera `{name}` has no valid depth in this frame (a colour-only camera, or \
@@ -49,32 +74,18 @@ pub fn observation(
                 t_base_cam: cam.t_world_cam,
             })
         })
-        .collect::<Result<Vec<_>, String>>()?;
-    if frame.arms.len() < arms {
-        return Err(format!(
-            "the model controls {arms} arm(s); this frame has {}",
-            frame.arms.len()
-        ));
+        .collect()
+}
+
+/// The proprioception of `arm`'s follower at `joints` (waist … wrist_rotate, gripper joint):
+/// the end-effector pose in the station base frame (forward kinematics, as
+/// [`crate::robot_pose::pose_arm`] poses it) and the gripper openness.
+pub fn arm_proprio(arm: &ArmConfig, joints: &[f64; 7]) -> ArmProprio {
+    let q: [f64; 6] = std::array::from_fn(|i| joints[i]);
+    ArmProprio {
+        ee_pose_base: arm.t_base_arm * arm.follower.ee_pose(&q),
+        gripper_open: gripper_open(arm, joints[6]),
     }
-    let proprio = frame.arms[..arms]
-        .iter()
-        .map(|a| {
-            let cfg = station
-                .arms
-                .iter()
-                .find(|c| c.name == a.name)
-                .ok_or_else(|| format!("arm `{}` is not in station `{}`", a.name, station.name))?;
-            Ok(ArmProprio {
-                ee_pose_base: a.ee_pose,
-                gripper_open: gripper_open(cfg, a.joints[6]),
-            })
-        })
-        .collect::<Result<Vec<_>, String>>()?;
-    Ok(Observation {
-        views,
-        proprio,
-        instruction: frame.instruction.clone(),
-    })
 }
 
 #[cfg(test)]

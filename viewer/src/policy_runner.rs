@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 use geomvla_model::checkpoint::{self, Checkpoint};
-use geomvla_model::policy::Prediction;
+use geomvla_model::policy::{Prediction, StepOptions};
 use geomvla_recorder::station::StationConfig;
 
 use crate::action_error::action_error;
@@ -16,6 +16,7 @@ use crate::observation::observation;
 /// A GeomVLA checkpoint on the CPU.
 pub struct PolicyRunner {
     checkpoint: Checkpoint,
+    options: StepOptions,
 }
 
 fn f32x3(p: &[f64; 3]) -> [f32; 3] {
@@ -25,14 +26,25 @@ fn f32x3(p: &[f64; 3]) -> [f32; 3] {
 impl PolicyRunner {
     /// Loads a checkpoint directory (as written by `geomvla model init` or training).
     pub fn load(dir: impl AsRef<Path>) -> Result<Self, ViewerError> {
-        Ok(Self {
-            checkpoint: checkpoint::load(dir.as_ref(), &Device::Cpu)?,
-        })
+        Ok(Self::from_checkpoint(checkpoint::load(
+            dir.as_ref(),
+            &Device::Cpu,
+        )?))
     }
 
     /// Wraps an already loaded checkpoint.
     pub fn from_checkpoint(checkpoint: Checkpoint) -> Self {
-        Self { checkpoint }
+        Self {
+            checkpoint,
+            options: StepOptions::default(),
+        }
+    }
+
+    /// Whether queries fully denoise the anchor trajectories for display (default on). A
+    /// closed loop nobody watches turns this off: the actions do not depend on it.
+    pub fn with_display_trajectories(mut self, display: bool) -> Self {
+        self.options.display_trajectories = display;
+        self
     }
 
     /// The checkpoint.
@@ -71,7 +83,7 @@ impl PolicyRunner {
         let prediction = self
             .checkpoint
             .model
-            .step(&obs, seed)
+            .step_with(&obs, seed, self.options)
             .map_err(|e| policy_err(e.to_string()))?;
         let policy = self.policy_frame(&prediction);
         Ok((prediction, policy))

@@ -1,0 +1,124 @@
+//! The training samples of one episode: one per front-camera frame (every `frame_stride`-th),
+//! observed at the control step where that frame first appears.
+
+use std::path::Path;
+
+use geomvla_model::lifting::{LiftedGrid, lift_anchors};
+use geomvla_model::observation::Observation;
+use geomvla_model::train::{Sample, SampleOrigin};
+use geomvla_recorder::episode::camera_frame_id;
+
+use super::actions::ArmSeries;
+use super::frames::camera_frames;
+use super::sim_tracks::BodyPoseTimeline;
+use super::{SampleOptions, TrackSource, data_error, npz_tracks, sim_tracks};
+use crate::episode_source::EpisodeSource;
+use crate::error::ViewerError;
+use crate::observation::camera_views;
+use crate::scene::step_cameras;
+
+/// The samples of the episode at `path` under `opts`, in frame order.
+///
+/// - Observation: the views `opts.views` of the step at which front frame `t` first appears
+///   (depth in metres, intrinsics, `t_base_cam` from `/tf`), each arm's follower end-effector
+///   pose (forward kinematics of the measured joints, station base frame) and gripper
+///   openness, the episode's instruction.
+/// - Action: the follower's poses at steps `i+1 ..= i+H_a` (holding the last step past the
+///   end), grippers binarised (see `ArmSeries::target`).
+/// - Tracks: per `opts.tracks` ([`sim_tracks`], [`npz_tracks`]).
+///
+/// Every error names the file: a view or arm the episode lacks (listing what it has), a view
+/// without valid depth at a frame, missing body ids or body poses for simulator tracks, a
+/// missing or malformed pseudo-label file.
+pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>, ViewerError> {
+    opts.check(path)?;
+    let source = EpisodeSource::open(path)?;
+    let meta = source.meta();
+    let err = |message: String| data_error(path, message);
+    let have: Vec<&str> = meta.cameras.iter().map(|c| c.name.as_str()).collect();
+    if let Some(v) = opts.views.iter().find(|v| !have.contains(&v.as_str())) {
+        return Err(err(format!(
+            "the model needs camera view `{v}`; the episode has [{}]",
+            have.join(", ")
+        )));
+    }
+    let arms = ArmSeries::new(&source, opts.arms).map_err(err)?;
+    let front = &opts.views[0];
+    let frames = camera_frames((0..source.len()).map(|i| source.step(i)), front);
+    if frames.is_empty() {
+        return Err(err(format!("camera `{front}` recorded no frames")));
+    }
+    let tracks_from = match &opts.tracks {
+        TrackSource::None => Tracks::None,
+        TrackSource::Simulator => Tracks::Simulator(BodyPoseTimeline::read(path)?),
+        TrackSource::SpatialTracker { dir } => Tracks::Tracker(dir),
+    };
+    let max_gap_ns = (1e9 / meta.control_hz.max(1.0)) as u64;
+    let episode = path.display().to_string();
+    let mut samples = Vec::new();
+    for t in (0..frames.len()).step_by(opts.frame_stride) {
+        let i = frames[t].step;
+        let at = |m: String| err(format!("front frame {t} (step {i}): {m}"));
+        let step = source.step(i);
+        let cameras = step_cameras(step).map_err(at)?;
+        let views = camera_views(&cameras, &opts.views).map_err(at)?;
+        let observation = Observation {
+            views,
+            proprio: arms.proprio(i).map_err(at)?,
+            instruction: meta.instruction.clone(),
+        };
+        let anchors = || -> Result<LiftedGrid, ViewerError> {
+            lift_anchors(&observation.views[0], opts.anchor_grid).map_err(|e| at(e.to_string()))
+        };
+        let tracks = match &tracks_from {
+            Tracks::None => None,
+            Tracks::Simulator(timeline) => {
+                let parent = step
+                    .transform(&camera_frame_id(front))
+                    .map(|tf| tf.parent.as_str());
+                if parent != Some(timeline.frame()) {
+                    return Err(at(format!(
+                        "body poses are in frame `{}`, the `{front}` camera's `/tf` pose in \
+                         frame `{}`",
+                        timeline.frame(),
+                        parent.unwrap_or("?")
+                    )));
+                }
+                Some(sim_tracks::frame_tracks(
+                    path,
+                    &frames,
+                    t,
+                    &anchors()?,
+                    timeline,
+                    opts,
+                    max_gap_ns,
+                )?)
+            }
+            Tracks::Tracker(dir) => Some(npz_tracks::frame_tracks(
+                dir,
+                path,
+                t,
+                &anchors()?,
+                &observation.views[0].t_base_cam,
+                opts.track_horizon,
+            )?),
+        };
+        samples.push(Sample {
+            origin: SampleOrigin {
+                episode: episode.clone(),
+                frame: t,
+            },
+            action: arms.target(i, opts.action_horizon),
+            observation,
+            tracks,
+        });
+    }
+    Ok(samples)
+}
+
+/// Where the tracks of an episode's samples come from, once opened.
+enum Tracks<'a> {
+    None,
+    Simulator(BodyPoseTimeline),
+    Tracker(&'a Path),
+}
