@@ -1,11 +1,13 @@
 //! `geomvla`: teleop recorder, GeomVLA policy runs and the visual debugger in one binary.
 
 mod demo;
+mod eval_cmd;
 mod inspect_cmd;
 mod model_cmd;
 mod replay_cmd;
 mod run_cmd;
 mod snapshot_cmd;
+mod train_cmd;
 use geomvla_app::{gui, images, record_cmd, sim_cmd};
 
 use anyhow::Result;
@@ -60,6 +62,13 @@ enum Command {
     Replay(replay_cmd::ReplayArgs),
     /// Run a policy in closed loop on the simulated station, streaming to Rerun.
     Run(run_cmd::RunArgs),
+    /// Train GeomVLA on recorded sessions: `--stage traj`, then `--stage policy --init`.
+    Train(train_cmd::TrainArgs),
+    /// Evaluate a checkpoint: closed-loop success, trajectory and action errors (JSON).
+    Eval {
+        #[command(subcommand)]
+        command: eval_cmd::EvalCommand,
+    },
     /// The eframe GUI: Collect (record demonstrations) and Debug (3D view of episodes).
     Gui {
         /// Station TOML (default: the built-in simulated ALOHA2 station).
@@ -87,7 +96,7 @@ enum Command {
 enum ModelCommand {
     /// Print a preset's (or a checkpoint's) configuration and parameters per module.
     Info {
-        /// calvin, libero, robotwin, real_world or tiny.
+        /// calvin, libero, robotwin, real_world, sim or tiny.
         #[arg(long)]
         preset: Option<String>,
         /// A checkpoint directory (config.json + model.safetensors).
@@ -168,6 +177,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Record(args) => print!("{}", record_cmd::run(args)?),
         Command::Replay(args) => print!("{}", replay_cmd::run(args)?),
         Command::Run(args) => print!("{}", run_cmd::run(args)?),
+        Command::Train(args) => print!("{}", train_cmd::run(args)?),
+        Command::Eval { command } => print!("{}", eval_cmd::run(command)?),
         Command::Inspect { path, recover } => {
             print!("{}", inspect_cmd::run(&path, recover.as_deref())?)
         }

@@ -1,0 +1,358 @@
+//! `geomvla eval`: closed-loop success on seeded simulated layouts (`sim`), 3D error of the
+//! predicted anchor trajectories on held-out episodes with the matched and a mismatched
+//! instruction (`traj`), and replay action errors (`actions`). Each prints JSON on stdout.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use geomvla_model::policy::{Prediction, StepOptions};
+use geomvla_model::train::Sample;
+use geomvla_recorder::sim::Task;
+use geomvla_viewer::closed_loop::{EpisodeOutcome, RunOptions, run_sim};
+use geomvla_viewer::episode_source::EpisodeSource;
+use geomvla_viewer::policy_runner::PolicyRunner;
+use geomvla_viewer::replay::{ReplayOptions, replay};
+use geomvla_viewer::rerun_log::{
+    DEFAULT_QUEUE, FrameLogOptions, Logger, SinkSpec, blueprint, open_sink,
+};
+use geomvla_viewer::training_samples::{TrackSource, session_episodes};
+use serde_json::{Value, json};
+
+use crate::train_cmd::samples_for;
+
+/// A target point counts as moving when it ends this far from its anchor, metres.
+pub const MOVING_THRESHOLD_M: f64 = 0.01;
+
+/// `geomvla eval` commands.
+#[derive(Subcommand, Debug)]
+pub enum EvalCommand {
+    /// Closed-loop success on seeded layouts of a simulated task.
+    Sim(EvalSimArgs),
+    /// Trajectory errors of the anchors' predicted 3D tracks on held-out episodes.
+    Traj(EvalDataArgs),
+    /// Replay action errors (mm, degrees, gripper) on held-out episodes.
+    Actions(EvalDataArgs),
+}
+
+/// `geomvla eval sim`.
+#[derive(Args, Debug)]
+pub struct EvalSimArgs {
+    /// Checkpoint directory.
+    #[arg(long)]
+    pub policy: PathBuf,
+    #[arg(long, default_value = "stack_blocks")]
+    pub task: String,
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    /// First layout seed (use seeds never recorded for training).
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Give up an episode after this many control steps.
+    #[arg(long, default_value_t = 900)]
+    pub max_steps: usize,
+    /// Station TOML (default: the built-in simulated station).
+    #[arg(long)]
+    pub station: Option<PathBuf>,
+    /// Stream the episodes to Rerun: spawn, connect[=URL], save=FILE.rrd, serve.
+    #[arg(long)]
+    pub rerun: Option<SinkSpec>,
+}
+
+/// `geomvla eval traj` / `eval actions`.
+#[derive(Args, Debug)]
+pub struct EvalDataArgs {
+    /// Checkpoint directory.
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// Held-out session directories (or episode files).
+    #[arg(long = "data", value_name = "DIR", required = true)]
+    pub data: Vec<PathBuf>,
+    /// `traj`: one sample every N front-camera frames.
+    #[arg(long, default_value_t = 9)]
+    pub frame_stride: usize,
+    /// Seed of the flow noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// `traj`: the instruction swapped in for the mismatched-instruction test (default: the
+    /// instruction of another simulated task).
+    #[arg(long)]
+    pub mismatched: Option<String>,
+}
+
+/// Runs an eval command; returns the JSON to print.
+pub fn run(command: EvalCommand) -> Result<String> {
+    let v = match command {
+        EvalCommand::Sim(a) => eval_sim(&a)?,
+        EvalCommand::Traj(a) => eval_traj(&a)?,
+        EvalCommand::Actions(a) => eval_actions(&a)?,
+    };
+    Ok(serde_json::to_string_pretty(&v)? + "\n")
+}
+
+fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
+    let station = crate::sim_cmd::load_station(a.station.as_deref())?;
+    let task = Task::from_name(&a.task)?;
+    let policy = PolicyRunner::load(&a.policy)?.with_display_trajectories(a.rerun.is_some());
+    let logger = match &a.rerun {
+        Some(spec) => {
+            let cameras: Vec<String> = station.cameras.iter().map(|c| c.name.clone()).collect();
+            let arms: Vec<String> = station.arms.iter().map(|c| c.name.clone()).collect();
+            let opened = open_sink(
+                spec,
+                &format!("eval-{}-seed{}", a.task, a.seed),
+                blueprint(&cameras, &arms),
+            )?;
+            Some(Logger::start(
+                opened.rec,
+                FrameLogOptions::default(),
+                DEFAULT_QUEUE,
+            ))
+        }
+        None => None,
+    };
+    let options = RunOptions {
+        episodes: a.episodes,
+        seed: a.seed,
+        max_steps: a.max_steps,
+        execute: None,
+        cloud_stride: geomvla_viewer::scene::DEFAULT_CLOUD_STRIDE,
+    };
+    let outcomes = run_sim(
+        &station,
+        task,
+        &policy,
+        logger.as_ref(),
+        &options,
+        |o: &EpisodeOutcome| {
+            eprintln!(
+                "seed {}: {} after {} steps",
+                o.seed,
+                if o.success { "success" } else { "failure" },
+                o.steps
+            );
+        },
+    )?;
+    if let Some(l) = logger {
+        l.finish()?;
+    }
+    let ok = outcomes.iter().filter(|o| o.success).count();
+    Ok(json!({
+        "policy": a.policy.display().to_string(),
+        "trained": policy.trained(),
+        "task": task.name(),
+        "seeds": [a.seed, a.seed + a.episodes as u64 - 1],
+        "successes": ok,
+        "episodes": outcomes.len(),
+        "success_rate": ok as f64 / outcomes.len().max(1) as f64,
+        "per_episode": outcomes.iter().map(|o| json!({
+            "seed": o.seed,
+            "success": o.success,
+            "steps": o.steps,
+            "queries": o.queries,
+            "mean_query_ms": o.mean_query_ms,
+            "ik_misses": o.ik_misses,
+            "aborted": o.aborted,
+        })).collect::<Vec<_>>(),
+    }))
+}
+
+/// Sums of trajectory errors over valid target points.
+#[derive(Default)]
+struct TrajErrors {
+    all: (f64, usize),
+    moving: (f64, usize),
+    endpoint: (f64, usize),
+    moving_endpoint: (f64, usize),
+}
+
+impl TrajErrors {
+    fn add(&mut self, s: &Sample, p: &Prediction) {
+        let Some(t) = &s.tracks else { return };
+        let h = t.horizon;
+        for (i, anchor) in p.anchors.iter().enumerate() {
+            let Some(pred) = p.trajectories.get(i) else {
+                continue;
+            };
+            let mut q = *anchor;
+            let mut target = Vec::with_capacity(h);
+            for k in 0..h {
+                let d = t.increments[i * h + k];
+                for c in 0..3 {
+                    q[c] += d[c] as f64;
+                }
+                target.push(q);
+            }
+            let end = target[h - 1];
+            let moving = ((end[0] - anchor[0]).powi(2)
+                + (end[1] - anchor[1]).powi(2)
+                + (end[2] - anchor[2]).powi(2))
+            .sqrt()
+                > MOVING_THRESHOLD_M;
+            for k in 0..h {
+                if t.mask[i * h + k] <= 0.0 {
+                    continue;
+                }
+                let e = (0..3)
+                    .map(|c| (pred[k][c] - target[k][c]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                self.all.0 += e;
+                self.all.1 += 1;
+                if moving {
+                    self.moving.0 += e;
+                    self.moving.1 += 1;
+                }
+                if k == h - 1 {
+                    self.endpoint.0 += e;
+                    self.endpoint.1 += 1;
+                    if moving {
+                        self.moving_endpoint.0 += e;
+                        self.moving_endpoint.1 += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    fn json(&self) -> Value {
+        let cm = |(s, n): (f64, usize)| {
+            if n == 0 {
+                Value::Null
+            } else {
+                json!(100.0 * s / n as f64)
+            }
+        };
+        json!({
+            "mean_error_cm": cm(self.all),
+            "endpoint_error_cm": cm(self.endpoint),
+            "moving_mean_error_cm": cm(self.moving),
+            "moving_endpoint_error_cm": cm(self.moving_endpoint),
+            "points": self.all.1,
+            "moving_points": self.moving.1,
+        })
+    }
+}
+
+fn eval_traj(a: &EvalDataArgs) -> Result<Value> {
+    let policy = PolicyRunner::load(&a.policy)?;
+    let ckpt = policy.checkpoint();
+    let cfg = &ckpt.config;
+    if !cfg.ablation.uses_trajectory() {
+        anyhow::bail!(
+            "{}: the `{}` ablation predicts no trajectories",
+            a.policy.display(),
+            cfg.ablation.name()
+        );
+    }
+    let samples = samples_for(cfg, &a.data, a.frame_stride, TrackSource::Simulator, 2)?;
+    let mut matched = TrajErrors::default();
+    let mut mismatched = TrajErrors::default();
+    let mut swapped_to = Vec::new();
+    for (k, s) in samples.iter().enumerate() {
+        let seed = a.seed + k as u64;
+        let opts = StepOptions {
+            display_trajectories: true,
+        };
+        let p = ckpt
+            .model
+            .step_with(&s.observation, seed, opts)
+            .with_context(|| format!("{} frame {}", s.origin.episode, s.origin.frame))?;
+        matched.add(s, &p);
+        let other = match &a.mismatched {
+            Some(i) => i.clone(),
+            None => other_instruction(&s.observation.instruction),
+        };
+        let mut obs = s.observation.clone();
+        obs.instruction = other.clone();
+        let p = ckpt.model.step_with(&obs, seed, opts)?;
+        mismatched.add(s, &p);
+        if !swapped_to.contains(&other) {
+            swapped_to.push(other);
+        }
+        eprint!("\rsample {}/{}", k + 1, samples.len());
+    }
+    eprintln!();
+    Ok(json!({
+        "policy": a.policy.display().to_string(),
+        "trained": policy.trained(),
+        "samples": samples.len(),
+        "horizon": cfg.trajectory.horizon,
+        "moving_threshold_m": MOVING_THRESHOLD_M,
+        "matched": matched.json(),
+        "mismatched": mismatched.json(),
+        "mismatched_instructions": swapped_to,
+    }))
+}
+
+/// The instruction of the next simulated task whose instruction differs from `instruction`.
+fn other_instruction(instruction: &str) -> String {
+    let i = Task::ALL
+        .iter()
+        .position(|t| t.instruction() == instruction)
+        .unwrap_or(0);
+    (1..Task::ALL.len())
+        .map(|k| Task::ALL[(i + k) % Task::ALL.len()].instruction())
+        .find(|t| *t != instruction)
+        .unwrap_or("do nothing")
+        .to_string()
+}
+
+fn eval_actions(a: &EvalDataArgs) -> Result<Value> {
+    let policy = PolicyRunner::load(&a.policy)?;
+    let episodes = session_episodes(&a.data)?;
+    let mut per_episode = Vec::new();
+    let (mut t, mut r, mut g, mut n) = (0.0, 0.0, 0.0, 0usize);
+    for path in &episodes {
+        let source = EpisodeSource::open(path)?;
+        let options = ReplayOptions {
+            every: policy.horizon(),
+            query_every: None,
+            speed: None,
+            seed: a.seed,
+            cloud_stride: 64,
+        };
+        let summary = replay(&source, Some(&policy), None, &options, |_, _| {})?;
+        let e = summary.mean_error();
+        if let Some(e) = e {
+            t += e.translation_m * e.steps as f64;
+            r += e.rotation_deg * e.steps as f64;
+            g += e.gripper * e.steps as f64;
+            n += e.steps;
+        }
+        eprintln!(
+            "{}: {}",
+            path.display(),
+            e.map_or("no queries".into(), |e| format!(
+                "{:.1} mm, {:.1} deg, gripper {:.3}",
+                e.translation_m * 1e3,
+                e.rotation_deg,
+                e.gripper
+            ))
+        );
+        per_episode.push(json!({
+            "episode": path.display().to_string(),
+            "queries": summary.queries.len(),
+            "translation_mm": e.map(|e| e.translation_m * 1e3),
+            "rotation_deg": e.map(|e| e.rotation_deg),
+            "gripper": e.map(|e| e.gripper),
+        }));
+    }
+    let mean = |s: f64| {
+        if n == 0 {
+            Value::Null
+        } else {
+            json!(s / n as f64)
+        }
+    };
+    Ok(json!({
+        "policy": a.policy.display().to_string(),
+        "trained": policy.trained(),
+        "episodes": episodes.len(),
+        "translation_mm": mean(t * 1e3),
+        "rotation_deg": mean(r),
+        "gripper": mean(g),
+        "steps_compared": n,
+        "per_episode": per_episode,
+    }))
+}

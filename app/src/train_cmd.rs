@@ -1,0 +1,465 @@
+//! `geomvla train`: the paper's two training stages on recorded sessions — `--stage traj`
+//! (the 3D scene trajectory denoiser, motion-weighted flow loss) and `--stage policy --init
+//! STAGE1` (action denoiser + trajectory denoiser + VLM, action loss only).
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use candle_core::{Device, Tensor};
+use clap::{Args, ValueEnum};
+use geomvla_model::checkpoint::{self, WEIGHTS_FILE, random_weights};
+use geomvla_model::config::{Ablation, GeomVlaConfig};
+use geomvla_model::train::{
+    Sample, Stage, StatsUpdate, StepReport, TRAINING_FILE, TrainOptions, Trainer, apply_stats,
+};
+use geomvla_viewer::training_samples::{
+    SampleOptions, TrackSource, load_samples, session_episodes,
+};
+
+/// `--stage`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum StageArg {
+    /// Stage one: the trajectory denoiser.
+    Traj,
+    /// Stage two: the whole policy with the action loss.
+    Policy,
+}
+
+/// `--vlm`: what happens to Florence-2.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum VlmArg {
+    /// Frozen in stage one when it holds pretrained weights (the paper), trained otherwise.
+    Auto,
+    /// Never updated.
+    Frozen,
+    /// Always updated.
+    Trained,
+}
+
+/// `--tracks`: where stage one's target tracks come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum TracksArg {
+    /// Exact tracks from the simulator's recorded body poses and body-id images.
+    Sim,
+    /// SpatialTrackerV2 `.npz` pseudo-labels under `--tracks-dir`.
+    Spatialtracker,
+}
+
+/// `geomvla train` arguments.
+#[derive(Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// `traj` (stage one) or `policy` (stage two).
+    #[arg(long, value_enum)]
+    pub stage: Option<StageArg>,
+    /// Session directories (or episode files) to train on (repeatable).
+    #[arg(long = "data", value_name = "DIR")]
+    pub data: Vec<PathBuf>,
+    /// Checkpoint directory to write (and, with `--resume`, to continue).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run saved in `--out` exactly where it stopped.
+    #[arg(long)]
+    pub resume: bool,
+    /// Preset of a new run (default `sim`; with `--init`, it must match the checkpoint's).
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Start from this checkpoint's weights and configuration (stage two: the stage-one run).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Ablation variant of a new run (`full`, `without_motion`, …).
+    #[arg(long, default_value = "full")]
+    pub ablation: String,
+    /// Optimiser steps of the run.
+    #[arg(long, default_value_t = 1000)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 8)]
+    pub batch_size: usize,
+    /// Micro-batches per optimiser step.
+    #[arg(long, default_value_t = 1)]
+    pub grad_accum: usize,
+    /// Peak learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Warm-up steps.
+    #[arg(long, default_value_t = 50)]
+    pub warmup: usize,
+    /// Final learning rate as a fraction of `--lr`.
+    #[arg(long, default_value_t = 0.1)]
+    pub lr_floor: f64,
+    #[arg(long, default_value_t = 0.01)]
+    pub weight_decay: f64,
+    /// Global gradient-norm bound (0: off).
+    #[arg(long, default_value_t = 1.0)]
+    pub clip_norm: f64,
+    /// Seed of the initial weights, batch order and flow noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Save every this many steps (and on Ctrl-C and at the end).
+    #[arg(long, default_value_t = 100)]
+    pub checkpoint_every: usize,
+    /// What happens to Florence-2.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub vlm: VlmArg,
+    /// One sample every N front-camera frames.
+    #[arg(long, default_value_t = 3)]
+    pub frame_stride: usize,
+    /// Track source of stage one.
+    #[arg(long, value_enum, default_value = "sim")]
+    pub tracks: TracksArg,
+    /// Folder of SpatialTrackerV2 pseudo-labels (`--tracks spatialtracker`).
+    #[arg(long)]
+    pub tracks_dir: Option<PathBuf>,
+    /// Threads decoding episodes.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Stream the metrics to Rerun: spawn, connect[=URL], save=FILE.rrd, serve.
+    #[arg(long)]
+    pub rerun: Option<geomvla_viewer::rerun_log::SinkSpec>,
+}
+
+/// Raised by SIGINT: the loop saves and stops after the current step.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_sigint(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+fn install_sigint() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(
+            libc::SIGINT,
+            on_sigint as extern "C" fn(libc::c_int) as libc::sighandler_t,
+        );
+    }
+}
+
+/// The sample options a model's configuration asks for.
+pub fn sample_options(
+    cfg: &GeomVlaConfig,
+    frame_stride: usize,
+    tracks: TrackSource,
+) -> SampleOptions {
+    SampleOptions {
+        views: cfg.views.clone(),
+        arms: cfg.action.arms,
+        action_horizon: cfg.action.horizon,
+        anchor_grid: cfg.trajectory.anchor_grid,
+        track_horizon: cfg.trajectory.horizon,
+        track_stride: TRACK_STRIDE,
+        frame_stride,
+        tracks,
+    }
+}
+
+/// Camera frames per future track step: the paper downsamples its videos by three.
+pub const TRACK_STRIDE: usize = 3;
+
+/// Loads every sample of `dirs` for `cfg`.
+pub fn samples_for(
+    cfg: &GeomVlaConfig,
+    dirs: &[PathBuf],
+    frame_stride: usize,
+    tracks: TrackSource,
+    threads: usize,
+) -> Result<Vec<Sample>> {
+    if dirs.is_empty() {
+        bail!("no training data: give --data SESSION_DIR (a folder of episode_*.mcap files)");
+    }
+    let episodes = session_episodes(dirs)?;
+    let opts = sample_options(cfg, frame_stride, tracks);
+    let samples = load_samples(&episodes, &opts, threads)?;
+    release_freed_memory();
+    Ok(samples)
+}
+
+/// Allocations of 1 MiB and more (decoded images, activations) get their own mappings,
+/// returned to the OS when freed. With glibc's default sliding threshold they come from the
+/// heap instead and training at the `sim` preset grew from 10 to 20 GB resident within 60
+/// steps.
+fn map_large_allocations() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator tuning; it is called before any training thread.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
+    }
+}
+
+/// Hands the heap pages freed after decoding (whole episodes, of which the samples keep a
+/// few frames) back to the OS: without it glibc keeps them, and a 30-episode split held
+/// 17 GB resident instead of the samples' few GB.
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only releases free heap memory; it has no preconditions.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
+fn track_source(args: &TrainArgs, stage: Stage) -> Result<TrackSource> {
+    if stage == Stage::Policy {
+        return Ok(TrackSource::None);
+    }
+    Ok(match args.tracks {
+        TracksArg::Sim => TrackSource::Simulator,
+        TracksArg::Spatialtracker => TrackSource::SpatialTracker {
+            dir: args
+                .tracks_dir
+                .clone()
+                .context("--tracks spatialtracker needs --tracks-dir DIR")?,
+        },
+    })
+}
+
+/// The configuration and initial weights of a new run.
+fn new_run(
+    args: &TrainArgs,
+    stage: Stage,
+) -> Result<(GeomVlaConfig, HashMap<String, Tensor>, bool)> {
+    let ablation = Ablation::from_name(&args.ablation)?;
+    match &args.init {
+        Some(dir) => {
+            let meta = checkpoint::read_config(dir)?;
+            if let Some(p) = &args.preset
+                && p != &meta.model.preset
+            {
+                bail!(
+                    "{}: --init is a `{}` checkpoint, --preset asks for `{p}`",
+                    dir.join(checkpoint::CONFIG_FILE).display(),
+                    meta.model.preset
+                );
+            }
+            let w = dir.join(WEIGHTS_FILE);
+            let weights = candle_core::safetensors::load(&w, &Device::Cpu)
+                .with_context(|| format!("{}: cannot read the weights", w.display()))?;
+            let cfg = meta.model.with_ablation(ablation);
+            if stage == Stage::Policy && !meta.trained && ablation.uses_trajectory() {
+                eprintln!(
+                    "note: --init {} is untrained; stage two normally starts from a stage-one run",
+                    dir.display()
+                );
+            }
+            Ok((cfg, weights, meta.pretrained_vlm))
+        }
+        None => {
+            let cfg = GeomVlaConfig::preset(args.preset.as_deref().unwrap_or("sim"))?
+                .with_ablation(ablation);
+            if stage == Stage::Policy && ablation.uses_trajectory() {
+                eprintln!(
+                    "note: stage two without --init: the trajectory denoiser starts from random weights"
+                );
+            }
+            let (_, weights) = random_weights(&cfg, args.seed, &Device::Cpu)?;
+            Ok((cfg, weights, false))
+        }
+    }
+}
+
+/// Runs `geomvla train`; returns the text to print.
+pub fn run(args: TrainArgs) -> Result<String> {
+    map_large_allocations();
+    let device = Device::Cpu;
+    let mut out = String::new();
+    let started = Instant::now();
+    let (trainer, data, provenance) = if args.resume {
+        let (trainer, record) = Trainer::resume(&args.out, &device)?;
+        let data: Vec<PathBuf> = if args.data.is_empty() {
+            record
+                .provenance
+                .get("data")
+                .map(|d| d.split('\n').map(PathBuf::from).collect())
+                .unwrap_or_default()
+        } else {
+            args.data.clone()
+        };
+        writeln!(
+            out,
+            "resuming {} at step {}/{}",
+            args.out.display(),
+            record.step,
+            record.options.steps
+        )?;
+        (trainer, data, record.provenance)
+    } else {
+        let stage = match args.stage {
+            Some(StageArg::Traj) => Stage::Trajectory,
+            Some(StageArg::Policy) => Stage::Policy,
+            None => bail!("give --stage traj or --stage policy (or --resume)"),
+        };
+        if args.out.join(TRAINING_FILE).exists() {
+            bail!(
+                "{} already holds a training run: --resume it, or choose another --out",
+                args.out.display()
+            );
+        }
+        let (mut cfg, weights, pretrained_vlm) = new_run(&args, stage)?;
+        if stage == Stage::Trajectory && !cfg.ablation.uses_trajectory() {
+            bail!(
+                "the `without_motion` ablation has no trajectory denoiser: train it with --stage policy"
+            );
+        }
+        let freeze_vlm = match args.vlm {
+            VlmArg::Frozen => true,
+            VlmArg::Trained => false,
+            VlmArg::Auto => stage == Stage::Trajectory && pretrained_vlm,
+        };
+        let tracks = track_source(&args, stage)?;
+        let samples = samples_for(&cfg, &args.data, args.frame_stride, tracks, args.threads)?;
+        let which = match (stage, &args.init) {
+            (Stage::Policy, Some(_)) => StatsUpdate::ActionOnly,
+            _ => StatsUpdate::All,
+        };
+        let said = apply_stats(&mut cfg, &samples, which);
+        writeln!(out, "statistics of the training split: {said}")?;
+        let options = TrainOptions {
+            stage,
+            steps: args.steps,
+            batch_size: args.batch_size,
+            grad_accum: args.grad_accum,
+            lr: args.lr,
+            warmup: args.warmup,
+            lr_floor: args.lr_floor,
+            weight_decay: args.weight_decay,
+            clip_norm: args.clip_norm,
+            seed: args.seed,
+            checkpoint_every: args.checkpoint_every,
+            freeze_vlm,
+        };
+        let trainer = Trainer::new(cfg, &weights, options, pretrained_vlm, &device)?;
+        let mut provenance = BTreeMap::new();
+        provenance.insert(
+            "command".into(),
+            std::env::args().collect::<Vec<_>>().join(" "),
+        );
+        provenance.insert(
+            "data".into(),
+            args.data
+                .iter()
+                .map(|d| d.display().to_string())
+                .collect::<Vec<_>>()
+                .join("\n"),
+        );
+        if let Some(init) = &args.init {
+            provenance.insert("init".into(), init.display().to_string());
+        }
+        provenance.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+        // Kept until this run saves: the samples are loaded once.
+        return finish(trainer, samples, provenance, args, out, started);
+    };
+    let cfg = trainer.config().clone();
+    let tracks = track_source(&args, trainer.options().stage)?;
+    let samples = samples_for(&cfg, &data, args.frame_stride, tracks, args.threads)?;
+    finish(trainer, samples, provenance, args, out, started)
+}
+
+fn finish(
+    mut trainer: Trainer,
+    samples: Vec<Sample>,
+    provenance: BTreeMap<String, String>,
+    args: TrainArgs,
+    mut out: String,
+    started: Instant,
+) -> Result<String> {
+    let o = trainer.options().clone();
+    let cfg = trainer.config();
+    let episodes: std::collections::BTreeSet<&str> =
+        samples.iter().map(|s| s.origin.episode.as_str()).collect();
+    writeln!(
+        out,
+        "stage {}: `{}` ({}), {} samples from {} episodes loaded in {:.1} s; {} trainable parameters",
+        o.stage.name(),
+        cfg.preset,
+        cfg.ablation.name(),
+        samples.len(),
+        episodes.len(),
+        started.elapsed().as_secs_f64(),
+        trainer.trainable_parameters()
+    )?;
+    let vlm = if o.freeze_vlm {
+        "Florence-2 frozen"
+    } else if trainer.pretrained_vlm() {
+        "Florence-2 (pretrained) trained"
+    } else {
+        "Florence-2 holds RANDOM weights (no pretrained Florence-2 here): it is trained from scratch"
+    };
+    writeln!(out, "{vlm}")?;
+    eprint!("{out}");
+    install_sigint();
+    let rerun = match &args.rerun {
+        Some(spec) => Some(
+            geomvla_viewer::rerun_log::open_sink(
+                spec,
+                &format!("train-{}", o.stage.name()),
+                rerun::blueprint::Blueprint::auto(),
+            )?
+            .rec,
+        ),
+        None => None,
+    };
+    let t0 = Instant::now();
+    let first = trainer.step();
+    let total = o.steps;
+    let last = trainer.run(&samples, &args.out, &provenance, &STOP, |r: &StepReport| {
+        let done = r.step - first;
+        let per_step = t0.elapsed().as_secs_f64() / done.max(1) as f64;
+        let eta = per_step * (total - r.step) as f64;
+        eprint!(
+            "\rstep {}/{total}  loss {:.4} (flow {:.4}, bce {:.4})  lr {:.2e}  |g| {:.2}  {:.2} samples/s  ETA {:.0} s   ",
+            r.step, r.loss, r.flow, r.bce, r.lr, r.grad_norm, r.samples_per_s, eta
+        );
+        let _ = std::io::stderr().flush();
+        if let Some(rec) = &rerun {
+            rec.set_time_sequence("step", r.step as i64);
+            for (name, v) in [
+                ("train/loss", r.loss),
+                ("train/flow", r.flow),
+                ("train/bce", r.bce),
+                ("train/lr", r.lr),
+                ("train/grad_norm", r.grad_norm),
+                ("train/samples_per_s", r.samples_per_s),
+            ] {
+                let _ = rec.log(name, &rerun::Scalars::single(v));
+            }
+        }
+    })?;
+    eprintln!();
+    let mut text = String::new();
+    if STOP.load(Ordering::SeqCst) {
+        writeln!(
+            text,
+            "stopped by Ctrl-C at step {}: saved; continue with --resume",
+            trainer.step()
+        )?;
+    }
+    if let Some(r) = last {
+        let t = r.times;
+        writeln!(
+            text,
+            "step {}/{}: loss {:.4} (flow {:.4}, bce {:.4}); last step {:.2} samples/s — data {:.0} ms, forward {:.0} ms, backward {:.0} ms, optimizer {:.0} ms",
+            r.step,
+            total,
+            r.loss,
+            r.flow,
+            r.bce,
+            r.samples_per_s,
+            t.data_ms,
+            t.forward_ms,
+            t.backward_ms,
+            t.optimizer_ms
+        )?;
+    }
+    writeln!(
+        text,
+        "checkpoint: {} ({} steps in {:.1} min); metrics: {}",
+        args.out.display(),
+        trainer.step(),
+        t0.elapsed().as_secs_f64() / 60.0,
+        args.out.join(geomvla_model::train::METRICS_FILE).display()
+    )?;
+    Ok(text)
+}
