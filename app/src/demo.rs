@@ -1,14 +1,17 @@
-//! `geomvla demo`: records a scripted episode on the simulated station, replays it through a
-//! tiny random-initialised GeomVLA into an `.rrd`, renders headless snapshots of the debug
-//! view, and writes camera PNGs and a summary —
-//! headless, no viewer needed.
+//! `geomvla demo`: records a scripted episode on the simulated station (a layout the built-in
+//! policy never saw in training), replays it through the built-in trained GeomVLA (or, with
+//! `--untrained`, a tiny random-initialised one) into an `.rrd`, renders headless snapshots of
+//! the debug view, runs the policy in closed loop on the same unseen layout, and writes camera
+//! PNGs and a summary — headless, no viewer needed.
 
 use crate::images::write_frame_pngs;
 use crate::record_cmd::{LeaderKind, RecordArgs, RobotKind, record, report_text};
 use crate::replay_cmd::replay_to;
 use anyhow::{Context, Result};
+use geomvla_app::policy_source::{BUILTIN_POLICY, builtin_policy};
 use geomvla_model::checkpoint;
 use geomvla_recorder::sim::Task;
+use geomvla_viewer::closed_loop::{RunOptions, run_sim};
 use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::render3d::write_snapshots;
@@ -21,11 +24,19 @@ use std::time::Instant;
 
 /// Seconds of episode between two saved camera PNG sets.
 const SAVE_EVERY_S: f64 = 1.0;
+/// Control steps the closed-loop episode may take (the scripted expert needs about 420).
+const CLOSED_LOOP_STEPS: usize = 900;
 /// Lift every n-th pixel for the demo's `.rrd` (keeps the file small).
 const DEMO_CLOUD_STRIDE: usize = 6;
 
 /// Runs the demo and returns the text summary it also writes to `out/summary.txt`.
-pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<String> {
+pub fn run(
+    station: Option<&Path>,
+    task: Task,
+    seed: u64,
+    untrained: bool,
+    out: &Path,
+) -> Result<String> {
     let started = Instant::now();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     // 1. One scripted episode, recorded to MCAP faster than real time.
@@ -78,11 +89,24 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
         }
     }
 
-    // 3. A tiny untrained GeomVLA, replayed on the recorded observations into an .rrd.
-    let ckpt = out.join("tiny_checkpoint");
-    checkpoint::init_random("tiny", seed, &ckpt)
-        .with_context(|| format!("writing {}", ckpt.display()))?;
-    let policy = PolicyRunner::load(&ckpt)?;
+    // 3. The built-in trained GeomVLA (or a tiny untrained one), replayed on the recorded
+    // observations into an .rrd.
+    let (policy, ckpt_text) = if untrained {
+        let ckpt = out.join("tiny_checkpoint");
+        checkpoint::init_random("tiny", seed, &ckpt)
+            .with_context(|| format!("writing {}", ckpt.display()))?;
+        let text = format!("{} (tiny, UNTRAINED random weights)", ckpt.display());
+        (PolicyRunner::load(&ckpt)?, text)
+    } else {
+        let p = builtin_policy()?;
+        let text = format!(
+            "{} (`{}` preset, trained; layout seed {seed} was not in its training data)",
+            BUILTIN_POLICY,
+            p.checkpoint().config.preset
+        );
+        (p, text)
+    };
+    let trained = policy.trained();
     let rrd = out.join("replay.rrd");
     let options = ReplayOptions {
         every: policy.horizon(),
@@ -107,6 +131,27 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
     let t = Instant::now();
     let snapshots = write_snapshots(&frame, &out.join("snapshots"))?;
     let snapshot_s = t.elapsed().as_secs_f64();
+
+    // 5. The same policy in closed loop on the same (unseen) layout.
+    let t = Instant::now();
+    let station_cfg = crate::sim_cmd::load_station(station)?;
+    let closed = run_sim(
+        &station_cfg,
+        task,
+        &policy.with_display_trajectories(false),
+        None,
+        &RunOptions {
+            episodes: 1,
+            seed,
+            max_steps: CLOSED_LOOP_STEPS,
+            ..RunOptions::default()
+        },
+        |_| {},
+    )?;
+    let closed_s = t.elapsed().as_secs_f64();
+    let closed = closed
+        .first()
+        .context("the closed-loop run ran no episode")?;
     let rrd_bytes = std::fs::metadata(&rrd)
         .with_context(|| format!("reading {}", rrd.display()))?
         .len();
@@ -124,8 +169,8 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
         "steps": source.len(),
         "png_pairs_saved": saved,
         "record_wall_seconds": record_s,
-        "checkpoint": ckpt.display().to_string(),
-        "checkpoint_trained": policy.trained(),
+        "checkpoint": ckpt_text,
+        "checkpoint_trained": trained,
         "policy_queries": replay.queries.len(),
         "mean_query_ms": replay.mean_query_ms(),
         "mean_translation_error_mm": mean.map(|e| e.translation_m * 1e3),
@@ -140,6 +185,10 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
         "snapshot_step": mid,
         "snapshots": snapshots.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "snapshot_wall_seconds": snapshot_s,
+        "closed_loop_success": closed.success,
+        "closed_loop_steps": closed.steps,
+        "closed_loop_queries": closed.queries,
+        "closed_loop_wall_seconds": closed_s,
         "wall_seconds": wall,
     });
     std::fs::write(
@@ -149,9 +198,10 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
     .with_context(|| format!("writing {}", out.join("summary.json").display()))?;
     let text = format!(
         "task: {} (seed {seed})\ninstruction: {}\n{}episode: {} ({} steps, success: {})\n\
-         frames: {saved} PNG pairs in {}\ncheckpoint: {} (tiny, UNTRAINED random weights)\n{}\
+         frames: {saved} PNG pairs in {}\ncheckpoint: {}\n{}\
          rerun: {} ({:.1} MB, {} frames logged, {} dropped); open it with `rerun {}`\n\
          snapshots: {} PNGs of step {mid} in {} ({snapshot_s:.2} s)\n\
+         closed loop on the same layout: {} after {} steps ({} queries, {closed_s:.1} s)\n\
          wall time: {wall:.1} s (record {record_s:.1} s, replay {replay_s:.1} s)\n",
         task.name(),
         task.instruction(),
@@ -160,7 +210,7 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
         source.len(),
         if entry.success { "yes" } else { "no" },
         frames_dir.display(),
-        ckpt.display(),
+        ckpt_text,
         replay.text(),
         rrd.display(),
         rrd_bytes as f64 / 1e6,
@@ -169,6 +219,9 @@ pub fn run(station: Option<&Path>, task: Task, seed: u64, out: &Path) -> Result<
         rrd.display(),
         snapshots.len(),
         out.join("snapshots").display(),
+        if closed.success { "success" } else { "failure" },
+        closed.steps,
+        closed.queries,
     );
     std::fs::write(out.join("summary.txt"), &text)
         .with_context(|| format!("writing {}", out.join("summary.txt").display()))?;

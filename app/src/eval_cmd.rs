@@ -11,7 +11,6 @@ use geomvla_model::train::Sample;
 use geomvla_recorder::sim::Task;
 use geomvla_viewer::closed_loop::{EpisodeOutcome, RunOptions, run_sim};
 use geomvla_viewer::episode_source::EpisodeSource;
-use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::replay::{ReplayOptions, replay};
 use geomvla_viewer::rerun_log::{
     DEFAULT_QUEUE, FrameLogOptions, Logger, SinkSpec, blueprint, open_sink,
@@ -38,9 +37,9 @@ pub enum EvalCommand {
 /// `geomvla eval sim`.
 #[derive(Args, Debug)]
 pub struct EvalSimArgs {
-    /// Checkpoint directory.
+    /// Checkpoint directory (default: the built-in trained `sim` policy).
     #[arg(long)]
-    pub policy: PathBuf,
+    pub policy: Option<PathBuf>,
     #[arg(long, default_value = "stack_blocks")]
     pub task: String,
     #[arg(long, default_value_t = 20)]
@@ -62,9 +61,9 @@ pub struct EvalSimArgs {
 /// `geomvla eval traj` / `eval actions`.
 #[derive(Args, Debug)]
 pub struct EvalDataArgs {
-    /// Checkpoint directory.
+    /// Checkpoint directory (default: the built-in trained `sim` policy).
     #[arg(long)]
-    pub policy: PathBuf,
+    pub policy: Option<PathBuf>,
     /// Held-out session directories (or episode files).
     #[arg(long = "data", value_name = "DIR", required = true)]
     pub data: Vec<PathBuf>,
@@ -93,7 +92,8 @@ pub fn run(command: EvalCommand) -> Result<String> {
 fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
     let station = crate::sim_cmd::load_station(a.station.as_deref())?;
     let task = Task::from_name(&a.task)?;
-    let policy = PolicyRunner::load(&a.policy)?.with_display_trajectories(a.rerun.is_some());
+    let policy = crate::policy_source::policy_or_builtin(a.policy.as_deref())?
+        .with_display_trajectories(a.rerun.is_some());
     let logger = match &a.rerun {
         Some(spec) => {
             let cameras: Vec<String> = station.cameras.iter().map(|c| c.name.clone()).collect();
@@ -138,7 +138,7 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
     }
     let ok = outcomes.iter().filter(|o| o.success).count();
     Ok(json!({
-        "policy": a.policy.display().to_string(),
+        "policy": policy.dir().display().to_string(),
         "trained": policy.trained(),
         "task": task.name(),
         "seeds": [a.seed, a.seed + a.episodes as u64 - 1],
@@ -235,13 +235,13 @@ impl TrajErrors {
 }
 
 fn eval_traj(a: &EvalDataArgs) -> Result<Value> {
-    let policy = PolicyRunner::load(&a.policy)?;
+    let policy = crate::policy_source::policy_or_builtin(a.policy.as_deref())?;
     let ckpt = policy.checkpoint();
     let cfg = &ckpt.config;
     if !cfg.ablation.uses_trajectory() {
         anyhow::bail!(
             "{}: the `{}` ablation predicts no trajectories",
-            a.policy.display(),
+            policy.dir().display(),
             cfg.ablation.name()
         );
     }
@@ -274,7 +274,7 @@ fn eval_traj(a: &EvalDataArgs) -> Result<Value> {
     }
     eprintln!();
     Ok(json!({
-        "policy": a.policy.display().to_string(),
+        "policy": policy.dir().display().to_string(),
         "trained": policy.trained(),
         "samples": samples.len(),
         "horizon": cfg.trajectory.horizon,
@@ -299,7 +299,7 @@ fn other_instruction(instruction: &str) -> String {
 }
 
 fn eval_actions(a: &EvalDataArgs) -> Result<Value> {
-    let policy = PolicyRunner::load(&a.policy)?;
+    let policy = crate::policy_source::policy_or_builtin(a.policy.as_deref())?;
     let episodes = session_episodes(&a.data)?;
     let mut per_episode = Vec::new();
     let (mut t, mut r, mut g, mut n) = (0.0, 0.0, 0.0, 0usize);
@@ -346,7 +346,7 @@ fn eval_actions(a: &EvalDataArgs) -> Result<Value> {
         }
     };
     Ok(json!({
-        "policy": a.policy.display().to_string(),
+        "policy": policy.dir().display().to_string(),
         "trained": policy.trained(),
         "episodes": episodes.len(),
         "translation_mm": mean(t * 1e3),

@@ -1,14 +1,12 @@
 //! `geomvla`: teleop recorder, GeomVLA policy runs and the visual debugger in one binary.
 
 mod demo;
-mod eval_cmd;
 mod inspect_cmd;
 mod model_cmd;
 mod replay_cmd;
 mod run_cmd;
 mod snapshot_cmd;
-mod train_cmd;
-use geomvla_app::{gui, images, record_cmd, sim_cmd};
+use geomvla_app::{eval_cmd, gui, images, record_cmd, sim_cmd, train_cmd};
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -30,8 +28,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Record a scripted episode on the simulated station, replay it through a tiny
-    /// (untrained) GeomVLA into an `.rrd`, and write camera PNGs and a summary — headless.
+    /// Record a scripted episode on an unseen simulated layout, replay it through the built-in
+    /// trained GeomVLA into an `.rrd`, run it in closed loop, and write camera PNGs, snapshots
+    /// and a summary — headless.
     Demo {
         /// Output folder.
         #[arg(long, default_value = "geomvla-demo")]
@@ -39,8 +38,12 @@ enum Command {
         /// Task to demonstrate (see `geomvla sim tasks`).
         #[arg(long, default_value = "stack_blocks")]
         task: String,
-        #[arg(long, default_value_t = 0)]
+        /// Layout seed (the built-in policy was trained on seeds 0–29).
+        #[arg(long, default_value_t = 1000)]
         seed: u64,
+        /// Use a tiny random-initialised policy instead of the built-in trained one.
+        #[arg(long)]
+        untrained: bool,
         /// Station TOML (default: the built-in simulated ALOHA2 station).
         #[arg(long)]
         station: Option<PathBuf>,
@@ -169,10 +172,14 @@ fn run(cli: Cli) -> Result<()> {
             out,
             task,
             seed,
+            untrained,
             station,
         } => {
             let task = Task::from_name(&task)?;
-            print!("{}", demo::run(station.as_deref(), task, seed, &out)?);
+            print!(
+                "{}",
+                demo::run(station.as_deref(), task, seed, untrained, &out)?
+            );
         }
         Command::Record(args) => print!("{}", record_cmd::run(args)?),
         Command::Replay(args) => print!("{}", replay_cmd::run(args)?),

@@ -16,9 +16,13 @@ use std::path::PathBuf;
 pub struct ReplayArgs {
     /// The episode (`episode_NNNNNN.mcap`).
     pub episode: PathBuf,
-    /// A checkpoint directory to query on the recorded observations.
+    /// A checkpoint directory to query on the recorded observations (default: the built-in
+    /// trained `sim` policy).
     #[arg(long)]
     pub policy: Option<PathBuf>,
+    /// Play the episode without querying any policy.
+    #[arg(long, conflicts_with = "policy")]
+    pub no_policy: bool,
     /// Log every n-th step.
     #[arg(long, default_value_t = 1)]
     pub every: usize,
@@ -84,7 +88,13 @@ pub fn replay_to(
 /// Runs `geomvla replay`; returns the text to print.
 pub fn run(args: ReplayArgs) -> Result<String> {
     let source = EpisodeSource::open(&args.episode)?;
-    let policy = args.policy.as_ref().map(PolicyRunner::load).transpose()?;
+    let policy = if args.no_policy {
+        None
+    } else {
+        Some(geomvla_app::policy_source::policy_or_builtin(
+            args.policy.as_deref(),
+        )?)
+    };
     let mut out = String::new();
     if let Some(p) = &policy
         && !p.trained()

@@ -10,7 +10,6 @@ use geomvla_recorder::teleop::{ArmRobot, Clock, Pacing};
 use geomvla_viewer::closed_loop::{
     EpisodeOutcome, LiveFrames, LoopRobot, RunOptions, run_robot, run_sim,
 };
-use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::rerun_log::{
     DEFAULT_QUEUE, FrameLogOptions, Logger, SinkSpec, blueprint, open_sink,
 };
@@ -37,9 +36,9 @@ pub struct RunArgs {
     /// An RGB-D camera for a station camera, `NAME=DEVICE` (`--robot aloha`; repeatable).
     #[arg(long = "camera", value_name = "NAME=DEVICE")]
     pub cameras: Vec<String>,
-    /// Checkpoint directory.
+    /// Checkpoint directory (default: the built-in trained `sim` policy).
     #[arg(long)]
-    pub policy: PathBuf,
+    pub policy: Option<PathBuf>,
     #[arg(long, default_value_t = 1)]
     pub episodes: usize,
     /// Layout seed of the first episode (episode k uses seed + k).
@@ -71,7 +70,7 @@ pub fn run(args: RunArgs) -> Result<String> {
         (None, Ok(t)) => t.instruction().to_string(),
         (None, Err(e)) => bail!("{e}; on a real robot give --instruction"),
     };
-    let policy = PolicyRunner::load(&args.policy)?;
+    let policy = geomvla_app::policy_source::policy_or_builtin(args.policy.as_deref())?;
     let mut out = String::new();
     if !policy.trained() {
         writeln!(

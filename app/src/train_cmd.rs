@@ -216,11 +216,27 @@ fn track_source(args: &TrainArgs, stage: Stage) -> Result<TrackSource> {
     })
 }
 
+/// Where a new run's weights come from (read once the data has loaded: bad data fails
+/// before a large model is built).
+enum InitWeights {
+    /// Seeded random initialisation.
+    Random(u64),
+    /// A checkpoint's `model.safetensors`.
+    File(PathBuf),
+}
+
+impl InitWeights {
+    fn load(&self, cfg: &GeomVlaConfig) -> Result<HashMap<String, Tensor>> {
+        Ok(match self {
+            InitWeights::Random(seed) => random_weights(cfg, *seed, &Device::Cpu)?.1,
+            InitWeights::File(w) => candle_core::safetensors::load(w, &Device::Cpu)
+                .with_context(|| format!("{}: cannot read the weights", w.display()))?,
+        })
+    }
+}
+
 /// The configuration and initial weights of a new run.
-fn new_run(
-    args: &TrainArgs,
-    stage: Stage,
-) -> Result<(GeomVlaConfig, HashMap<String, Tensor>, bool)> {
+fn new_run(args: &TrainArgs, stage: Stage) -> Result<(GeomVlaConfig, InitWeights, bool)> {
     let ablation = Ablation::from_name(&args.ablation)?;
     match &args.init {
         Some(dir) => {
@@ -234,9 +250,6 @@ fn new_run(
                     meta.model.preset
                 );
             }
-            let w = dir.join(WEIGHTS_FILE);
-            let weights = candle_core::safetensors::load(&w, &Device::Cpu)
-                .with_context(|| format!("{}: cannot read the weights", w.display()))?;
             let cfg = meta.model.with_ablation(ablation);
             if stage == Stage::Policy && !meta.trained && ablation.uses_trajectory() {
                 eprintln!(
@@ -244,7 +257,11 @@ fn new_run(
                     dir.display()
                 );
             }
-            Ok((cfg, weights, meta.pretrained_vlm))
+            Ok((
+                cfg,
+                InitWeights::File(dir.join(WEIGHTS_FILE)),
+                meta.pretrained_vlm,
+            ))
         }
         None => {
             let cfg = GeomVlaConfig::preset(args.preset.as_deref().unwrap_or("sim"))?
@@ -254,8 +271,7 @@ fn new_run(
                     "note: stage two without --init: the trajectory denoiser starts from random weights"
                 );
             }
-            let (_, weights) = random_weights(&cfg, args.seed, &Device::Cpu)?;
-            Ok((cfg, weights, false))
+            Ok((cfg, InitWeights::Random(args.seed), false))
         }
     }
 }
@@ -330,6 +346,7 @@ pub fn run(args: TrainArgs) -> Result<String> {
             checkpoint_every: args.checkpoint_every,
             freeze_vlm,
         };
+        let weights = weights.load(&cfg)?;
         let trainer = Trainer::new(cfg, &weights, options, pretrained_vlm, &device)?;
         let mut provenance = BTreeMap::new();
         provenance.insert(

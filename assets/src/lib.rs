@@ -13,6 +13,13 @@ pub const ALOHA2_SIM_STATION: &str = include_str!("../station/aloha2_sim.toml");
 /// The Dynamixel rig of the right ALOHA2 arm pair (servo ids, shadows, modes, limits).
 pub const ALOHA2_RIGHT_RIG: &str = include_str!("../rig/aloha2_right.toml");
 
+/// `config.json` of the built-in policy: the `sim` preset trained on scripted stack_blocks
+/// demonstrations (its `provenance` under `assets/policy/sim_stack_blocks/` says how).
+pub const SIM_POLICY_CONFIG: &str = include_str!("../policy/sim_stack_blocks/config.json");
+/// `model.safetensors` of the built-in policy.
+pub const SIM_POLICY_WEIGHTS: &[u8] =
+    include_bytes!("../policy/sim_stack_blocks/model.safetensors");
+
 /// An embedded file by its name relative to `assets/` (for example `urdf/vx300s.urdf`).
 pub fn embedded(name: &str) -> Option<&'static str> {
     EMBEDDED

@@ -409,7 +409,7 @@ impl DebugScreen {
                 labelled(ui, "Checkpoint:", |ui| {
                     ui.add(
                         egui::TextEdit::singleline(&mut self.checkpoint_path)
-                            .hint_text("checkpoint directory"),
+                            .hint_text("checkpoint directory (empty: built-in)"),
                     )
                 });
                 if ui

@@ -59,10 +59,12 @@ pub struct RunnerPolicy {
 }
 
 impl RunnerPolicy {
-    /// Loads a checkpoint directory; errors name the file and what does not fit.
+    /// Loads a checkpoint directory, or the built-in trained policy for an empty path; errors
+    /// name the file and what does not fit.
     pub fn load(dir: &Path, station: &StationConfig) -> Result<Self, String> {
+        let dir = (!dir.as_os_str().is_empty()).then_some(dir);
         Ok(Self {
-            runner: PolicyRunner::load(dir).map_err(|e| e.to_string())?,
+            runner: crate::policy_source::policy_or_builtin(dir).map_err(|e| format!("{e:#}"))?,
             station: station.clone(),
         })
     }

@@ -1,0 +1,140 @@
+//! `geomvla train` refuses bad input with an error naming the file, and leaves nothing that
+//! looks like a finished checkpoint: an empty session directory, episodes without a view the
+//! preset needs, `--init` from another preset, a corrupt SpatialTrackerV2 `.npz`.
+
+use std::path::{Path, PathBuf};
+
+use clap::Parser;
+use geomvla_app::train_cmd::{TrainArgs, run};
+use geomvla_recorder::lifecycle::LifecycleConfig;
+use geomvla_recorder::sim::Task;
+use geomvla_recorder::teleop::Pacing;
+
+#[path = "../../recorder/tests/record_fixture/mod.rs"]
+mod record_fixture;
+
+#[derive(Parser)]
+struct Cli {
+    #[command(flatten)]
+    args: TrainArgs,
+}
+
+fn train(words: &[&str]) -> String {
+    let cli = Cli::try_parse_from(std::iter::once("train").chain(words.iter().copied())).unwrap();
+    format!("{:#}", run(cli.args).unwrap_err())
+}
+
+fn record(dir: &Path) -> PathBuf {
+    let lifecycle = LifecycleConfig {
+        countdown_ns: 0,
+        time_limit_ns: record_fixture::S,
+        reset_ns: 0,
+        episodes: 1,
+    };
+    let report = record_fixture::scripted_recorder(
+        record_fixture::small_station(),
+        Task::StackBlocks,
+        dir,
+        lifecycle,
+        Pacing::Simulated,
+    )
+    .with_sim_cameras()
+    .run()
+    .unwrap();
+    dir.join(&report.episodes[0].file)
+}
+
+fn no_checkpoint(out: &Path) {
+    for f in ["config.json", "model.safetensors", "training.json"] {
+        assert!(
+            !out.join(f).exists(),
+            "{} was written",
+            out.join(f).display()
+        );
+    }
+}
+
+#[test]
+fn bad_training_input_is_named_and_writes_no_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let o = out.to_str().unwrap();
+
+    // An empty session directory.
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let e = train(&[
+        "--stage",
+        "traj",
+        "--data",
+        empty.to_str().unwrap(),
+        "--out",
+        o,
+    ]);
+    assert!(e.contains(empty.to_str().unwrap()), "{e}");
+    no_checkpoint(&out);
+
+    // Episodes without the views the preset needs (`real_world` wants cam_high, …).
+    let session = tmp.path().join("session");
+    let episode = record(&session);
+    let s = session.to_str().unwrap();
+    let e = train(&[
+        "--stage",
+        "policy",
+        "--preset",
+        "real_world",
+        "--data",
+        s,
+        "--out",
+        o,
+    ]);
+    assert!(
+        e.contains(episode.to_str().unwrap()) && e.contains("cam_high"),
+        "{e}"
+    );
+    no_checkpoint(&out);
+
+    // --init from another preset.
+    let tiny = tmp.path().join("tiny");
+    geomvla_model::checkpoint::init_random("tiny", 0, &tiny).unwrap();
+    let e = train(&[
+        "--stage",
+        "policy",
+        "--init",
+        tiny.to_str().unwrap(),
+        "--preset",
+        "sim",
+        "--data",
+        s,
+        "--out",
+        o,
+    ]);
+    assert!(
+        e.contains("config.json") && e.contains("`tiny`") && e.contains("`sim`"),
+        "{e}"
+    );
+    no_checkpoint(&out);
+
+    // A corrupt pseudo-label file.
+    let labels = tmp.path().join("labels");
+    let stem = episode.file_stem().unwrap().to_str().unwrap();
+    std::fs::create_dir_all(labels.join(stem)).unwrap();
+    let bad = labels.join(stem).join("frame_000000_result.npz");
+    std::fs::write(&bad, b"PK\x03\x04 this is not a zip archive").unwrap();
+    let e = train(&[
+        "--stage",
+        "traj",
+        "--preset",
+        "tiny",
+        "--tracks",
+        "spatialtracker",
+        "--tracks-dir",
+        labels.to_str().unwrap(),
+        "--data",
+        s,
+        "--out",
+        o,
+    ]);
+    assert!(e.contains(bad.to_str().unwrap()), "{e}");
+    no_checkpoint(&out);
+}

@@ -1,0 +1,134 @@
+//! Stage two learns an episode: the `tiny` policy trained with the action loss on the samples
+//! of one recorded simulator episode lowers its action loss at least 10× and replays that
+//! episode within 10 mm of what the demonstrator did.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::AtomicBool;
+
+use candle_core::Device;
+use geomvla_model::action::ActionMode;
+use geomvla_model::checkpoint::random_weights;
+use geomvla_model::config::GeomVlaConfig;
+use geomvla_model::train::{Sample, Stage, StatsUpdate, TrainOptions, Trainer, apply_stats};
+use geomvla_recorder::lifecycle::LifecycleConfig;
+use geomvla_recorder::sim::Task;
+use geomvla_recorder::teleop::Pacing;
+use geomvla_viewer::episode_source::EpisodeSource;
+use geomvla_viewer::policy_runner::PolicyRunner;
+use geomvla_viewer::replay::{ReplayOptions, replay};
+use geomvla_viewer::training_samples::{SampleOptions, TrackSource, episode_samples};
+
+#[path = "../../recorder/tests/record_fixture/mod.rs"]
+mod record_fixture;
+
+/// Steps of the seeded run.
+const STEPS: usize = 400;
+
+fn mean_loss(trainer: &Trainer, samples: &[Sample]) -> f64 {
+    samples
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            trainer
+                .model()
+                .action_loss(&s.observation, &s.action, 1000 + i as u64)
+                .unwrap()
+                .total
+                .to_scalar::<f32>()
+                .unwrap() as f64
+        })
+        .sum::<f64>()
+        / samples.len() as f64
+}
+
+#[test]
+fn stage_two_on_one_episode_learns_its_actions() {
+    let dir = tempfile::tempdir().unwrap();
+    let lifecycle = LifecycleConfig {
+        countdown_ns: 0,
+        time_limit_ns: 2 * record_fixture::S,
+        reset_ns: 0,
+        episodes: 1,
+    };
+    let report = record_fixture::scripted_recorder(
+        record_fixture::small_station(),
+        Task::StackBlocks,
+        dir.path(),
+        lifecycle,
+        Pacing::Simulated,
+    )
+    .with_sim_cameras()
+    .run()
+    .unwrap();
+    let episode = dir.path().join(&report.episodes[0].file);
+
+    // The `sim` preset's action mode: chunks relative to the current pose.
+    let mut cfg = GeomVlaConfig::preset("tiny").unwrap();
+    cfg.action.mode = ActionMode::CurrentRelative;
+    let opts = SampleOptions {
+        views: cfg.views.clone(),
+        arms: 1,
+        action_horizon: cfg.action.horizon,
+        anchor_grid: cfg.trajectory.anchor_grid,
+        track_horizon: cfg.trajectory.horizon,
+        track_stride: 3,
+        frame_stride: 1,
+        tracks: TrackSource::None,
+    };
+    let samples = episode_samples(&episode, &opts).unwrap();
+    assert!(samples.len() > 40, "{} samples", samples.len());
+    apply_stats(&mut cfg, &samples, StatsUpdate::All);
+    let (_, init) = random_weights(&cfg, 0, &Device::Cpu).unwrap();
+    let options = TrainOptions {
+        stage: Stage::Policy,
+        steps: STEPS,
+        batch_size: 4,
+        grad_accum: 1,
+        lr: 3e-3,
+        warmup: 20,
+        lr_floor: 0.05,
+        weight_decay: 0.0,
+        clip_norm: 1.0,
+        seed: 0,
+        checkpoint_every: 0,
+        freeze_vlm: true,
+    };
+    let mut trainer = Trainer::new(cfg, &init, options, false, &Device::Cpu).unwrap();
+    let before = mean_loss(&trainer, &samples);
+    let ckpt = dir.path().join("trained");
+    trainer
+        .run(
+            &samples,
+            &ckpt,
+            &BTreeMap::new(),
+            &AtomicBool::new(false),
+            |_| {},
+        )
+        .unwrap();
+    let after = mean_loss(&trainer, &samples);
+    assert!(
+        after * 10.0 <= before,
+        "action loss {before:.3} → {after:.3}"
+    );
+
+    let source = EpisodeSource::open(&episode).unwrap();
+    let policy = PolicyRunner::load(&ckpt)
+        .unwrap()
+        .with_display_trajectories(false);
+    let options = ReplayOptions {
+        every: policy.horizon(),
+        query_every: None,
+        speed: None,
+        seed: 0,
+        cloud_stride: 16,
+    };
+    let summary = replay(&source, Some(&policy), None, &options, |_, _| {}).unwrap();
+    let e = summary.mean_error().unwrap();
+    assert!(
+        e.translation_m < 0.010,
+        "replay error {:.1} mm, {:.1} deg, gripper {:.3} (loss {before:.3} → {after:.3})",
+        e.translation_m * 1e3,
+        e.rotation_deg,
+        e.gripper
+    );
+}
