@@ -120,6 +120,21 @@ pub struct TrainArgs {
     /// Stream the metrics to Rerun: spawn, connect[=URL], save=FILE.rrd, serve.
     #[arg(long)]
     pub rerun: Option<geomvla_viewer::rerun_log::SinkSpec>,
+    /// Extra provenance saved with the checkpoint, `KEY=VALUE` (e.g. how the data was
+    /// recorded; repeatable).
+    #[arg(long = "provenance", value_name = "KEY=VALUE")]
+    pub provenance: Vec<String>,
+}
+
+/// The commit of the working tree the command runs in, if it is a git checkout.
+fn git_commit() -> Option<String> {
+    let out = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
 /// Raised by SIGINT: the loop saves and stops after the current step.
@@ -365,6 +380,15 @@ pub fn run(args: TrainArgs) -> Result<String> {
             provenance.insert("init".into(), init.display().to_string());
         }
         provenance.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+        if let Some(c) = git_commit() {
+            provenance.insert("commit".into(), c);
+        }
+        for kv in &args.provenance {
+            let (k, v) = kv
+                .split_once('=')
+                .with_context(|| format!("--provenance `{kv}`: expected KEY=VALUE"))?;
+            provenance.insert(k.to_string(), v.to_string());
+        }
         // Kept until this run saves: the samples are loaded once.
         return finish(trainer, samples, provenance, args, out, started);
     };

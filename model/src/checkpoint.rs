@@ -5,7 +5,7 @@
 //! Tensor names are the model's `VarBuilder` paths (`florence2.vision_tower…`,
 //! `trajectory.…`, `motion.…`, `action.…`, `joint.…`).
 
-use std::collections::{BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
@@ -39,6 +39,9 @@ pub struct CheckpointConfig {
     /// (training freezes it in stage one, as the paper does) rather than random ones.
     #[serde(default)]
     pub pretrained_vlm: bool,
+    /// How the weights were made (for trained checkpoints: the commands, data and seeds).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub provenance: BTreeMap<String, String>,
     /// The model configuration.
     #[serde(flatten)]
     pub model: GeomVlaConfig,
@@ -243,6 +246,7 @@ pub fn save(
         &CheckpointConfig {
             trained,
             pretrained_vlm: false,
+            provenance: BTreeMap::new(),
             model: cfg.clone(),
         },
         tensors,
@@ -353,6 +357,7 @@ pub fn init_with_florence2(
         &CheckpointConfig {
             trained: false,
             pretrained_vlm: true,
+            provenance: BTreeMap::new(),
             model: cfg.clone(),
         },
         &tensors,

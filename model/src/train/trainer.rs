@@ -557,6 +557,7 @@ impl Trainer {
         let json = serde_json::to_string_pretty(&CheckpointConfig {
             trained: true,
             pretrained_vlm: self.pretrained_vlm,
+            provenance: provenance.clone(),
             model: self.cfg.clone(),
         })
         .map_err(|e| file_err(&c, e))?;

@@ -1,0 +1,96 @@
+//! The built-in trained policy (`assets/policy/sim_stack_blocks/`): it loads, predicts the
+//! paper's 400 anchor trajectories, replays a held-out layout at least 10× closer to the
+//! demonstration than an untrained checkpoint, and its closed-loop outcome on 5 unseen
+//! layouts is the one stated here.
+
+use geomvla_app::policy_source::builtin_policy;
+use geomvla_model::checkpoint;
+use geomvla_recorder::sim::Task;
+use geomvla_viewer::closed_loop::{RunOptions, run_sim};
+use geomvla_viewer::episode_source::EpisodeSource;
+use geomvla_viewer::policy_runner::PolicyRunner;
+use geomvla_viewer::replay::{ReplayOptions, replay};
+
+/// Closed-loop successes of the built-in policy on stack_blocks layouts 1000–1004, as
+/// measured with `geomvla eval sim --episodes 20 --seed 1000` (0 of 20: every episode stops
+/// when the policy brings the wrist camera so close to the table that its view has no valid
+/// depth, which the model still refuses).
+const CLOSED_LOOP_SUCCESSES: usize = 0;
+
+fn replay_error_mm(source: &EpisodeSource, policy: &PolicyRunner) -> f64 {
+    let options = ReplayOptions {
+        every: policy.horizon(),
+        query_every: None,
+        speed: None,
+        seed: 0,
+        cloud_stride: 64,
+    };
+    replay(source, Some(policy), None, &options, |_, _| {})
+        .unwrap()
+        .mean_error()
+        .unwrap()
+        .translation_m
+        * 1e3
+}
+
+#[test]
+fn the_built_in_policy_is_trained_and_beats_an_untrained_one_on_unseen_layouts() {
+    let policy = builtin_policy().unwrap().with_display_trajectories(false);
+    let cfg = &policy.checkpoint().config;
+    assert!(policy.trained());
+    assert_eq!(cfg.preset, "sim");
+    assert_eq!(
+        (cfg.trajectory.num_anchors(), cfg.trajectory.horizon),
+        (400, 15)
+    );
+
+    // A held-out layout (training used seeds 0–29), recorded on the built-in station.
+    let dir = tempfile::tempdir().unwrap();
+    let station = geomvla_recorder::station::StationConfig::builtin_sim().unwrap();
+    let report = geomvla_app::record_cmd::record(geomvla_app::record_cmd::RecordArgs {
+        robot: geomvla_app::record_cmd::RobotKind::Sim,
+        leader: geomvla_app::record_cmd::LeaderKind::Scripted,
+        task: "stack_blocks".into(),
+        instruction: None,
+        episodes: 1,
+        out: dir.path().join("session"),
+        seed: 1000,
+        rig: None,
+        station: None,
+        episode_time: 60.0,
+        countdown: None,
+        reset_time: None,
+        cameras: vec![],
+        fast: true,
+    })
+    .unwrap();
+    let episode = dir.path().join("session").join(&report.episodes[0].file);
+    let source = EpisodeSource::open(&episode).unwrap();
+    let trained = replay_error_mm(&source, &policy);
+    checkpoint::init_random("tiny", 0, &dir.path().join("untrained")).unwrap();
+    let untrained = PolicyRunner::load(dir.path().join("untrained"))
+        .unwrap()
+        .with_display_trajectories(false);
+    let random = replay_error_mm(&source, &untrained);
+    assert!(
+        trained * 10.0 <= random,
+        "built-in {trained:.1} mm vs untrained {random:.1} mm"
+    );
+
+    let outcomes = run_sim(
+        &station,
+        Task::StackBlocks,
+        &policy,
+        None,
+        &RunOptions {
+            episodes: 5,
+            seed: 1000,
+            max_steps: 900,
+            ..RunOptions::default()
+        },
+        |_| {},
+    )
+    .unwrap();
+    let ok = outcomes.iter().filter(|o| o.success).count();
+    assert_eq!(ok, CLOSED_LOOP_SUCCESSES, "{outcomes:#?}");
+}
