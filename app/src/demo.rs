@@ -188,6 +188,7 @@ pub fn run(
         "closed_loop_success": closed.success,
         "closed_loop_steps": closed.steps,
         "closed_loop_queries": closed.queries,
+        "closed_loop_stopped": closed.aborted,
         "closed_loop_wall_seconds": closed_s,
         "wall_seconds": wall,
     });
@@ -201,7 +202,7 @@ pub fn run(
          frames: {saved} PNG pairs in {}\ncheckpoint: {}\n{}\
          rerun: {} ({:.1} MB, {} frames logged, {} dropped); open it with `rerun {}`\n\
          snapshots: {} PNGs of step {mid} in {} ({snapshot_s:.2} s)\n\
-         closed loop on the same layout: {} after {} steps ({} queries, {closed_s:.1} s)\n\
+         closed loop on the same layout: {} after {} steps ({} queries, {closed_s:.1} s){}\n\
          wall time: {wall:.1} s (record {record_s:.1} s, replay {replay_s:.1} s)\n",
         task.name(),
         task.instruction(),
@@ -222,6 +223,10 @@ pub fn run(
         if closed.success { "success" } else { "failure" },
         closed.steps,
         closed.queries,
+        closed
+            .aborted
+            .as_ref()
+            .map_or(String::new(), |a| format!("; stopped: {a}")),
     );
     std::fs::write(out.join("summary.txt"), &text)
         .with_context(|| format!("writing {}", out.join("summary.txt").display()))?;
