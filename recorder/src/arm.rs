@@ -6,7 +6,7 @@ use thiserror::Error;
 pub const ARM_JOINTS: usize = 6;
 /// Arm joints plus the gripper.
 pub const JOINTS: usize = 7;
-/// Joint order used everywhere (DESIGN): six arm joints, then the gripper.
+/// Joint order used everywhere (README, Conventions): six arm joints, then the gripper.
 pub const JOINT_NAMES: [&str; JOINTS] = [
     "waist",
     "shoulder",

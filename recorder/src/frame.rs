@@ -1,6 +1,6 @@
 //! Images produced by RGB-D cameras, real or simulated.
 
-/// Depth value meaning "no measurement" (DESIGN: u16 millimetres, 0 = invalid).
+/// Depth value meaning "no measurement" (depth images are u16 millimetres, 0 = invalid).
 pub const DEPTH_INVALID: u16 = 0;
 
 /// Body id of pixels that show no simulated body (background).

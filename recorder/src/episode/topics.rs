@@ -1,4 +1,4 @@
-//! Topic names of an episode (DESIGN "MCAP episode layout").
+//! Topic names of an episode (the layout in `episode/mod.rs`).
 
 /// Transforms between named frames (`foxglove.FrameTransforms`).
 pub const TF: &str = "/tf";
