@@ -194,9 +194,9 @@ pub fn samples_for(
 }
 
 /// Allocations of 1 MiB and more (decoded images, activations) get their own mappings,
-/// returned to the OS when freed. With glibc's default sliding threshold they come from the
-/// heap instead and training at the `sim` preset grew from 10 to 20 GB resident within 60
-/// steps.
+/// returned to the OS when freed, instead of glibc's sliding threshold that serves them from a
+/// heap it keeps. With this and [`release_freed_memory`], a 30-episode `sim` split (1215
+/// samples) trained at 5.2 GB resident instead of 8.5 GB.
 fn map_large_allocations() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only changes allocator tuning; it is called before any training thread.
@@ -206,8 +206,7 @@ fn map_large_allocations() {
 }
 
 /// Hands the heap pages freed after decoding (whole episodes, of which the samples keep a
-/// few frames) back to the OS: without it glibc keeps them, and a 30-episode split held
-/// 17 GB resident instead of the samples' few GB.
+/// few frames) back to the OS.
 fn release_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: malloc_trim only releases free heap memory; it has no preconditions.

@@ -2,16 +2,12 @@
 //! looks like a finished checkpoint: an empty session directory, episodes without a view the
 //! preset needs, `--init` from another preset, a corrupt SpatialTrackerV2 `.npz`.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use clap::Parser;
 use geomvla_app::train_cmd::{TrainArgs, run};
-use geomvla_recorder::lifecycle::LifecycleConfig;
-use geomvla_recorder::sim::Task;
-use geomvla_recorder::teleop::Pacing;
 
-#[path = "../../recorder/tests/record_fixture/mod.rs"]
-mod record_fixture;
+mod train_common;
 
 #[derive(Parser)]
 struct Cli {
@@ -22,26 +18,6 @@ struct Cli {
 fn train(words: &[&str]) -> String {
     let cli = Cli::try_parse_from(std::iter::once("train").chain(words.iter().copied())).unwrap();
     format!("{:#}", run(cli.args).unwrap_err())
-}
-
-fn record(dir: &Path) -> PathBuf {
-    let lifecycle = LifecycleConfig {
-        countdown_ns: 0,
-        time_limit_ns: record_fixture::S,
-        reset_ns: 0,
-        episodes: 1,
-    };
-    let report = record_fixture::scripted_recorder(
-        record_fixture::small_station(),
-        Task::StackBlocks,
-        dir,
-        lifecycle,
-        Pacing::Simulated,
-    )
-    .with_sim_cameras()
-    .run()
-    .unwrap();
-    dir.join(&report.episodes[0].file)
 }
 
 fn no_checkpoint(out: &Path) {
@@ -76,7 +52,7 @@ fn bad_training_input_is_named_and_writes_no_checkpoint() {
 
     // Episodes without the views the preset needs (`real_world` wants cam_high, …).
     let session = tmp.path().join("session");
-    let episode = record(&session);
+    let episode = train_common::record_small_episode(&session, 1);
     let s = session.to_str().unwrap();
     let e = train(&[
         "--stage",

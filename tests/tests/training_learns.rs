@@ -10,16 +10,12 @@ use geomvla_model::action::ActionMode;
 use geomvla_model::checkpoint::random_weights;
 use geomvla_model::config::GeomVlaConfig;
 use geomvla_model::train::{Sample, Stage, StatsUpdate, TrainOptions, Trainer, apply_stats};
-use geomvla_recorder::lifecycle::LifecycleConfig;
-use geomvla_recorder::sim::Task;
-use geomvla_recorder::teleop::Pacing;
 use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::replay::{ReplayOptions, replay};
 use geomvla_viewer::training_samples::{SampleOptions, TrackSource, episode_samples};
 
-#[path = "../../recorder/tests/record_fixture/mod.rs"]
-mod record_fixture;
+mod train_common;
 
 /// Steps of the seeded run.
 const STEPS: usize = 400;
@@ -44,23 +40,7 @@ fn mean_loss(trainer: &Trainer, samples: &[Sample]) -> f64 {
 #[test]
 fn stage_two_on_one_episode_learns_its_actions() {
     let dir = tempfile::tempdir().unwrap();
-    let lifecycle = LifecycleConfig {
-        countdown_ns: 0,
-        time_limit_ns: 2 * record_fixture::S,
-        reset_ns: 0,
-        episodes: 1,
-    };
-    let report = record_fixture::scripted_recorder(
-        record_fixture::small_station(),
-        Task::StackBlocks,
-        dir.path(),
-        lifecycle,
-        Pacing::Simulated,
-    )
-    .with_sim_cameras()
-    .run()
-    .unwrap();
-    let episode = dir.path().join(&report.episodes[0].file);
+    let episode = train_common::record_small_episode(dir.path(), 2);
 
     // The `sim` preset's action mode: chunks relative to the current pose.
     let mut cfg = GeomVlaConfig::preset("tiny").unwrap();
