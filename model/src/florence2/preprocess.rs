@@ -1,9 +1,10 @@
 //! Image preprocessing as the Florence-2 processor does it: resize to `S×S` with Pillow's
 //! bicubic filter (ignoring aspect ratio), scale to [0, 1], normalise with ImageNet mean/std.
 //!
-//! The resampler reproduces Pillow's 8-bit path (separable, antialiased when shrinking,
-//! fixed-point coefficients, horizontal pass first with a u8 intermediate), so the pixels match
-//! the Python processor's exactly.
+//! The resampler reproduces Pillow 13.0.0's 8-bit path (separable, antialiased when shrinking,
+//! fixed-point coefficients, a u8 image between the two passes, and Pillow's choice of which pass
+//! runs first), and the normalisation repeats the processor's float steps, so the pixels equal the
+//! Python processor's bit for bit (tests/florence2_parity.rs).
 
 use candle_core::{Device, Result, Tensor};
 
@@ -91,8 +92,8 @@ fn pass(src: &[u8], w: usize, h: usize, out: usize, horizontal: bool) -> Vec<u8>
     dst
 }
 
-/// Resizes interleaved RGB8 pixels to `out_w × out_h` exactly like Pillow's
-/// `Image.resize(..., Image.BICUBIC)`.
+/// Resizes interleaved RGB8 pixels to `out_w × out_h` exactly like Pillow 13.0.0's
+/// `Image.resize(..., Image.BICUBIC)`, pass order included (see `vertical_pass_first`).
 pub fn resize_bicubic_rgb8(
     rgb: &[u8],
     width: u32,
@@ -111,16 +112,38 @@ pub fn resize_bicubic_rgb8(
             w * h * 3
         );
     }
+    // Pass order as Pillow chooses it; a pass that keeps its axis' size is skipped.
+    let order = if vertical_pass_first(w, h, out_w, out_h) {
+        [false, true]
+    } else {
+        [true, false]
+    };
     let mut img = rgb.to_vec();
-    let mut cur_w = w;
-    if out_w != w {
-        img = pass(&img, w, h, out_w, true);
-        cur_w = out_w;
-    }
-    if out_h != h {
-        img = pass(&img, cur_w, h, out_h, false);
+    let (mut cur_w, mut cur_h) = (w, h);
+    for horizontal in order {
+        if horizontal && out_w != cur_w {
+            img = pass(&img, cur_w, cur_h, out_w, true);
+            cur_w = out_w;
+        } else if !horizontal && out_h != cur_h {
+            img = pass(&img, cur_w, cur_h, out_h, false);
+            cur_h = out_h;
+        }
     }
     Ok(img)
+}
+
+/// Whether Pillow runs the vertical pass first. The two orders round the u8 image between the
+/// passes differently (for a 170×250 (w×h) image resized to 192×192, 26 % of the u8 values
+/// differ), so this must follow the pinned Pillow, 13.0.0 (`model/tools/requirements.txt`):
+/// `ImagingResampleInner` in `src/libImaging/Resample.c` sets
+/// `horizontal_first = !((imIn->ysize - ysize) > 0 && (imIn->ysize - ysize) > (imIn->xsize - xsize) * 2)`,
+/// comparing the whole source image's height and width (not a crop box's) with the target's:
+/// vertical first when the height shrinks by more than twice as many pixels as the width does.
+/// Pillow 12.0.0 always ran the horizontal pass first.
+fn vertical_pass_first(w: usize, h: usize, out_w: usize, out_h: usize) -> bool {
+    let dh = h as i64 - out_h as i64;
+    let dw = w as i64 - out_w as i64;
+    dh > 0 && dh > 2 * dw
 }
 
 /// RGB8 image (any size, interleaved rows) → `(3, S, S)` f32 tensor resized like the Florence-2
@@ -136,7 +159,8 @@ pub fn preprocess_image(
     let mut chw = vec![0f32; 3 * size * size];
     for (i, px) in resized.chunks_exact(3).enumerate() {
         for c in 0..3 {
-            let v = px[c] as f32 * (1.0 / 255.0);
+            // transformers' `rescale` multiplies in f64 and rounds to f32; `normalize` is f32.
+            let v = (px[c] as f64 * (1.0 / 255.0)) as f32;
             chw[c * size * size + i] = (v - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
         }
     }
