@@ -50,6 +50,9 @@ pub struct EvalSimArgs {
     /// Give up an episode after this many control steps.
     #[arg(long, default_value_t = 900)]
     pub max_steps: usize,
+    /// Steps of each action chunk executed before the next query (default: all).
+    #[arg(long)]
+    pub execute: Option<usize>,
     /// Station TOML (default: the built-in simulated station).
     #[arg(long)]
     pub station: Option<PathBuf>,
@@ -115,7 +118,7 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
         episodes: a.episodes,
         seed: a.seed,
         max_steps: a.max_steps,
-        execute: None,
+        execute: a.execute,
         cloud_stride: geomvla_viewer::scene::DEFAULT_CLOUD_STRIDE,
     };
     let outcomes = run_sim(
@@ -142,6 +145,8 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
         "trained": policy.trained(),
         "task": task.name(),
         "seeds": [a.seed, a.seed + a.episodes as u64 - 1],
+        "max_steps": a.max_steps,
+        "execute": a.execute,
         "successes": ok,
         "episodes": outcomes.len(),
         "success_rate": ok as f64 / outcomes.len().max(1) as f64,
@@ -152,6 +157,7 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
             "queries": o.queries,
             "mean_query_ms": o.mean_query_ms,
             "ik_misses": o.ik_misses,
+            "queries_with_a_view_dropped": o.views_dropped,
             "aborted": o.aborted,
         })).collect::<Vec<_>>(),
     }))

@@ -178,12 +178,14 @@ pub fn run(args: RunArgs) -> Result<String> {
     for o in &outcomes {
         writeln!(
             out,
-            "episode seed {}: {} after {} steps, {} queries ({:.1} ms each), {} IK misses{}",
+            "episode seed {}: {} after {} steps, {} queries ({:.1} ms each, {} without a \
+             view for lack of depth), {} IK misses{}",
             o.seed,
             if o.success { "success" } else { "failure" },
             o.steps,
             o.queries,
             o.mean_query_ms,
+            o.views_dropped,
             o.ik_misses,
             o.aborted
                 .as_ref()

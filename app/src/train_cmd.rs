@@ -74,6 +74,10 @@ pub struct TrainArgs {
     /// Ablation variant of a new run (`full`, `without_motion`, …).
     #[arg(long, default_value = "full")]
     pub ablation: String,
+    /// GeomVLA-JA: add the joint-angle denoiser (seeded new weights when `--init` has none)
+    /// and train it on the demonstrated joints with the action loss.
+    #[arg(long)]
+    pub joint_angles: bool,
     /// Optimiser steps of the run.
     #[arg(long, default_value_t = 1000)]
     pub steps: usize,
@@ -235,16 +239,27 @@ fn track_source(args: &TrainArgs, stage: Stage) -> Result<TrackSource> {
 enum InitWeights {
     /// Seeded random initialisation.
     Random(u64),
-    /// A checkpoint's `model.safetensors`.
-    File(PathBuf),
+    /// A checkpoint's `model.safetensors`; with `Some(seed)`, the joint-angle denoiser it
+    /// lacks (`--joint-angles`) starts from seeded random weights.
+    File(PathBuf, Option<u64>),
 }
 
 impl InitWeights {
     fn load(&self, cfg: &GeomVlaConfig) -> Result<HashMap<String, Tensor>> {
         Ok(match self {
             InitWeights::Random(seed) => random_weights(cfg, *seed, &Device::Cpu)?.1,
-            InitWeights::File(w) => candle_core::safetensors::load(w, &Device::Cpu)
-                .with_context(|| format!("{}: cannot read the weights", w.display()))?,
+            InitWeights::File(w, new_joint) => {
+                let mut t = candle_core::safetensors::load(w, &Device::Cpu)
+                    .with_context(|| format!("{}: cannot read the weights", w.display()))?;
+                if let Some(seed) = new_joint {
+                    for (name, v) in random_weights(cfg, *seed, &Device::Cpu)?.1 {
+                        if name.starts_with("joint.") {
+                            t.entry(name).or_insert(v);
+                        }
+                    }
+                }
+                t
+            }
         })
     }
 }
@@ -264,7 +279,11 @@ fn new_run(args: &TrainArgs, stage: Stage) -> Result<(GeomVlaConfig, InitWeights
                     meta.model.preset
                 );
             }
-            let cfg = meta.model.with_ablation(ablation);
+            let mut cfg = meta.model.with_ablation(ablation);
+            let new_joint = args.joint_angles && cfg.joint.is_none();
+            if new_joint {
+                cfg = cfg.with_joint_angles();
+            }
             if stage == Stage::Policy && !meta.trained && ablation.uses_trajectory() {
                 eprintln!(
                     "note: --init {} is untrained; stage two normally starts from a stage-one run",
@@ -273,13 +292,16 @@ fn new_run(args: &TrainArgs, stage: Stage) -> Result<(GeomVlaConfig, InitWeights
             }
             Ok((
                 cfg,
-                InitWeights::File(dir.join(WEIGHTS_FILE)),
+                InitWeights::File(dir.join(WEIGHTS_FILE), new_joint.then_some(args.seed)),
                 meta.pretrained_vlm,
             ))
         }
         None => {
-            let cfg = GeomVlaConfig::preset(args.preset.as_deref().unwrap_or("sim"))?
+            let mut cfg = GeomVlaConfig::preset(args.preset.as_deref().unwrap_or("sim"))?
                 .with_ablation(ablation);
+            if args.joint_angles {
+                cfg = cfg.with_joint_angles();
+            }
             if stage == Stage::Policy && ablation.uses_trajectory() {
                 eprintln!(
                     "note: stage two without --init: the trajectory denoiser starts from random weights"
@@ -459,6 +481,7 @@ fn finish(
                 ("train/loss", r.loss),
                 ("train/flow", r.flow),
                 ("train/bce", r.bce),
+                ("train/joint", r.joint),
                 ("train/lr", r.lr),
                 ("train/grad_norm", r.grad_norm),
                 ("train/samples_per_s", r.samples_per_s),

@@ -16,6 +16,14 @@ pub enum ModelError {
         /// What went wrong.
         reason: String,
     },
+    /// No grid point of a camera view has valid depth (the view cannot give 3D tokens).
+    #[error("camera view `{view}` has no valid depth at any of its {points} grid points")]
+    NoValidDepth {
+        /// Name of the camera view.
+        view: String,
+        /// Grid points that were tried.
+        points: usize,
+    },
     /// A configuration value is out of range.
     #[error("invalid configuration: {0}")]
     InvalidConfig(String),

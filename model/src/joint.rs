@@ -45,6 +45,8 @@ pub struct JointConditioning<'a> {
     pub scene: &'a Tensor,
     /// `(B, Ns, 3)` metres.
     pub scene_positions: &'a Tensor,
+    /// `(B, Ns)`: 1 for scene tokens with valid depth, 0 for tokens to ignore; `None`: all.
+    pub scene_valid: Option<&'a Tensor>,
     /// `f_ℓ`: `(B, L, D_vlm)`.
     pub language: &'a Tensor,
     /// First velocity evaluation of the action denoiser (features and token positions).
@@ -113,12 +115,14 @@ impl JointDenoiser {
             proprio_cond: linear(PROPRIO_DIM * arms, h, vb.pp("proprio_cond"))?,
             time_mlp: Mlp::new(h, h, h, vb.pp("time_mlp"))?,
             joint_in: linear(JOINTS_PER_ARM, h, vb.pp("joint_in"))?,
+            // As large as the joints' own projection, so the chunk's steps are told apart
+            // from the first update on (as in the action denoiser).
             step_embed: vb.get_with_hints(
                 (tokens, h),
                 "step_embed",
                 Init::Randn {
                     mean: 0.0,
-                    stdev: 0.02,
+                    stdev: 1.0,
                 },
             )?,
             blocks,
@@ -152,7 +156,7 @@ impl JointDenoiser {
         let kv = geometric_context(
             &self.blocks,
             &self.rope,
-            (&scene, c.scene_positions),
+            (&scene, c.scene_positions, c.scene_valid),
             (&action, &positions),
             &lang,
         )?;
@@ -177,12 +181,15 @@ impl JointDenoiser {
             );
         }
         let tables = self.rope.tables(&ctx.positions)?;
+        let temb = flow::sinusoidal_embedding(tau, self.cfg.hidden_dim)?.to_dtype(x.dtype())?;
+        let cond = (self.time_mlp.forward(&temb)? + &ctx.cond)?;
+        // Each token starts from its noisy joints, its chunk step and the flow time (with
+        // proprioception), as in the action denoiser.
         let mut h = self
             .joint_in
             .forward(x)?
-            .broadcast_add(&self.step_embed.unsqueeze(0)?)?;
-        let temb = flow::sinusoidal_embedding(tau, self.cfg.hidden_dim)?.to_dtype(x.dtype())?;
-        let cond = (self.time_mlp.forward(&temb)? + &ctx.cond)?;
+            .broadcast_add(&self.step_embed.unsqueeze(0)?)?
+            .broadcast_add(&cond.unsqueeze(1)?)?;
         for (blk, kv) in self.blocks.iter().zip(&ctx.kv) {
             h = blk.forward(&h, &tables, kv, &cond)?;
         }

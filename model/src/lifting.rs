@@ -10,7 +10,9 @@
 //! samples around its centre; invalid samples (0 or non-finite) are left out and the weights
 //! of the valid ones renormalised. A cell with no valid neighbour is flagged invalid and placed
 //! on its pixel ray at the median valid depth of the grid, so that it still has a plausible
-//! position for positional encodings.
+//! position for drawing. The policy leaves invalid cells out of every 3D computation (see
+//! [`LiftedGrid::valid_indices`]); a view with no valid cell at all is
+//! [`ModelError::NoValidDepth`].
 
 use candle_core::{Device, Result, Tensor};
 use nalgebra::Point3;
@@ -108,7 +110,8 @@ pub struct LiftedGrid {
     pub uv: Vec<[f32; 2]>,
     /// Base-frame positions in metres.
     pub positions: Vec<[f32; 3]>,
-    /// Whether the cell had valid depth (invalid cells sit at the median depth on their ray).
+    /// Whether the cell had valid depth (invalid cells sit at the median depth on their ray,
+    /// a position for drawing only).
     pub valid: Vec<bool>,
 }
 
@@ -136,9 +139,9 @@ pub fn lift_grid(view: &CameraView, grid: usize) -> ModelResult<LiftedGrid> {
     }
     let mut valid_depths: Vec<f64> = depths.iter().flatten().copied().collect();
     if valid_depths.is_empty() {
-        return Err(ModelError::Lifting {
+        return Err(ModelError::NoValidDepth {
             view: view.name.clone(),
-            reason: format!("no valid depth at any of the {n} grid points"),
+            points: n,
         });
     }
     valid_depths.sort_by(f64::total_cmp);
@@ -168,6 +171,23 @@ pub fn lift_anchors(front: &CameraView, grid: usize) -> ModelResult<LiftedGrid> 
 }
 
 impl LiftedGrid {
+    /// Row-major indices of the cells with valid depth.
+    pub fn valid_indices(&self) -> Vec<usize> {
+        (0..self.valid.len()).filter(|&i| self.valid[i]).collect()
+    }
+
+    /// Positions of the cells `rows` (e.g. [`LiftedGrid::valid_indices`]) as `(rows, 3)`.
+    pub fn positions_of(&self, rows: &[usize], device: &Device) -> Result<Tensor> {
+        let flat: Vec<f32> = rows.iter().flat_map(|&i| self.positions[i]).collect();
+        Tensor::from_vec(flat, (rows.len(), 3), device)
+    }
+
+    /// Normalised image locations of the cells `rows` as `(rows, 2)`.
+    pub fn uv_of(&self, rows: &[usize], device: &Device) -> Result<Tensor> {
+        let flat: Vec<f32> = rows.iter().flat_map(|&i| self.uv[i]).collect();
+        Tensor::from_vec(flat, (rows.len(), 2), device)
+    }
+
     /// Positions as a `(G², 3)` f32 tensor.
     pub fn positions_tensor(&self, device: &Device) -> Result<Tensor> {
         let flat: Vec<f32> = self.positions.iter().flatten().copied().collect();

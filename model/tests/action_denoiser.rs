@@ -161,6 +161,7 @@ fn every_parameter_gets_a_gradient_from_the_action_loss() -> Result<()> {
         let ctx = net.prepare(ActionConditioning {
             scene: &x.scene,
             scene_positions: &x.scene_pos,
+            scene_valid: None,
             language: &x.lang,
             proprio: &x.proprio,
         })?;
@@ -180,6 +181,7 @@ fn every_parameter_gets_a_gradient_from_the_action_loss() -> Result<()> {
         let ctx = net.prepare(ActionConditioning {
             scene: &x.scene,
             scene_positions: &x.scene_pos,
+            scene_valid: None,
             language: &x.lang,
             proprio: &x.proprio,
         })?;
@@ -218,6 +220,7 @@ fn action_tokens_sit_at_their_metric_positions() -> Result<()> {
         let ctx = net.prepare(ActionConditioning {
             scene: &x.scene,
             scene_positions: &x.scene_pos,
+            scene_valid: None,
             language: &x.lang,
             proprio: &x.proprio,
         })?;
@@ -247,5 +250,78 @@ fn action_tokens_sit_at_their_metric_positions() -> Result<()> {
         assert_eq!(s.gripper_logit.dims(), &[2, 3]);
         assert_eq!(s.first.features.dims(), &[2, 3, 24]);
     }
+    Ok(())
+}
+
+/// Max |a − b| over two equally shaped tensors.
+fn max_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
+    (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+}
+
+#[test]
+fn masked_scene_tokens_cannot_change_the_chunk() -> Result<()> {
+    let dev = Device::Cpu;
+    let c = cfg(ActionMode::CurrentRelative, RotationFormat::SixD, 1);
+    let vm = VarMap::new();
+    let net = ActionDenoiser::new(&c, 16, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+    let x = inputs(1, &dev)?;
+    // Batch element 0 keeps its even tokens, element 1 its first five.
+    let keep = [
+        [1f32, 0., 1., 0., 1., 0., 1., 0., 1.],
+        [1., 1., 1., 1., 1., 0., 0., 0., 0.],
+    ];
+    let valid = Tensor::new(&keep, &dev)?;
+    let masked = (valid.ones_like()? - &valid)?;
+    // Garbage (large features, far-away positions) in every masked token.
+    let wild = |dims: (usize, usize, usize), scale: f64| -> Result<Tensor> {
+        let n = dims.0 * dims.1 * dims.2;
+        (Tensor::arange(0f32, n as f32, &dev)?.reshape(dims)? * 1.7)?.sin()? * scale
+    };
+    let junk_scene = (wild((2, 9, 16), 50.0)?.broadcast_mul(&masked.unsqueeze(2)?)?
+        + x.scene.broadcast_mul(&valid.unsqueeze(2)?)?)?;
+    let junk_pos = (wild((2, 9, 3), 3.0)?.broadcast_mul(&masked.unsqueeze(2)?)?
+        + x.scene_pos.broadcast_mul(&valid.unsqueeze(2)?)?)?;
+    let sample = |scene: &Tensor, pos: &Tensor, valid: Option<&Tensor>| -> Result<Tensor> {
+        let ctx = net.prepare(ActionConditioning {
+            scene,
+            scene_positions: pos,
+            scene_valid: valid,
+            language: &x.lang,
+            proprio: &x.proprio,
+        })?;
+        let noise = (Tensor::arange(0f32, 54.0, &dev)?.reshape((2, 3, 9))? * 0.37)?.sin()?;
+        let s = net.sample(&noise, &ctx, 3)?;
+        Tensor::cat(&[s.actions, s.gripper_logit.unsqueeze(2)?], 2)
+    };
+    let clean = sample(&x.scene, &x.scene_pos, Some(&valid))?;
+    let junk = sample(&junk_scene, &junk_pos, Some(&valid))?;
+    assert_eq!(
+        max_diff(&clean, &junk)?,
+        0.0,
+        "a masked token moved the chunk"
+    );
+    // Without the mask the same garbage does move it: the check above can fail.
+    let unmasked = sample(&junk_scene, &junk_pos, None)?;
+    assert!(max_diff(&clean, &unmasked)? > 1e-3);
+    // Masking equals leaving the tokens out (batch element 1: its first five tokens).
+    let first5 = |t: &Tensor| t.narrow(0, 1, 1)?.narrow(1, 0, 5)?.contiguous();
+    let x1 = Inputs {
+        scene: first5(&x.scene)?,
+        scene_pos: first5(&x.scene_pos)?,
+        lang: x.lang.narrow(0, 1, 1)?.contiguous()?,
+        proprio: x.proprio.narrow(0, 1, 1)?.contiguous()?,
+    };
+    let ctx = net.prepare(ActionConditioning {
+        scene: &x1.scene,
+        scene_positions: &x1.scene_pos,
+        scene_valid: None,
+        language: &x1.lang,
+        proprio: &x1.proprio,
+    })?;
+    let noise = (Tensor::arange(0f32, 54.0, &dev)?.reshape((2, 3, 9))? * 0.37)?.sin()?;
+    let s = net.sample(&noise.narrow(0, 1, 1)?.contiguous()?, &ctx, 3)?;
+    let left_out = Tensor::cat(&[s.actions, s.gripper_logit.unsqueeze(2)?], 2)?;
+    let d = max_diff(&clean.narrow(0, 1, 1)?, &left_out)?;
+    assert!(d < 1e-5, "masked vs left out: {d}");
     Ok(())
 }

@@ -2,7 +2,8 @@
 //! one observation whose demonstrated chunk moves 2 cm per step along x and −z and opens then
 //! closes the gripper learns every step (the defect this guards against: with a step
 //! embedding 50× smaller than the action projection, the BCE stayed at ln 2 and every step's
-//! open probability near 0.5).
+//! open probability near 0.5). The model carries the joint-angle denoiser of GeomVLA-JA,
+//! trained by the same loss on the demonstrated joints, which must learn its chunk too.
 
 mod policy_common;
 
@@ -19,12 +20,19 @@ use policy_common::tiny_observation;
 fn overfitting_one_chunk_learns_every_step() {
     let obs = tiny_observation();
     let ee = obs.proprio[0].ee_pose_base;
-    let mut cfg = GeomVlaConfig::preset("tiny").unwrap();
+    let mut cfg = GeomVlaConfig::preset("tiny").unwrap().with_joint_angles();
     let h = cfg.action.horizon;
     let poses: Vec<_> = (1..=h)
         .map(|k| Translation3::new(0.02 * k as f64, 0.0, -0.02 * k as f64) * ee)
         .collect();
     let gripper: Vec<f64> = (0..h).map(|k| if k < h / 2 { 1.0 } else { 0.0 }).collect();
+    // Joint targets 0.1 rad apart per step on the waist and elbow.
+    let joints: Vec<[f64; 7]> = (0..h)
+        .map(|k| {
+            let f = k as f64;
+            [0.1 * f, -0.5, 0.8 - 0.1 * f, 0.0, 0.3, 0.0, 0.9]
+        })
+        .collect();
     // The normaliser a training split of this one chunk would give.
     let ts: Vec<_> = poses.iter().map(|p| p.translation.vector).collect();
     cfg.action.normalizer = ActionNormalizer::from_translations(&ts).unwrap();
@@ -37,6 +45,7 @@ fn overfitting_one_chunk_learns_every_step() {
         action: ActionTarget {
             poses: vec![poses.clone()],
             gripper_open: vec![gripper.clone()],
+            joints: vec![joints.clone()],
         },
         tracks: None,
     };
@@ -57,11 +66,23 @@ fn overfitting_one_chunk_learns_every_step() {
     };
     let mut trainer = Trainer::new(cfg, &init, options, false, &Device::Cpu).unwrap();
     let samples = [sample];
+    let joint_error = |p: &geomvla_model::policy::Prediction| -> f64 {
+        let q = &p.joint_angles.as_ref().expect("GeomVLA-JA predicts joints")[0];
+        let n = (q.len() * 7) as f64;
+        q.iter()
+            .zip(&joints)
+            .map(|(got, want)| (0..7).map(|j| (got[j] - want[j]).abs()).sum::<f64>())
+            .sum::<f64>()
+            / n
+    };
+    let before = joint_error(&trainer.model().step(&obs, 99).unwrap());
+    let mut joint_losses = Vec::new();
     let mut first_bce = None;
     let mut last = None;
     for _ in 0..500 {
         let r = trainer.train_step(&samples).unwrap();
         first_bce.get_or_insert(r.bce);
+        joint_losses.push(r.joint);
         last = Some(r);
     }
     let last = last.unwrap();
@@ -87,6 +108,19 @@ fn overfitting_one_chunk_learns_every_step() {
     for (k, e) in err_mm.iter().enumerate() {
         assert!(*e < 25.0, "step {k} is {e:.1} mm off ({err_mm:?})");
     }
+    // Flow losses of single samples are noisy (one flow time each): compare means.
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (early, late) = (mean(&joint_losses[..10]), mean(&joint_losses[450..]));
+    assert!(
+        late < early / 5.0,
+        "joint loss {early:.3} over the first 10 steps, {late:.3} over the last 50"
+    );
+    let after = joint_error(&p);
+    eprintln!("joint loss {early:.3} -> {late:.3}; mean joint error {before:.3} -> {after:.3} rad");
+    assert!(
+        after < before / 4.0,
+        "mean joint error {before:.3} rad untrained, {after:.3} rad trained"
+    );
     // The chunk really moves: first to last step as demonstrated (8.5 cm), within 2 cm.
     let span = (p.actions[0][h - 1].ee_pose_base.translation.vector
         - p.actions[0][0].ee_pose_base.translation.vector)

@@ -236,8 +236,12 @@ fn bad_observations_give_clear_errors() {
     let e = m.step(&o, 0).unwrap_err().to_string();
     assert!(e.contains("wrist") && e.contains("4x4"), "{e}");
 
+    // One view without depth is left out (tests/policy_missing_depth.rs); all of them is an
+    // error.
     let mut o = good;
-    o.views[0].depth_m.iter_mut().for_each(|d| *d = 0.0);
+    for v in &mut o.views {
+        v.depth_m.iter_mut().for_each(|d| *d = 0.0);
+    }
     let e = m.step(&o, 0).unwrap_err().to_string();
-    assert!(e.contains("front") && e.contains("depth"), "{e}");
+    assert!(e.contains("front, wrist") && e.contains("depth"), "{e}");
 }

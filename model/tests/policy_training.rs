@@ -37,6 +37,7 @@ fn action_loss_trains_every_stage_of_the_policy() {
                 .collect::<Vec<Isometry3<f64>>>(),
         ],
         gripper_open: vec![(0..h).map(|k| if k < h / 2 { 1.0 } else { 0.0 }).collect()],
+        joints: Vec::new(),
     };
     let vars = |prefix: &str| -> Vec<(String, Tensor)> {
         vm.data()
@@ -82,6 +83,7 @@ fn action_loss_trains_every_stage_of_the_policy() {
     let short = ActionTarget {
         poses: vec![target.poses[0][..1].to_vec()],
         gripper_open: vec![vec![1.0]],
+        joints: Vec::new(),
     };
     let e = model.action_loss(&obs, &short, 0).unwrap_err().to_string();
     assert!(

@@ -37,6 +37,7 @@ fn samples(cfg: &GeomVlaConfig) -> Vec<Sample> {
                             .collect(),
                     ],
                     gripper_open: vec![vec![1.0; cfg.action.horizon]],
+                    joints: Vec::new(),
                 },
                 tracks: Some(TrackTarget {
                     anchors: n,

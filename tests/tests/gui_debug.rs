@@ -163,10 +163,12 @@ fn debug_screen_with_a_tiny_model() {
     assert!(h.state().error.is_none(), "{:?}", h.state().error);
     let p = h.state().frame().unwrap().prediction.clone().unwrap();
     assert!(!p.anchors.is_empty() && !p.actions[0].is_empty());
-    assert_eq!(
-        p.trajectories[0].len(),
-        GeomVlaConfig::preset("tiny").unwrap().trajectory.horizon + 1
-    );
+    // Each anchor with valid depth has its trajectory (anchor + H points), the others none.
+    let horizon = GeomVlaConfig::preset("tiny").unwrap().trajectory.horizon;
+    assert!(p.anchor_valid.iter().any(|v| *v));
+    for (valid, t) in p.anchor_valid.iter().zip(&p.trajectories) {
+        assert_eq!(t.len(), if *valid { horizon + 1 } else { 0 });
+    }
     h.get_by_label_contains("untrained weights");
     // The checkpoint's temporary path differs run to run.
     let path_field = h.get_by_label("Checkpoint:").rect();

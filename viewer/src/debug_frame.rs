@@ -97,7 +97,7 @@ pub struct PolicyFrame {
     /// Whether each anchor had valid depth.
     pub anchor_valid: Vec<bool>,
     /// Per anchor, its trajectory as `H + 1` points: the anchor, then the `H` predicted future
-    /// positions.
+    /// positions; empty for an anchor without valid depth (the policy predicts none for it).
     pub trajectories: Vec<Vec<[f32; 3]>>,
     /// Lifted patch tokens of every view (positions).
     pub tokens: Vec<[f32; 3]>,
@@ -109,6 +109,9 @@ pub struct PolicyFrame {
     pub trained: bool,
     /// Stage timings of the query.
     pub timings: StageTimings,
+    /// What the query had to work around, as sentences (e.g. a view left out for lack of
+    /// depth).
+    pub warnings: Vec<String>,
 }
 
 /// Error of a predicted chunk against what the demonstrator did next.

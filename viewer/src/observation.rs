@@ -41,8 +41,8 @@ pub fn observation(
 }
 
 /// The model's camera views `views` (in that order) picked by name from `cameras`, depth in
-/// metres. A missing view is an error listing the cameras there are; so is a view without any
-/// valid depth.
+/// metres. A missing view is an error listing the cameras there are. A view without valid
+/// depth is passed on: the policy leaves it out of the step and says so.
 pub fn camera_views(cameras: &[CameraFrame], views: &[String]) -> Result<Vec<CameraView>, String> {
     views
         .iter()
@@ -54,12 +54,6 @@ pub fn camera_views(cameras: &[CameraFrame], views: &[String]) -> Result<Vec<Cam
                     have.join(", ")
                 )
             })?;
-            if cam.depth_mm.iter().all(|&d| d == 0) {
-                return Err(format!(
-                    "camera `{name}` has no valid depth in this frame (a colour-only camera, or \
-                     nothing within its depth range): GeomVLA lifts its patch features with depth"
-                ));
-            }
             let k = &cam.intrinsics;
             Ok(CameraView {
                 name: cam.name.clone(),

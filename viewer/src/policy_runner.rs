@@ -109,22 +109,23 @@ impl PolicyRunner {
             .trajectories
             .iter()
             .zip(&p.anchors)
-            .map(|(t, a)| std::iter::once(a).chain(t).map(f32x3).collect())
+            .map(|(t, a)| {
+                if t.is_empty() {
+                    Vec::new()
+                } else {
+                    std::iter::once(a).chain(t).map(f32x3).collect()
+                }
+            })
             .collect();
+        let used_tokens = || p.scene_tokens.iter().filter(|t| t.valid_depth);
         PolicyFrame {
             anchors: p.anchors.iter().map(f32x3).collect(),
             anchor_valid: p.anchor_valid.clone(),
             trajectories,
-            tokens: p
-                .scene_tokens
-                .iter()
-                .map(|t| f32x3(&t.position_base))
-                .collect(),
-            token_norms: p
-                .scene_tokens
-                .iter()
-                .map(|t| t.feature_norm as f32)
-                .collect(),
+            // Tokens without valid depth sit at a made-up depth and take no part in the
+            // step: they are not drawn.
+            tokens: used_tokens().map(|t| f32x3(&t.position_base)).collect(),
+            token_norms: used_tokens().map(|t| t.feature_norm as f32).collect(),
             actions: p
                 .actions
                 .iter()
@@ -145,6 +146,7 @@ impl PolicyRunner {
                 display_ms: p.timings.display_ms,
                 total_ms: p.timings.total_ms,
             },
+            warnings: p.warnings.iter().map(ToString::to_string).collect(),
         }
     }
 }

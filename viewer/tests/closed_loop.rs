@@ -65,8 +65,8 @@ fn a_closed_loop_run_stays_within_limits_and_logs_every_step() {
     assert_eq!(outcomes, seen);
     let o = &outcomes[0];
     assert!(!o.success, "random weights do not stack blocks");
-    // 2 steps of each chunk, then a new query (random weights may steer the wrist camera
-    // away from any valid depth, which stops the episode at that query).
+    // 2 steps of each chunk, then a new query (a view without depth is left out of a query;
+    // only an observation without depth anywhere would stop the episode).
     assert!(o.queries >= 1);
     assert_eq!(o.steps, 2 * o.queries);
     assert_eq!(o.aborted.is_none(), o.steps == 8, "{:?}", o.aborted);
@@ -99,4 +99,55 @@ fn a_closed_loop_run_stays_within_limits_and_logs_every_step() {
             }
         }
     }
+}
+
+/// The closed-loop executor is not what stands between a policy and success: a policy that
+/// predicts exactly the demonstrated chunk (the follower's recorded end-effector poses and
+/// binarised gripper over the next 16 steps, as training targets are built) succeeds when
+/// its chunks go through the same IK, joint-limit and step clamps as `geomvla run`.
+#[test]
+fn demonstrated_chunks_executed_in_closed_loop_succeed() {
+    use geomvla_recorder::sim::run_scripted;
+    use geomvla_recorder::station::StationConfig;
+    let station = StationConfig::builtin_sim().unwrap();
+    let arm = &station.arms[0];
+    let task = Task::StackBlocks;
+    let mut successes = 0;
+    let seeds = [0u64, 1, 2];
+    for seed in seeds {
+        let mut demo = Vec::new();
+        let rollout = run_scripted(&station, task, seed, 3000, |t| {
+            let q = t.world.joint_state(0).position;
+            let open = arm.gripper.follower_normalize(q[6]) > 0.5;
+            demo.push(EePathStep {
+                pose: t.world.ee_pose(0),
+                gripper_open: if open { 1.0 } else { 0.0 },
+            });
+        });
+        assert!(rollout.success, "the scripted expert solves seed {seed}");
+        let mut world = SimWorld::new(station.clone(), task.layout(seed));
+        let limits = *world.limits(0);
+        let mut last = world.joint_state(0).position;
+        let mut i = 0;
+        while i < demo.len() && !task.success(&world) {
+            let chunk = &demo[i..(i + 16).min(demo.len())];
+            for step in chunk {
+                let now = world.joint_state(0).position;
+                let (target, _) = joint_targets(arm, &now, step);
+                let target = limits.clamp_step(&last, &target);
+                world.command(0, &target);
+                last = target;
+                world.step();
+            }
+            i += chunk.len();
+        }
+        // Let the last command settle.
+        for _ in 0..50 {
+            world.command(0, &last);
+            world.step();
+        }
+        eprintln!("seed {seed}: {} after {} steps", task.success(&world), i);
+        successes += usize::from(task.success(&world));
+    }
+    assert_eq!(successes, seeds.len());
 }

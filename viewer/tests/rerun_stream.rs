@@ -129,14 +129,15 @@ fn replay_stream_has_the_layout_counts_and_robot_fk() {
         );
     }
 
-    // One trajectory row per query: every anchor's strip has H + 1 points.
+    // One trajectory row per query: a strip of H + 1 points per anchor with valid depth (the
+    // others have no trajectory).
     let cfg = &policy.checkpoint().config.trajectory;
     let strips_id = rerun::LineStrips3D::descriptor_strips().component;
     let mut rows = 0;
     for c in of_entity(&chunks, paths::TRAJECTORIES) {
         for strips in c.iter_component::<rerun::LineStrip3D>(strips_id) {
             rows += 1;
-            assert_eq!(strips.len(), cfg.num_anchors());
+            assert!(!strips.is_empty() && strips.len() <= cfg.num_anchors());
             assert!(strips.iter().all(|s| s.0.len() == cfg.horizon + 1));
         }
     }

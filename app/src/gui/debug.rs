@@ -465,6 +465,9 @@ impl DebugScreen {
                     "untrained weights: predictions are noise",
                 );
             }
+            for w in f.prediction.iter().flat_map(|p| &p.warnings) {
+                ui.colored_label(egui::Color32::YELLOW, w);
+            }
             if let Some(e) = &f.action_error {
                 ui.label(format!(
                     "action error over {} steps:\n{:.1} mm · {:.1}° · gripper {:.2}",

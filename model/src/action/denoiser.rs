@@ -51,6 +51,9 @@ pub struct ActionConditioning<'a> {
     pub scene: &'a Tensor,
     /// Their base-frame positions, metres: `(B, Ns, 3)`.
     pub scene_positions: &'a Tensor,
+    /// `(B, Ns)`: 1 for scene tokens with valid depth, 0 for tokens no attention may read
+    /// (their features and positions cannot change the output); `None`: all are valid.
+    pub scene_valid: Option<&'a Tensor>,
     /// Language tokens `f_ℓ`: `(B, L, D_vlm)`.
     pub language: &'a Tensor,
     /// Proprioception per arm, [`proprio_features`]: `(B, arms, PROPRIO_DIM)`.
@@ -96,6 +99,9 @@ pub struct ActionLoss {
     pub flow: Tensor,
     /// Gripper-open BCE with logits.
     pub bce: Tensor,
+    /// The joint-angle denoiser's flow loss (GeomVLA-JA), included in `total`; `None`
+    /// without a joint-angle denoiser.
+    pub joint: Option<Tensor>,
 }
 
 /// A sampled chunk.
@@ -200,7 +206,7 @@ impl ActionDenoiser {
         let kv = geometric_context(
             &self.blocks,
             &self.rope,
-            (&scene, c.scene_positions),
+            (&scene, c.scene_positions, c.scene_valid),
             (&proprio, &current_positions),
             &lang,
         )?;
@@ -293,6 +299,7 @@ impl ActionDenoiser {
             total: (&flow + &bce)?,
             flow,
             bce,
+            joint: None,
         })
     }
 

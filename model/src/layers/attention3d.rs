@@ -17,11 +17,40 @@ pub struct Attention3d {
     rope: Rope3d,
 }
 
-/// Keys (already rotated) and values split into heads, reusable across queries.
+/// Keys (already rotated) and values split into heads, reusable across queries, with an
+/// optional key mask.
 #[derive(Clone, Debug)]
 pub struct KeyValues {
     k: Tensor,
     v: Tensor,
+    /// `(B, 1, 1, Nk)` additive bias: 0 for keys to attend to, [`MASKED_KEY_BIAS`] for keys
+    /// to ignore.
+    bias: Option<Tensor>,
+}
+
+/// Additive attention bias of a masked key: large enough that its softmax weight underflows
+/// to exactly zero in f32, finite so that a fully masked row cannot produce NaN.
+pub const MASKED_KEY_BIAS: f64 = -1e9;
+
+impl KeyValues {
+    /// These keys with the ones where `valid (B, Nk)` is 0 left out of every query's softmax
+    /// (exactly: their weight is 0, so their keys and values cannot change the output).
+    pub fn with_key_mask(mut self, valid: &Tensor) -> Result<Self> {
+        let (b, _, nk, _) = self.k.dims4()?;
+        if valid.dims() != [b, nk] {
+            candle_core::bail!(
+                "key mask has shape {:?}, expected ({b}, {nk})",
+                valid.dims()
+            );
+        }
+        let bias = valid
+            .to_dtype(self.k.dtype())?
+            .affine(-MASKED_KEY_BIAS, MASKED_KEY_BIAS)?
+            .reshape((b, 1, 1, nk))?
+            .detach();
+        self.bias = Some(bias);
+        Ok(self)
+    }
 }
 
 impl Attention3d {
@@ -51,16 +80,24 @@ impl Attention3d {
         Ok(KeyValues {
             k: self.rope.apply(&k, tables)?,
             v: split_heads(&self.v.forward(ctx)?, self.heads)?,
+            bias: None,
         })
     }
 
-    /// Attends `(B, Nq, dim)` queries with their tables to precomputed keys/values.
+    /// Attends `(B, Nq, dim)` queries with their tables to precomputed keys/values (and
+    /// their key mask).
     pub fn attend(&self, x: &Tensor, tables: &RopeTables, kv: &KeyValues) -> Result<Tensor> {
         let q = self
             .rope
             .apply(&split_heads(&self.q.forward(x)?, self.heads)?, tables)?;
         let d = q.dims()[3];
-        let out = scaled_dot_product_attention(&q, &kv.k, &kv.v, None, 1.0 / (d as f64).sqrt())?;
+        let out = scaled_dot_product_attention(
+            &q,
+            &kv.k,
+            &kv.v,
+            kv.bias.as_ref(),
+            1.0 / (d as f64).sqrt(),
+        )?;
         self.o.forward(&merge_heads(&out)?)
     }
 

@@ -61,10 +61,12 @@ impl GeometricBlock {
 /// Keys and values, for every block, of a denoiser's context `[scene; anchored; language]`:
 /// scene tokens and the anchored tokens (proprioception, or action tokens for the joint
 /// denoiser) carry base-frame positions for the 3D RoPE, language tokens carry none.
+/// `scene_valid (B, Ns)` (1 attend, 0 ignore) masks scene tokens without valid depth out of
+/// every cross-attention; `None` attends to all.
 pub fn geometric_context(
     blocks: &[GeometricBlock],
     rope: &Rope3d,
-    (scene, scene_positions): (&Tensor, &Tensor),
+    (scene, scene_positions, scene_valid): (&Tensor, &Tensor, Option<&Tensor>),
     (anchored, anchored_positions): (&Tensor, &Tensor),
     language: &Tensor,
 ) -> Result<Vec<KeyValues>> {
@@ -74,8 +76,24 @@ pub fn geometric_context(
         .tables(scene_positions)?
         .cat(&rope.tables(anchored_positions)?)?
         .cat(&rope.identity_tables(b, language.dim(1)?, dtype, dev)?)?;
+    let key_mask = match scene_valid {
+        Some(valid) => {
+            let rest = anchored.dim(1)? + language.dim(1)?;
+            Some(Tensor::cat(
+                &[valid.to_dtype(dtype)?, Tensor::ones((b, rest), dtype, dev)?],
+                1,
+            )?)
+        }
+        None => None,
+    };
     blocks
         .iter()
-        .map(|blk| blk.context(&ctx, &tables))
+        .map(|blk| {
+            let kv = blk.context(&ctx, &tables)?;
+            match &key_mask {
+                Some(m) => kv.with_key_mask(m),
+                None => Ok(kv),
+            }
+        })
         .collect()
 }

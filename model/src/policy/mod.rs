@@ -24,11 +24,14 @@ use rand_distr::StandardNormal;
 use thiserror::Error;
 
 pub use params::parameter_counts;
-pub use prediction::{ActionStep, Prediction, SceneToken, StepTimings};
+pub use prediction::{ActionStep, Prediction, SceneToken, StepTimings, StepWarning};
 pub use text::TextTokenizer;
 pub use training::ActionTarget;
 
-use crate::action::{ActionConditioning, ActionDenoiser, PROPRIO_DIM, proprio_features};
+use crate::action::{
+    ActionConditioning, ActionContext, ActionDenoiser, PROPRIO_DIM, VelocityOutput,
+    proprio_features,
+};
 use crate::config::{Ablation, ConfigError, GeomVlaConfig};
 use crate::error::ModelError;
 use crate::florence2::{Florence2Encoder, preprocess_image};
@@ -79,6 +82,12 @@ pub enum PolicyError {
         height: u32,
         /// Grid side.
         grid: usize,
+    },
+    /// No camera view has valid depth: there is no 3D token to act on.
+    #[error("no camera view has valid depth ({views}): the step has no 3D token to act on")]
+    NoDepth {
+        /// The views, comma-separated.
+        views: String,
     },
     /// A training target does not match the model's arms or horizon.
     #[error("action target: {0}")]
@@ -168,7 +177,7 @@ fn points_tensor(points: &[[f32; 3]], device: &Device) -> candle_core::Result<Te
 
 /// What Florence-2 gives one observation.
 pub(super) struct VlmFeatures {
-    /// Patch tokens of every view `(V, P, D)`.
+    /// Patch tokens `(V', P, D)` of the encoded views, the front view first.
     pub(super) patches: Tensor,
     /// The front view's pooled token `(1, 1, D)`.
     pub(super) pooled_front: Tensor,
@@ -182,10 +191,14 @@ pub(super) struct VlmFeatures {
 struct Conditioned {
     scene_mot: Tensor,
     scene_positions: Tensor,
+    /// `(1, Ns)`: 1 where the scene token has valid depth.
+    scene_valid: Tensor,
     language: Tensor,
     proprio: Tensor,
     stage: Option<MotionStage>,
-    lifted: Vec<LiftedGrid>,
+    /// The views whose tokens the step used: `(view index, lifted patch grid)`.
+    lifted: Vec<(usize, LiftedGrid)>,
+    warnings: Vec<StepWarning>,
     text_tokens: usize,
 }
 
@@ -342,10 +355,12 @@ impl GeomVla {
         let Conditioned {
             scene_mot,
             scene_positions,
+            scene_valid,
             language,
             proprio,
             stage,
             lifted,
+            warnings,
             text_tokens: l,
         } = self.condition(obs, &mut rng, &mut timings)?;
         let t2 = Instant::now();
@@ -354,6 +369,7 @@ impl GeomVla {
         let actx = self.action.prepare(ActionConditioning {
             scene: &scene_mot,
             scene_positions: &scene_positions,
+            scene_valid: Some(&scene_valid),
             language: &language,
             proprio: &proprio,
         })?;
@@ -391,8 +407,9 @@ impl GeomVla {
                 let jctx = joint.prepare(JointConditioning {
                     scene: &scene_mot,
                     scene_positions: &scene_positions,
+                    scene_valid: Some(&scene_valid),
                     language: &language,
-                    action: &sample.first,
+                    action: &self.one_step_action(&noise, sample.first, &actx)?,
                     proprio: &proprio,
                 })?;
                 let noise = normal(&mut rng, &[1, acfg.tokens(), JOINTS_PER_ARM], dev)?;
@@ -418,7 +435,7 @@ impl GeomVla {
         // --- Fully denoised trajectories for display.
         let t3 = Instant::now();
         let (anchors, anchor_valid, trajectories) = match &stage {
-            Some(st) => {
+            Some(st) if !st.kept.is_empty() => {
                 let traj = self.trajectory.as_ref().expect("stage implies trajectory");
                 let increments = match &st.increments {
                     Some(inc) => Some(inc.clone()),
@@ -428,7 +445,7 @@ impl GeomVla {
                     None => None,
                 };
                 let tracks = match &increments {
-                    Some(inc) => self.display_tracks(&obs.views[0], &st.anchors, inc)?,
+                    Some(inc) => self.display_tracks(&obs.views[0], &st.anchors, &st.kept, inc)?,
                     None => Vec::new(),
                 };
                 let anchors = st
@@ -439,7 +456,7 @@ impl GeomVla {
                     .collect();
                 (anchors, st.anchors.valid.clone(), tracks)
             }
-            None => (Vec::new(), Vec::new(), Vec::new()),
+            _ => (Vec::new(), Vec::new(), Vec::new()),
         };
         timings.display_ms = ms(t3);
 
@@ -451,12 +468,12 @@ impl GeomVla {
             .to_dtype(DType::F64)?
             .to_vec1::<f64>()?;
         let mut scene_tokens = Vec::with_capacity(norms.len());
-        for (view, g) in lifted.iter().enumerate() {
+        for (slot, (view, g)) in lifted.iter().enumerate() {
             for (k, (p, &valid)) in g.positions.iter().zip(&g.valid).enumerate() {
                 scene_tokens.push(SceneToken {
-                    view,
+                    view: *view,
                     position_base: p.map(|v| v as f64),
-                    feature_norm: norms[view * grid * grid + k],
+                    feature_norm: norms[slot * grid * grid + k],
                     valid_depth: valid,
                 });
             }
@@ -469,24 +486,54 @@ impl GeomVla {
             anchor_valid,
             trajectories,
             scene_tokens,
+            warnings,
             text_tokens: l,
             tokenizer: self.tokenizer.describe().to_string(),
             timings,
         })
     }
 
-    /// Florence-2 over every view with the instruction: patch tokens `(V, P, D)`, the front
-    /// view's pooled token `(1, 1, D)` and the language tokens `(1, L, D)`.
-    pub(super) fn encode_vlm(&self, obs: &Observation) -> Result<VlmFeatures, PolicyError> {
+    /// What the joint-angle denoiser reads of the action denoiser: the features of its first
+    /// velocity evaluation `v(x₀, τ = 0)` on the action noise `x₀`, placed at the metric
+    /// positions of the one-step estimate `x₀ + v` of the chunk (the noise positions
+    /// themselves say nothing about where the arm goes).
+    pub(super) fn one_step_action(
+        &self,
+        noise: &Tensor,
+        first: VelocityOutput,
+        actx: &ActionContext,
+    ) -> Result<VelocityOutput, PolicyError> {
+        let estimate = (noise + first.velocity()?)?;
+        let positions = self.action.token_positions(&estimate, actx)?;
+        Ok(VelocityOutput { positions, ..first })
+    }
+
+    /// Florence-2 over the views `views` of `obs` (the front view, index 0, first: the
+    /// language and pooled tokens are read from its encoding) with the instruction: patch
+    /// tokens `(V', P, D)`, the front view's pooled token `(1, 1, D)` and the language tokens
+    /// `(1, L, D)`. Views are encoded independently, so leaving one out changes no other's
+    /// tokens.
+    pub(super) fn encode_vlm(
+        &self,
+        obs: &Observation,
+        views: &[usize],
+    ) -> Result<VlmFeatures, PolicyError> {
         let dev = &self.device;
         let fcfg = self.florence.config();
         let (s, grid, d) = (fcfg.image_size(), fcfg.patch_grid(), fcfg.hidden_size());
-        let views = obs.views.len();
-        let pixels = obs
-            .views
+        if views.first() != Some(&0) {
+            return Err(PolicyError::Candle(candle_core::Error::Msg(format!(
+                "encode_vlm: views {views:?} must start with the front view 0"
+            ))));
+        }
+        let pixels = views
             .iter()
-            .map(|v| preprocess_image(&v.rgb, v.width, v.height, s, dev))
+            .map(|&i| {
+                let v = &obs.views[i];
+                preprocess_image(&v.rgb, v.width, v.height, s, dev)
+            })
             .collect::<candle_core::Result<Vec<_>>>()?;
+        let views = views.len();
         let image = self.florence.encode_image(&Tensor::stack(&pixels, 0)?)?;
         let n_img = image.dim(1)?;
         let max_text = fcfg.text.max_position_embeddings.saturating_sub(n_img);
@@ -515,8 +562,10 @@ impl GeomVla {
         })
     }
 
-    /// Everything the action denoiser is conditioned on: VLM tokens, lifted scene tokens,
-    /// the motion latent fused into them, proprioception. Draws the trajectory noise from `rng`.
+    /// Everything the action denoiser is conditioned on: VLM tokens, lifted scene tokens
+    /// (with their depth validity), the motion latent fused into them, proprioception. A view
+    /// without any valid depth is left out with a warning; only when every view is, the step
+    /// is refused. Draws the trajectory noise from `rng`.
     fn condition(
         &self,
         obs: &Observation,
@@ -524,43 +573,90 @@ impl GeomVla {
         timings: &mut StepTimings,
     ) -> Result<Conditioned, PolicyError> {
         let dev = &self.device;
-        let t0 = Instant::now();
         let fcfg = self.florence.config();
         let (grid, d) = (fcfg.patch_grid(), fcfg.hidden_size());
-        let views = obs.views.len();
+
+        // --- Lifted scene tokens (before the VLM: a view without depth is not encoded).
+        let t1 = Instant::now();
+        let mut lifted = Vec::with_capacity(obs.views.len());
+        let mut warnings = Vec::new();
+        for (i, v) in obs.views.iter().enumerate() {
+            match lift_grid(v, grid) {
+                Ok(g) => lifted.push((i, g)),
+                Err(ModelError::NoValidDepth { view, points }) => {
+                    warnings.push(StepWarning::ViewWithoutDepth { view, points })
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+        if lifted.is_empty() {
+            let names: Vec<&str> = obs.views.iter().map(|v| v.name.as_str()).collect();
+            return Err(PolicyError::NoDepth {
+                views: names.join(", "),
+            });
+        }
+        let lift_ms = ms(t1);
+
+        let t0 = Instant::now();
+        // The front view is always encoded: the language and global tokens come from it.
+        let mut encoded: Vec<usize> = vec![0];
+        encoded.extend(lifted.iter().map(|(i, _)| *i).filter(|&i| i != 0));
         let VlmFeatures {
             patches,
             pooled_front,
             language,
             text_tokens: l,
-        } = self.encode_vlm(obs)?;
+        } = self.encode_vlm(obs, &encoded)?;
         timings.vlm_ms = ms(t0);
 
-        // --- Lifted scene tokens.
         let t1 = Instant::now();
-        let lifted = obs
-            .views
+        let slots: Vec<usize> = lifted
             .iter()
-            .map(|v| lift_grid(v, grid))
-            .collect::<Result<Vec<_>, _>>()?;
-        let scene_points: Vec<[f32; 3]> = lifted.iter().flat_map(|g| g.positions.clone()).collect();
+            .map(|(i, _)| encoded.iter().position(|e| e == i).expect("encoded"))
+            .collect();
+        let used = if slots.iter().enumerate().all(|(k, &s)| k == s) {
+            patches.narrow(0, 0, slots.len())?
+        } else {
+            let slots: Vec<u32> = slots.iter().map(|&s| s as u32).collect();
+            patches
+                .contiguous()?
+                .index_select(&Tensor::new(slots, dev)?, 0)?
+        };
+        let scene = used.reshape((1, lifted.len() * grid * grid, d))?;
+        let scene_points: Vec<[f32; 3]> = lifted
+            .iter()
+            .flat_map(|(_, g)| g.positions.clone())
+            .collect();
         let scene_positions = points_tensor(&scene_points, dev)?;
-        let scene = patches.reshape((1, views * grid * grid, d))?;
+        let valid: Vec<f32> = lifted
+            .iter()
+            .flat_map(|(_, g)| g.valid.iter().map(|&v| v as u8 as f32))
+            .collect();
+        let scene_valid = Tensor::from_vec(valid, (1, scene_points.len()), dev)?;
 
-        // --- Trajectory field → motion tokens.
+        // --- Trajectory field → motion tokens, on the front view's valid anchors.
         let stage = match (&self.trajectory, &self.motion) {
-            (Some(traj), Some(motion)) => Some(self.motion_stage(
-                traj,
-                motion,
-                &obs.views[0],
-                &patches,
-                &pooled_front,
-                &language,
-                rng,
-            )?),
+            (Some(traj), Some(motion)) => {
+                let st = self.motion_stage(
+                    traj,
+                    motion,
+                    &obs.views[0],
+                    &patches,
+                    &pooled_front,
+                    &language,
+                    rng,
+                )?;
+                if st.is_none() {
+                    warnings.push(StepWarning::AnchorsWithoutDepth {
+                        view: obs.views[0].name.clone(),
+                        anchors: self.cfg.trajectory.num_anchors(),
+                    });
+                }
+                st
+            }
             _ => None,
         };
-        timings.trajectory_ms = ms(t1);
+        timings.trajectory_ms = lift_ms + ms(t1);
 
         // --- Fusion of the motion tokens into the scene tokens.
         let t2 = Instant::now();
@@ -584,10 +680,12 @@ impl GeomVla {
         Ok(Conditioned {
             scene_mot,
             scene_positions,
+            scene_valid,
             language,
             proprio,
             stage,
             lifted,
+            warnings,
             text_tokens: l,
         })
     }

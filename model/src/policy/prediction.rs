@@ -20,8 +20,47 @@ pub struct SceneToken {
     pub position_base: [f64; 3],
     /// L2 norm of its motion-aware feature `f_v^mot`.
     pub feature_norm: f64,
-    /// Whether its patch had valid depth (else it sits at the median depth on its ray).
+    /// Whether its patch had valid depth (else it sits at the median depth on its ray, drawn
+    /// but masked out of every attention).
     pub valid_depth: bool,
+}
+
+/// Something a step had to work around, reported with its prediction (and shown by the GUI
+/// and the Rerun stream), e.g. a wrist camera pressed against an object.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum StepWarning {
+    /// The view had no valid depth at any patch centre: its tokens were left out of the step.
+    ViewWithoutDepth {
+        /// Camera view name.
+        view: String,
+        /// Patch centres tried.
+        points: usize,
+    },
+    /// No anchor of the front view had valid depth: the step ran without motion tokens and
+    /// predicts no trajectories.
+    AnchorsWithoutDepth {
+        /// Front view name.
+        view: String,
+        /// Anchors tried.
+        anchors: usize,
+    },
+}
+
+impl std::fmt::Display for StepWarning {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::ViewWithoutDepth { view, points } => write!(
+                f,
+                "camera view `{view}` has no valid depth at any of its {points} patch centres: \
+                 its tokens were left out of this step"
+            ),
+            Self::AnchorsWithoutDepth { view, anchors } => write!(
+                f,
+                "none of the {anchors} anchors of the front view `{view}` has valid depth: this \
+                 step ran without motion tokens"
+            ),
+        }
+    }
 }
 
 /// Wall-clock split of one step, milliseconds.
@@ -50,13 +89,16 @@ pub struct Prediction {
     /// Front-view anchors `q⁽⁰⁾` in the base frame (20×20 = 400 for the paper presets; empty
     /// without the trajectory denoiser).
     pub anchors: Vec<[f64; 3]>,
-    /// Whether each anchor had valid depth.
+    /// Whether each anchor had valid depth (anchors without it take no part in the step).
     pub anchor_valid: Vec<bool>,
-    /// Fully denoised anchor trajectories `[anchor][step]` (H future positions, base frame);
-    /// empty without the trajectory denoiser or with `StepOptions::display_trajectories` off.
+    /// Fully denoised anchor trajectories `[anchor][step]` (H future positions, base frame),
+    /// one per anchor, empty for an anchor without valid depth; empty altogether without the
+    /// trajectory denoiser or with `StepOptions::display_trajectories` off.
     pub trajectories: Vec<Vec<[f64; 3]>>,
-    /// Lifted scene tokens of every view.
+    /// Lifted scene tokens of every view the step used (a view without depth has none).
     pub scene_tokens: Vec<SceneToken>,
+    /// What the step had to work around (views left out for lack of depth).
+    pub warnings: Vec<StepWarning>,
     /// Instruction token count fed to the VLM.
     pub text_tokens: usize,
     /// Which tokenizer produced them.
@@ -71,6 +113,17 @@ fn map_point(t: &Isometry3<f64>, p: &[f64; 3]) -> [f64; 3] {
 }
 
 impl Prediction {
+    /// Names of the camera views this step left out for lack of depth.
+    pub fn dropped_views(&self) -> Vec<&str> {
+        self.warnings
+            .iter()
+            .filter_map(|w| match w {
+                StepWarning::ViewWithoutDepth { view, .. } => Some(view.as_str()),
+                StepWarning::AnchorsWithoutDepth { .. } => None,
+            })
+            .collect()
+    }
+
     /// Gripper-open probabilities of one arm's chunk (empty for an arm the model lacks).
     pub fn gripper_open(&self, arm: usize) -> Vec<f64> {
         self.actions

@@ -1,5 +1,9 @@
 //! The trajectory stage of a step: anchors, the trajectory context, the motion latent per
 //! ablation, and display tracks.
+//!
+//! Anchors without valid depth have no 3D position: they are left out of the trajectory
+//! denoiser (its kNN graph, windows and normalisation see only the valid ones), get no motion
+//! token and no trajectory.
 
 use candle_core::{DType, Tensor};
 use nalgebra::Point3;
@@ -7,6 +11,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{GeomVla, PolicyError, normal, points_tensor};
 use crate::config::Ablation;
+use crate::error::ModelError;
 use crate::flow;
 use crate::lifting::{LiftedGrid, lift_anchors, project, unproject};
 use crate::motion::MotionFusion;
@@ -20,15 +25,20 @@ pub(super) struct MotionStage {
     /// Fully denoised metric increments `(1, N, H, 3)`, when already computed.
     pub(super) increments: Option<Tensor>,
     pub(super) anchors: LiftedGrid,
+    /// Rows of `anchors` with valid depth, the ones the denoiser ran on.
+    pub(super) kept: Vec<usize>,
     pub(super) context: TrajectoryContext,
     pub(super) noise: Tensor,
 }
 
 impl GeomVla {
+    /// The trajectory context of the anchors `rows` of `anchors`; `patches` holds the front
+    /// view first.
     pub(super) fn trajectory_context(
         &self,
         traj: &TrajectoryDenoiser,
         anchors: &LiftedGrid,
+        rows: &[usize],
         patches: &Tensor,
         pooled_front: &Tensor,
         language: &Tensor,
@@ -39,13 +49,15 @@ impl GeomVla {
         let front = patches.narrow(0, 0, 1)?.reshape((1, grid, grid, d))?;
         let global = Tensor::cat(&[pooled_front, language], 1)?;
         Ok(traj.encode(
-            &anchors.positions_tensor(dev)?.unsqueeze(0)?,
-            &anchors.uv_tensor(dev)?.unsqueeze(0)?,
+            &anchors.positions_of(rows, dev)?.unsqueeze(0)?,
+            &anchors.uv_of(rows, dev)?.unsqueeze(0)?,
             &front,
             &global,
         )?)
     }
 
+    /// The motion stage on the front view's valid anchors; `None` when no anchor has valid
+    /// depth.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn motion_stage(
         &self,
@@ -56,12 +68,18 @@ impl GeomVla {
         pooled_front: &Tensor,
         language: &Tensor,
         rng: &mut ChaCha8Rng,
-    ) -> Result<MotionStage, PolicyError> {
+    ) -> Result<Option<MotionStage>, PolicyError> {
         let dev = &self.device;
         let tcfg = &self.cfg.trajectory;
-        let anchors = lift_anchors(front, tcfg.anchor_grid)?;
-        let ctx = self.trajectory_context(traj, &anchors, patches, pooled_front, language)?;
-        let n = anchors.positions.len();
+        let anchors = match lift_anchors(front, tcfg.anchor_grid) {
+            Ok(a) => a,
+            Err(ModelError::NoValidDepth { .. }) => return Ok(None),
+            Err(e) => return Err(e.into()),
+        };
+        let kept = anchors.valid_indices();
+        let ctx =
+            self.trajectory_context(traj, &anchors, &kept, patches, pooled_front, language)?;
+        let n = kept.len();
         let f0 = normal(rng, &[1, n, traj.horizon(), 3], dev)?;
         let time = |t: f64| flow::constant_time(t, 1, dev);
         let mut increments = None;
@@ -91,10 +109,9 @@ impl GeomVla {
             | Ablation::WithoutMotion => motion.pool(&traj.velocity(&f0, &time(0.0)?, &ctx)?.1)?,
         };
         let motion_positions = if self.cfg.ablation == Ablation::ImageSpaceMotion {
-            let pts: Vec<[f32; 3]> = anchors
-                .positions
+            let pts: Vec<[f32; 3]> = kept
                 .iter()
-                .zip(&anchors.uv)
+                .map(|&i| (anchors.positions[i], anchors.uv[i]))
                 .map(|(p, uv)| {
                     let p = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
                     let depth = project(front, &p).map_or(0.0, |q| q[2]);
@@ -103,24 +120,42 @@ impl GeomVla {
                 .collect();
             points_tensor(&pts, dev)?
         } else {
-            anchors.positions_tensor(dev)?.unsqueeze(0)?
+            anchors.positions_of(&kept, dev)?.unsqueeze(0)?
         };
-        Ok(MotionStage {
+        Ok(Some(MotionStage {
             motion_tokens,
             motion_positions,
             increments,
             anchors,
+            kept,
             context: ctx,
             noise: f0,
-        })
+        }))
     }
 
-    /// Metric increments `(1, N, H, 3)` → base-frame tracks. In the image-space-motion
-    /// ablation the increments are `(Δu, Δv, Δdepth)` of the front view and are unprojected.
+    /// Metric increments `(1, K, H, 3)` of the anchors `kept` → base-frame tracks, one per
+    /// anchor of the grid (empty for the others). In the image-space-motion ablation the
+    /// increments are `(Δu, Δv, Δdepth)` of the front view and are unprojected.
     pub(super) fn display_tracks(
         &self,
         front: &CameraView,
         anchors: &LiftedGrid,
+        kept: &[usize],
+        increments: &Tensor,
+    ) -> Result<Vec<Vec<[f64; 3]>>, PolicyError> {
+        let tracks = self.kept_tracks(front, anchors, kept, increments)?;
+        let mut out = vec![Vec::new(); anchors.positions.len()];
+        for (&i, t) in kept.iter().zip(tracks) {
+            out[i] = t;
+        }
+        Ok(out)
+    }
+
+    fn kept_tracks(
+        &self,
+        front: &CameraView,
+        anchors: &LiftedGrid,
+        kept: &[usize],
         increments: &Tensor,
     ) -> Result<Vec<Vec<[f64; 3]>>, PolicyError> {
         let dev = &self.device;
@@ -133,7 +168,10 @@ impl GeomVla {
             let (w, h) = (front.width as f64, front.height as f64);
             return Ok(steps
                 .iter()
-                .zip(anchors.positions.iter().zip(&anchors.uv))
+                .zip(
+                    kept.iter()
+                        .map(|&i| (&anchors.positions[i], &anchors.uv[i])),
+                )
                 .map(|(track, (p, uv))| {
                     let p0 = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
                     let d0 = project(front, &p0).map_or(0.0, |q| q[2]);
@@ -149,7 +187,7 @@ impl GeomVla {
                 })
                 .collect());
         }
-        let anchors_t = anchors.positions_tensor(dev)?.unsqueeze(0)?;
+        let anchors_t = anchors.positions_of(kept, dev)?.unsqueeze(0)?;
         let tracks = integrate_trajectories(&anchors_t, increments)?
             .squeeze(0)?
             .to_dtype(DType::F64)?

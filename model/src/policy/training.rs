@@ -3,7 +3,7 @@
 
 use std::borrow::Cow;
 
-use candle_core::Tensor;
+use candle_core::{DType, Tensor};
 use nalgebra::Isometry3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -11,6 +11,8 @@ use rand_chacha::ChaCha8Rng;
 use super::{GeomVla, PolicyError, StepTimings, arbitrary_frame, normal, transform_observation};
 use crate::action::{ActionConditioning, ActionLoss};
 use crate::config::Ablation;
+use crate::error::ModelError;
+use crate::joint::{JOINT_SCALE, JOINTS_PER_ARM, JointConditioning};
 use crate::lifting::{lift_anchors, project};
 use crate::observation::Observation;
 use crate::train::TrackTarget;
@@ -22,13 +24,20 @@ pub struct ActionTarget {
     pub poses: Vec<Vec<Isometry3<f64>>>,
     /// Gripper open (1) / closed (0) `[arm][step]`.
     pub gripper_open: Vec<Vec<f64>>,
+    /// The follower's joint angles `[arm][step][joint]` (radians, waist … gripper) at the
+    /// same steps: the targets of the joint-angle denoiser (GeomVLA-JA); may be empty for a
+    /// model without one.
+    pub joints: Vec<Vec<[f64; JOINTS_PER_ARM]>>,
 }
 
 impl GeomVla {
     /// The action loss of Eq. (action_loss) for one demonstration sample: flow time `λ` and
     /// noise are drawn from `ChaCha8Rng(seed)`; gradients reach the VLM, the trajectory
     /// denoiser (through the motion fusion, once its zero-initialised scale has moved) and the
-    /// action denoiser. Build the model on a `VarMap` to train it.
+    /// action denoiser. With a joint-angle denoiser (GeomVLA-JA) its flow loss on the
+    /// demonstrated joints is added, conditioned as at inference on the action denoiser's
+    /// first velocity evaluation (at `τ = 0` on the action noise). Build the model on a
+    /// `VarMap` to train it.
     pub fn action_loss(
         &self,
         obs: &Observation,
@@ -45,6 +54,7 @@ impl GeomVla {
                         .map(|arm| arm.iter().map(|p| t * p).collect())
                         .collect(),
                     gripper_open: target.gripper_open.clone(),
+                    joints: target.joints.clone(),
                 };
                 (
                     Cow::Owned(transform_observation(obs, &t)),
@@ -73,6 +83,7 @@ impl GeomVla {
         let actx = self.action.prepare(ActionConditioning {
             scene: &c.scene_mot,
             scene_positions: &c.scene_positions,
+            scene_valid: Some(&c.scene_valid),
             language: &c.language,
             proprio: &c.proprio,
         })?;
@@ -93,16 +104,52 @@ impl GeomVla {
         let grip = Tensor::from_vec(grip, (1, acfg.tokens()), dev)?;
         let noise = normal(&mut rng, &[1, acfg.tokens(), acfg.action_dim()], dev)?;
         let tau = Tensor::new(&[rng.random::<f32>()], dev)?;
-        Ok(self.action.loss(&x1, &grip, &noise, &tau, &actx)?)
+        let mut loss = self.action.loss(&x1, &grip, &noise, &tau, &actx)?;
+        if let Some(joint) = &self.joint {
+            if target.joints.len() != acfg.arms || target.joints.iter().any(|a| a.len() != h) {
+                return Err(PolicyError::Target(format!(
+                    "the model has a joint-angle denoiser: expected {} arm(s) × {h} steps of \
+                     joint angles",
+                    acfg.arms
+                )));
+            }
+            let first = self
+                .action
+                .velocity(&noise, &Tensor::zeros(1, DType::F32, dev)?, &actx)?;
+            let first = self.one_step_action(&noise, first, &actx)?;
+            let jctx = joint.prepare(JointConditioning {
+                scene: &c.scene_mot,
+                scene_positions: &c.scene_positions,
+                scene_valid: Some(&c.scene_valid),
+                language: &c.language,
+                action: &first,
+                proprio: &c.proprio,
+            })?;
+            let q: Vec<f32> = target
+                .joints
+                .iter()
+                .flatten()
+                .flat_map(|j| j.map(|v| (v / JOINT_SCALE) as f32))
+                .collect();
+            let q = Tensor::from_vec(q, (1, acfg.tokens(), JOINTS_PER_ARM), dev)?;
+            let jnoise = normal(&mut rng, &[1, acfg.tokens(), JOINTS_PER_ARM], dev)?;
+            let jtau = Tensor::new(&[rng.random::<f32>()], dev)?;
+            let jl = joint.loss(&q, &jnoise, &jtau, &jctx)?;
+            loss.total = (&loss.total + &jl)?;
+            loss.joint = Some(jl);
+        }
+        Ok(loss)
     }
 }
 
 impl GeomVla {
     /// The motion-weighted rectified-flow loss of the 3D scene trajectory denoiser for one
     /// sample (stage one): the front view's anchors are lifted as in [`GeomVla::step`], the
-    /// targets are `tracks` (metric base-frame increments with their validity mask). Noise
-    /// and flow time come from `ChaCha8Rng(seed)`. Freeze the VLM with
-    /// [`GeomVla::with_frozen_vlm`], as the paper does with pretrained Florence-2 weights.
+    /// targets are `tracks` (metric base-frame increments with their validity mask). Anchors
+    /// without valid depth are left out as in [`GeomVla::step`]; with none valid the loss is a
+    /// constant 0 (nothing to learn). Noise and flow time come from `ChaCha8Rng(seed)`. Freeze
+    /// the VLM with [`GeomVla::with_frozen_vlm`], as the paper does with pretrained Florence-2
+    /// weights.
     pub fn trajectory_loss(
         &self,
         obs: &Observation,
@@ -142,11 +189,18 @@ impl GeomVla {
             )));
         }
         let dev = &self.device;
-        let vlm = self.encode_vlm(&obs)?;
-        let anchors = lift_anchors(&obs.views[0], tcfg.anchor_grid)?;
+        let anchors = match lift_anchors(&obs.views[0], tcfg.anchor_grid) {
+            Ok(a) => a,
+            Err(ModelError::NoValidDepth { .. }) => return Ok(Tensor::zeros((), DType::F32, dev)?),
+            Err(e) => return Err(e.into()),
+        };
+        let kept = anchors.valid_indices();
+        // Only the front view's tokens enter stage one.
+        let vlm = self.encode_vlm(&obs, &[0])?;
         let ctx = self.trajectory_context(
             traj,
             &anchors,
+            &kept,
             &vlm.patches,
             &vlm.pooled_front,
             &vlm.language,
@@ -156,9 +210,18 @@ impl GeomVla {
         } else {
             tracks.increments.clone()
         };
-        let flat: Vec<f32> = increments.iter().flatten().copied().collect();
+        let n = kept.len();
+        let rows = |i: &usize| i * h..(i + 1) * h;
+        let flat: Vec<f32> = kept
+            .iter()
+            .flat_map(|i| increments[rows(i)].iter().flatten().copied())
+            .collect();
         let target = Tensor::from_vec(flat, (1, n, h, 3), dev)?;
-        let mask = Tensor::from_vec(tracks.mask.clone(), (1, n, h), dev)?;
+        let mask: Vec<f32> = kept
+            .iter()
+            .flat_map(|i| tracks.mask[rows(i)].iter().copied())
+            .collect();
+        let mask = Tensor::from_vec(mask, (1, n, h), dev)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let noise = normal(&mut rng, &[1, n, h, 3], dev)?;
         let tau = Tensor::new(&[rng.random::<f32>()], dev)?;

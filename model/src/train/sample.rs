@@ -21,6 +21,17 @@ pub struct TrackTarget {
 }
 
 impl TrackTarget {
+    /// Tracks that teach nothing: every entry masked (a front frame without valid depth,
+    /// whose anchors have no 3D position to track).
+    pub fn masked(anchors: usize, horizon: usize) -> Self {
+        Self {
+            anchors,
+            horizon,
+            increments: vec![[0.0; 3]; anchors * horizon],
+            mask: vec![0.0; anchors * horizon],
+        }
+    }
+
     /// Checks the buffer sizes and that every valid increment is finite.
     pub fn validate(&self) -> Result<(), String> {
         let n = self.anchors * self.horizon;

@@ -207,6 +207,8 @@ pub struct StepReport {
     pub flow: f64,
     /// Mean gripper BCE (stage two; 0 in stage one).
     pub bce: f64,
+    /// Mean joint-angle flow loss (stage two of GeomVLA-JA; 0 otherwise).
+    pub joint: f64,
     /// Global gradient norm before clipping.
     pub grad_norm: f64,
     /// Samples the step saw.
@@ -219,18 +221,19 @@ pub struct StepReport {
 
 impl StepReport {
     /// The CSV header matching [`StepReport::csv_row`].
-    pub const CSV_HEADER: &'static str = "step,lr,loss,flow,bce,grad_norm,samples,samples_per_s,data_ms,forward_ms,backward_ms,optimizer_ms";
+    pub const CSV_HEADER: &'static str = "step,lr,loss,flow,bce,joint,grad_norm,samples,samples_per_s,data_ms,forward_ms,backward_ms,optimizer_ms";
 
     /// One CSV row.
     pub fn csv_row(&self) -> String {
         let t = &self.times;
         format!(
-            "{},{:.6e},{:.6},{:.6},{:.6},{:.6},{},{:.4},{:.2},{:.2},{:.2},{:.2}",
+            "{},{:.6e},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.4},{:.2},{:.2},{:.2},{:.2}",
             self.step,
             self.lr,
             self.loss,
             self.flow,
             self.bce,
+            self.joint,
             self.grad_norm,
             self.samples,
             self.samples_per_s,
@@ -439,8 +442,8 @@ impl Trainer {
             .collect()
     }
 
-    /// One sample's loss terms `(total, flow, bce)`.
-    fn sample_loss(&self, s: &Sample, seed: u64) -> Result<(Tensor, f64, f64), TrainError> {
+    /// One sample's loss terms `(total, [flow, bce, joint])`.
+    fn sample_loss(&self, s: &Sample, seed: u64) -> Result<(Tensor, [f64; 3]), TrainError> {
         let refused = |source: PolicyError| TrainError::Sample {
             origin: format!("{} frame {}", s.origin.episode, s.origin.frame),
             source,
@@ -458,7 +461,7 @@ impl Trainer {
                     .trajectory_loss(&s.observation, tracks, seed)
                     .map_err(refused)?;
                 let v = l.to_scalar::<f32>()? as f64;
-                Ok((l, v, 0.0))
+                Ok((l, [v, 0.0, 0.0]))
             }
             Stage::Policy => {
                 let l = self
@@ -467,7 +470,11 @@ impl Trainer {
                     .map_err(refused)?;
                 let flow = l.flow.to_scalar::<f32>()? as f64;
                 let bce = l.bce.to_scalar::<f32>()? as f64;
-                Ok((l.total, flow, bce))
+                let joint = match &l.joint {
+                    Some(j) => j.to_scalar::<f32>()? as f64,
+                    None => 0.0,
+                };
+                Ok((l.total, [flow, bce, joint]))
             }
         }
     }
@@ -486,10 +493,12 @@ impl Trainer {
         let vars: Vec<Var> = self.optimizer.vars().map(|(_, v)| v.clone()).collect();
         let mut grads: Vec<Option<Tensor>> = vec![None; vars.len()];
         let scale = 1.0 / per_step as f64;
-        let (mut loss, mut flow, mut bce) = (0.0, 0.0, 0.0);
+        let mut loss = 0.0;
+        let mut terms = [0.0; 3];
         for (j, &i) in picked.iter().enumerate() {
             let t = Instant::now();
-            let (total, f, b) = self.sample_loss(&samples[i], sample_seed(o.seed, self.step, j))?;
+            let (total, parts) =
+                self.sample_loss(&samples[i], sample_seed(o.seed, self.step, j))?;
             times.forward_ms += ms(t);
             let t = Instant::now();
             let store = (total.clone() * scale)?.backward()?;
@@ -505,9 +514,11 @@ impl Trainer {
             }
             times.backward_ms += ms(t);
             loss += total.to_scalar::<f32>()? as f64 * scale;
-            flow += f * scale;
-            bce += b * scale;
+            for (acc, p) in terms.iter_mut().zip(parts) {
+                *acc += p * scale;
+            }
         }
+        let [flow, bce, joint] = terms;
         let t = Instant::now();
         let grad_norm = clip_global_norm(&mut grads, o.clip_norm)?;
         let lr = o.schedule().at(self.step);
@@ -521,6 +532,7 @@ impl Trainer {
             loss,
             flow,
             bce,
+            joint,
             grad_norm,
             samples: per_step,
             times,

@@ -66,6 +66,9 @@ pub struct EpisodeOutcome {
     pub mean_query_ms: f64,
     /// Steps whose IK target was not reached exactly (the closest pose was commanded).
     pub ik_misses: usize,
+    /// Queries that left a camera view out for lack of valid depth (the policy acted on the
+    /// others; each warning was logged).
+    pub views_dropped: usize,
     /// Why the episode stopped early (the policy refused an observation), if it did.
     pub aborted: Option<String>,
     /// The emergency stop was pressed: the follower holds and the run ends.
@@ -162,6 +165,7 @@ pub fn run_episode(
         queries: 0,
         mean_query_ms: 0.0,
         ik_misses: 0,
+        views_dropped: 0,
         aborted: None,
         emergency_stop: false,
     };
@@ -189,8 +193,8 @@ pub fn run_episode(
         let t = Instant::now();
         let policy_frame = match policy.query(&frame, station, seed ^ ((out.steps as u64) << 20)) {
             Ok((_, p)) => p,
-            // An observation the policy cannot use (e.g. a view with no valid depth) ends
-            // this episode as a failure; the run goes on with the next one.
+            // An observation the policy cannot use (e.g. no view with valid depth) ends this
+            // episode as a failure; the run goes on with the next one.
             Err(e @ ViewerError::Policy { .. }) => {
                 out.aborted = Some(e.to_string());
                 if let Some(l) = logger {
@@ -202,6 +206,9 @@ pub fn run_episode(
         };
         query_ms += t.elapsed().as_secs_f64() * 1e3;
         out.queries += 1;
+        if !policy_frame.warnings.is_empty() {
+            out.views_dropped += 1;
+        }
         let chunk = policy_frame.actions.first().cloned().unwrap_or_default();
         let execute = options
             .execute

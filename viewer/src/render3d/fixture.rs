@@ -68,6 +68,7 @@ pub fn synthetic_prediction(frame: &DebugFrame, horizon: usize, seed: u64) -> Po
         actions,
         trained: false,
         timings: Default::default(),
+        warnings: Vec::new(),
     }
 }
 

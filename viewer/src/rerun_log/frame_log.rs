@@ -264,12 +264,20 @@ fn log_prediction(rec: &RecordingStream, p: &PolicyFrame) -> RecordingStreamResu
             )
             .with_radii([0.004]),
     )?;
-    if !p.trajectories.is_empty() {
-        let h = p.trajectories[0].len().saturating_sub(1);
+    for w in &p.warnings {
+        rec.log(
+            paths::LOG,
+            &rerun::TextLog::new(w.as_str()).with_level(rerun::TextLogLevel::WARN),
+        )?;
+    }
+    // Anchors without valid depth have no trajectory (an empty entry).
+    let strips: Vec<&Vec<[f32; 3]>> = p.trajectories.iter().filter(|t| t.len() > 1).collect();
+    if !strips.is_empty() {
+        let h = strips[0].len().saturating_sub(1);
         rec.log(
             paths::TRAJECTORIES,
-            &rerun::LineStrips3D::new(p.trajectories.iter().map(|t| t.to_vec()))
-                .with_colors(p.trajectories.iter().map(|t| {
+            &rerun::LineStrips3D::new(strips.iter().map(|t| t.to_vec()))
+                .with_colors(strips.iter().map(|t| {
                     // A strip's colour says how far its anchor is predicted to move.
                     let motion = match (t.first(), t.last()) {
                         (Some(a), Some(b)) => {
@@ -283,7 +291,7 @@ fn log_prediction(rec: &RecordingStream, p: &PolicyFrame) -> RecordingStreamResu
                 .with_radii([0.0015]),
         )?;
         let (mut pts, mut cols) = (Vec::new(), Vec::new());
-        for t in &p.trajectories {
+        for t in &strips {
             for (k, q) in t.iter().enumerate().skip(1) {
                 pts.push(*q);
                 cols.push(color(colormap::future_step(k, h)));

@@ -3,9 +3,10 @@
 
 use std::path::Path;
 
+use geomvla_model::error::ModelError;
 use geomvla_model::lifting::{LiftedGrid, lift_anchors};
 use geomvla_model::observation::Observation;
-use geomvla_model::train::{Sample, SampleOrigin};
+use geomvla_model::train::{Sample, SampleOrigin, TrackTarget};
 use geomvla_recorder::episode::camera_frame_id;
 
 use super::actions::ArmSeries;
@@ -27,9 +28,11 @@ use crate::scene::step_cameras;
 ///   end), grippers binarised (see `ArmSeries::target`).
 /// - Tracks: per `opts.tracks` ([`sim_tracks`], [`npz_tracks`]).
 ///
-/// Every error names the file: a view or arm the episode lacks (listing what it has), a view
-/// without valid depth at a frame, missing body ids or body poses for simulator tracks, a
-/// missing or malformed pseudo-label file.
+/// A view without valid depth at a frame is kept as it is (the policy leaves it out of that
+/// step, in training as at inference); a front frame without any gives fully masked tracks.
+///
+/// Every error names the file: a view or arm the episode lacks (listing what it has), missing
+/// body ids or body poses for simulator tracks, a missing or malformed pseudo-label file.
 pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>, ViewerError> {
     opts.check(path)?;
     let source = EpisodeSource::open(path)?;
@@ -67,9 +70,15 @@ pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>,
             proprio: arms.proprio(i).map_err(at)?,
             instruction: meta.instruction.clone(),
         };
-        let anchors = || -> Result<LiftedGrid, ViewerError> {
-            lift_anchors(&observation.views[0], opts.anchor_grid).map_err(|e| at(e.to_string()))
+        // `None`: the front frame has no valid depth, so its anchors have no 3D position.
+        let anchors = || -> Result<Option<LiftedGrid>, ViewerError> {
+            match lift_anchors(&observation.views[0], opts.anchor_grid) {
+                Ok(a) => Ok(Some(a)),
+                Err(ModelError::NoValidDepth { .. }) => Ok(None),
+                Err(e) => Err(at(e.to_string())),
+            }
         };
+        let untracked = || TrackTarget::masked(opts.anchor_grid.pow(2), opts.track_horizon);
         let tracks = match &tracks_from {
             Tracks::None => None,
             Tracks::Simulator(timeline) => {
@@ -84,24 +93,24 @@ pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>,
                         parent.unwrap_or("?")
                     )));
                 }
-                Some(sim_tracks::frame_tracks(
-                    path,
-                    &frames,
-                    t,
-                    &anchors()?,
-                    timeline,
-                    opts,
-                    max_gap_ns,
-                )?)
+                Some(match anchors()? {
+                    Some(a) => {
+                        sim_tracks::frame_tracks(path, &frames, t, &a, timeline, opts, max_gap_ns)?
+                    }
+                    None => untracked(),
+                })
             }
-            Tracks::Tracker(dir) => Some(npz_tracks::frame_tracks(
-                dir,
-                path,
-                t,
-                &anchors()?,
-                &observation.views[0].t_base_cam,
-                opts.track_horizon,
-            )?),
+            Tracks::Tracker(dir) => Some(match anchors()? {
+                Some(a) => npz_tracks::frame_tracks(
+                    dir,
+                    path,
+                    t,
+                    &a,
+                    &observation.views[0].t_base_cam,
+                    opts.track_horizon,
+                )?,
+                None => untracked(),
+            }),
         };
         samples.push(Sample {
             origin: SampleOrigin {
