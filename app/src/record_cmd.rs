@@ -302,6 +302,12 @@ pub fn report_text(report: &SessionReport) -> String {
         report.control.skipped,
         report.control.dropped_ticks
     );
+    if let Some(why) = &report.control.first_rejection {
+        text += &format!(
+            "leader readings rejected on {} ticks (the follower held); first: {why}\n",
+            report.control.rejected_ticks
+        );
+    }
     match &report.control.realtime {
         Some(Ok(())) => text += "control thread: SCHED_FIFO (real-time)\n",
         Some(Err(e)) => text += &format!("control thread: normal scheduling ({e})\n"),

@@ -96,7 +96,7 @@ pub fn run(args: RunArgs) -> Result<String> {
     };
     let report = |o: &EpisodeOutcome| {
         eprintln!(
-            "episode {}: {} after {} steps ({} queries, {:.1} ms each){}",
+            "episode {}: {} after {} steps ({} queries, {:.1} ms each){}{}{}",
             o.seed,
             if o.success { "success" } else { "failure" },
             o.steps,
@@ -106,7 +106,13 @@ pub fn run(args: RunArgs) -> Result<String> {
                 " — EMERGENCY STOP"
             } else {
                 ""
-            }
+            },
+            o.stop_action
+                .as_ref()
+                .map_or(String::new(), |a| format!(": {a}")),
+            o.aborted
+                .as_ref()
+                .map_or(String::new(), |a| format!("; stopped: {a}"))
         );
     };
     let outcomes = match args.robot {

@@ -332,6 +332,10 @@ impl ControlThread {
                 }
                 let recording = lifecycle.recording();
                 let rec = self.control.tick(stamp, recording)?;
+                if let Some(why) = &rec.rejected {
+                    report.rejected_ticks += 1;
+                    report.first_rejection.get_or_insert_with(|| why.clone());
+                }
                 if recording {
                     ep.step += 1;
                     if self.sink.record_tick(rec.to_tick()) == Some(false) {

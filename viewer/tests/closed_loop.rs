@@ -1,14 +1,21 @@
 //! The closed loop on the simulated station: chunk steps become joint targets through IK,
-//! every executed step stays within the joint limits, and the run logs what it did.
+//! every command stays within the follower's limits and per-tick step (and moves in by at
+//! most a step from outside them), a non-finite IK answer holds the follower, and the run
+//! logs what it did.
 
 mod fixture;
 
 use fixture::*;
+use geomvla_recorder::arm::{ArmError, JOINTS, JointLimits, JointState};
 use geomvla_recorder::sim::{SimWorld, Task};
-use geomvla_viewer::closed_loop::{RunOptions, joint_targets, run_sim};
+use geomvla_recorder::teleop::{Pacing, Robot, SimRobot};
+use geomvla_viewer::closed_loop::{
+    EpisodeOutcome, LoopRobot, RunOptions, SimFrames, joint_targets, run_episode, run_sim,
+};
 use geomvla_viewer::debug_frame::EePathStep;
 use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::rerun_log::{FrameLogOptions, Logger, SinkSpec, blueprint, open_sink};
+use nalgebra::Isometry3;
 
 #[test]
 fn a_chunk_step_at_a_reachable_pose_gives_back_its_joints() {
@@ -38,7 +45,7 @@ fn a_chunk_step_at_a_reachable_pose_gives_back_its_joints() {
 }
 
 #[test]
-fn a_closed_loop_run_stays_within_limits_and_logs_every_step() {
+fn a_closed_loop_run_logs_every_step() {
     let dir = tempfile::tempdir().unwrap();
     let policy = PolicyRunner::load(tiny_checkpoint(dir.path())).unwrap();
     let station = small_station();
@@ -79,26 +86,181 @@ fn a_closed_loop_run_stays_within_limits_and_logs_every_step() {
     );
     let chunks = chunks(&opened.memory.unwrap().take());
     assert!(!chunks.is_empty());
-    // The follower never left its limits (the world clamps every command).
-    let world_limits = SimWorld::new(station.clone(), Task::StackBlocks.layout(4))
-        .limits(0)
-        .to_owned();
+    // Every logged joint angle is a finite measured position (the loop's own clamps are
+    // tested on its commands below: the world clamps whatever it is sent).
     let scalar = rerun::Scalars::descriptor_scalars().component;
-    for (j, name) in geomvla_recorder::arm::JOINT_NAMES.iter().enumerate() {
+    let mut logged = 0;
+    for name in geomvla_recorder::arm::JOINT_NAMES {
         let entity = geomvla_viewer::rerun_log::paths::joint_scalar("right", name);
         for c in chunks
             .iter()
             .filter(|c| c.entity_path().to_string().trim_start_matches('/') == entity)
         {
             for v in c.iter_component::<rerun::components::Scalar>(scalar) {
-                let x = v[0].0.0;
-                assert!(
-                    x >= world_limits.lower[j] - 1e-9 && x <= world_limits.upper[j] + 1e-9,
-                    "{name} = {x}"
-                );
+                assert!(v[0].0.0.is_finite(), "{name} = {}", v[0].0.0);
+                logged += 1;
             }
         }
     }
+    assert!(logged > 0);
+}
+
+/// The simulated follower behind a probe: it reports `limits` (narrower than the world's, as
+/// a rig with a tight range), records every command the closed loop sends, and from the
+/// `nan_reads_after`-th command on reads its shoulder as NaN (a broken encoder reading).
+struct Probe {
+    inner: SimRobot,
+    limits: JointLimits,
+    commands: Vec<[f64; JOINTS]>,
+    nan_reads_after: Option<usize>,
+}
+
+impl Robot for Probe {
+    fn arm_name(&self) -> &str {
+        self.inner.arm_name()
+    }
+    fn limits(&self) -> JointLimits {
+        self.limits
+    }
+    fn read(&mut self) -> Result<JointState, ArmError> {
+        let mut s = self.inner.read()?;
+        if self
+            .nan_reads_after
+            .is_some_and(|n| self.commands.len() >= n)
+        {
+            s.position[1] = f64::NAN;
+        }
+        Ok(s)
+    }
+    fn command(&mut self, target: &[f64; JOINTS]) -> Result<(), ArmError> {
+        self.commands.push(*target);
+        self.inner.command(target)
+    }
+    fn step(&mut self) {
+        self.inner.step();
+    }
+    fn world(&self) -> Option<&SimWorld> {
+        self.inner.world()
+    }
+    fn ee_pose(&self, state: &JointState) -> Option<Isometry3<f64>> {
+        self.inner.ee_pose(state)
+    }
+}
+
+fn run_probe(probe: &mut Probe, steps: usize, execute: usize) -> EpisodeOutcome {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = PolicyRunner::load(tiny_checkpoint(dir.path())).unwrap();
+    let station = small_station();
+    let mut frames = SimFrames::default();
+    let options = RunOptions {
+        episodes: 1,
+        seed: 4,
+        max_steps: steps,
+        execute: Some(execute),
+        ..RunOptions::default()
+    };
+    let mut r = LoopRobot {
+        robot: probe,
+        frames: &mut frames,
+        events: None,
+        pacing: Pacing::Simulated,
+        station: &station,
+    };
+    run_episode(
+        &mut r,
+        &policy,
+        None,
+        &options,
+        Task::StackBlocks.instruction(),
+        4,
+        &mut 0,
+        &|_| None,
+    )
+    .unwrap()
+}
+
+/// A follower whose limits lie a little above its start pose on every arm joint (below it on
+/// the gripper), in a band too narrow for any policy target: every command moves toward the
+/// limits by at most the step (one control period of the URDF velocity), gets in within
+/// three ticks and stays in, whatever the policy asks.
+#[test]
+fn every_command_of_the_closed_loop_stays_within_the_followers_limits_and_step() {
+    let station = small_station();
+    let inner = SimRobot::new(station, Task::StackBlocks, 4);
+    let world = inner.limits();
+    let start = inner.world().unwrap().joint_state(0).position;
+    let mut limits = world;
+    for (i, q) in start.iter().enumerate() {
+        let (lo, hi) = if i < 6 { (0.15, 0.16) } else { (-0.26, -0.25) };
+        limits.lower[i] = q + lo;
+        limits.upper[i] = q + hi;
+        assert!(limits.lower[i] > world.lower[i] && limits.upper[i] < world.upper[i]);
+    }
+    let mut probe = Probe {
+        inner,
+        limits,
+        commands: Vec::new(),
+        nan_reads_after: None,
+    };
+    let o = run_probe(&mut probe, 12, 3);
+    assert_eq!((o.steps, o.aborted.as_deref()), (12, None));
+    assert_eq!(probe.commands.len(), 12);
+    let outside = |i: usize, x: f64| (x - x.clamp(limits.lower[i], limits.upper[i])).abs();
+    let mut prev = start;
+    for (k, c) in probe.commands.iter().enumerate() {
+        for i in 0..JOINTS {
+            let step = (c[i] - prev[i]).abs();
+            assert!(
+                step <= limits.max_step[i] + 1e-9,
+                "command {k} joint {i}: step {step} > {}",
+                limits.max_step[i]
+            );
+            let (before, after) = (outside(i, prev[i]), outside(i, c[i]));
+            assert!(
+                after == 0.0 || after < before,
+                "command {k} joint {i}: {} -> {} is not toward [{}, {}]",
+                prev[i],
+                c[i],
+                limits.lower[i],
+                limits.upper[i]
+            );
+            if k >= 2 {
+                assert_eq!(after, 0.0, "command {k} joint {i}: {} still outside", c[i]);
+            }
+        }
+        prev = *c;
+    }
+    // The world was told exactly that (its own, wider limits left it as it was).
+    assert_eq!(probe.inner.world().unwrap().arms[0].target, prev);
+}
+
+/// A follower that starts reading NaN after the first command: the IK seeded from it answers
+/// NaN, which never becomes a command: the follower is told to hold its last target and the
+/// episode ends saying why.
+#[test]
+fn a_non_finite_ik_answer_holds_the_follower_and_ends_the_episode() {
+    let station = small_station();
+    let inner = SimRobot::new(station, Task::StackBlocks, 4);
+    let limits = inner.limits();
+    let mut probe = Probe {
+        inner,
+        limits,
+        commands: Vec::new(),
+        nan_reads_after: Some(1),
+    };
+    let o = run_probe(&mut probe, 12, 4);
+    let why = o.aborted.as_deref().unwrap_or_else(|| panic!("{o:?}"));
+    assert!(
+        why.contains("non-finite IK joint target shoulder = NaN"),
+        "{why}"
+    );
+    assert_eq!(o.steps, 1);
+    assert_eq!(probe.commands.len(), 2, "{:?}", probe.commands);
+    assert_eq!(
+        probe.commands[1], probe.commands[0],
+        "the follower must hold"
+    );
+    assert!(probe.commands.iter().flatten().all(|v| v.is_finite()));
 }
 
 /// The closed-loop executor is not what stands between a policy and success: a policy that

@@ -15,7 +15,7 @@ use super::control_table::{self as ct, PRESENT_BLOCK_ADDRESS, PRESENT_BLOCK_LEN}
 use super::error::DxlError;
 use super::packet::BROADCAST_ID;
 use super::rig::{ArmConfig, FailurePolicy, JointMode};
-use crate::arm::{Arm, ArmError, JOINTS, JointState};
+use crate::arm::{Arm, ArmError, FailSafeAction, JOINTS, JointState};
 
 /// What the arm did to stay safe after a failure.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -393,5 +393,19 @@ impl Arm for DynamixelArm {
             });
         }
         Ok(())
+    }
+
+    /// The rig's failure policy, applied now as after a bus failure: hold (every goal := the
+    /// present position, read afresh where possible; torque off if the arm was never read)
+    /// or torque off.
+    fn fail_safe(&mut self) -> Result<FailSafeAction, ArmError> {
+        match self.make_safe(&[]) {
+            SafetyOutcome::Held => Ok(FailSafeAction::Held),
+            SafetyOutcome::TorqueOff => Ok(FailSafeAction::TorqueOff),
+            SafetyOutcome::Failed(why) => Err(ArmError::Communication {
+                arm: self.config.name.clone(),
+                message: format!("failure action failed: {why}"),
+            }),
+        }
     }
 }

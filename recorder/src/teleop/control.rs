@@ -41,6 +41,9 @@ pub struct TickRecord {
     pub leader_target: [f64; JOINTS],
     /// The clamped follower command sent.
     pub command: [f64; JOINTS],
+    /// Why the leader's reading was rejected and the follower held (its last command sent
+    /// again), if it was: a NaN or infinite leader position never becomes a goal.
+    pub rejected: Option<String>,
     /// T_armbase_ee of the measured follower state.
     pub ee_pose: Option<Isometry3<f64>>,
     /// The leader finished its demonstration.
@@ -72,14 +75,15 @@ pub struct ControlLoop {
 }
 
 impl ControlLoop {
-    /// A loop at `control_hz` with the follower's limits.
+    /// A loop at `control_hz` with the follower's limits, each step capped at one control
+    /// period of the follower's velocity limits ([`Robot::control_limits`]).
     pub fn new(
         robot: Box<dyn Robot>,
         leader: Box<dyn Leader>,
         gripper: crate::station::GripperCalibration,
         control_hz: f64,
     ) -> Self {
-        let limits = robot.limits();
+        let limits = robot.control_limits(control_hz);
         Self {
             robot,
             leader,
@@ -119,7 +123,9 @@ impl ControlLoop {
         self.last_command = None;
     }
 
-    /// One tick: read follower → read leader → map → clamp → command.
+    /// One tick: read follower → read leader → map → clamp → command. A leader reading
+    /// with a NaN or infinite position is rejected: the follower holds (the last command is
+    /// sent again) and [`TickRecord::rejected`] says why.
     pub fn tick(&mut self, stamp_ns: u64, recording: bool) -> Result<TickRecord, TeleopError> {
         let follower = self.robot.read()?;
         let previous = match self.last_command {
@@ -134,7 +140,16 @@ impl ControlLoop {
             dt: self.dt,
         };
         let out = self.leader.read(&input)?;
-        let command = self.mapping.follower_command(&previous, &out.target);
+        let (command, rejected) = match self.mapping.checked_command(&previous, &out.target) {
+            Ok(c) => (c, None),
+            Err(why) => (
+                previous,
+                Some(format!(
+                    "leader {}: {why}; follower held",
+                    self.leader.name()
+                )),
+            ),
+        };
         self.robot.command(&command)?;
         self.last_command = Some(command);
         Ok(TickRecord {
@@ -143,6 +158,7 @@ impl ControlLoop {
             leader: out.state,
             leader_target: out.target,
             command,
+            rejected,
             ee_pose: self.robot.ee_pose(&follower),
             leader_done: out.done,
         })
@@ -165,6 +181,10 @@ pub struct ControlReport {
     pub jitter: JitterStats,
     /// Ticks the writer dropped.
     pub dropped_ticks: u64,
+    /// Ticks whose leader reading was rejected (NaN or infinite) and the follower held.
+    pub rejected_ticks: u64,
+    /// Why the first rejected tick was rejected.
+    pub first_rejection: Option<String>,
     /// `Ok` when the loop ran under `SCHED_FIFO`, else why it could not (real-time pacing
     /// only; `None` in simulated time).
     pub realtime: Option<Result<(), String>>,

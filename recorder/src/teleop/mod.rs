@@ -12,7 +12,7 @@ pub use clock::{Clock, JitterStats, Pacing, TickTiming, Ticker};
 pub use control::{ControlLoop, ControlReport, RecordingSink, TeleopError, TickRecord};
 pub use robot::{ArmRobot, Robot, SimRobot};
 
-use crate::arm::{ARM_JOINTS, JOINTS, JointLimits};
+use crate::arm::{ARM_JOINTS, JOINTS, JointLimits, first_non_finite};
 use crate::station::GripperCalibration;
 
 /// Follower joint targets for leader joint positions.
@@ -39,5 +39,23 @@ impl TeleopMapping {
     ) -> [f64; JOINTS] {
         self.limits
             .clamp_step(previous, &leader_to_follower(leader, &self.gripper))
+    }
+
+    /// [`Self::follower_command`], or `Err` naming the joint when a leader position (or its
+    /// mapped follower target) is NaN or infinite: such a reading is rejected as a whole,
+    /// nothing of it may reach a servo.
+    pub fn checked_command(
+        &self,
+        previous: &[f64; JOINTS],
+        leader: &[f64; JOINTS],
+    ) -> Result<[f64; JOINTS], String> {
+        if let Some(bad) = first_non_finite(leader) {
+            return Err(format!("non-finite leader position {bad}"));
+        }
+        let mapped = leader_to_follower(leader, &self.gripper);
+        if let Some(bad) = first_non_finite(&mapped) {
+            return Err(format!("non-finite follower target {bad}"));
+        }
+        Ok(self.limits.clamp_step(previous, &mapped))
     }
 }

@@ -2,7 +2,7 @@
 
 use nalgebra::Isometry3;
 
-use crate::arm::{ARM_JOINTS, Arm, ArmError, JOINTS, JointLimits, JointState};
+use crate::arm::{ARM_JOINTS, Arm, ArmError, FailSafeAction, JOINTS, JointLimits, JointState};
 use crate::robot::ArmModel;
 use crate::sim::{SimWorld, Task};
 use crate::station::StationConfig;
@@ -13,6 +13,19 @@ pub trait Robot: Send {
     fn arm_name(&self) -> &str;
     /// Position limits and per-tick step of the follower.
     fn limits(&self) -> JointLimits;
+    /// Joint velocity limits (rad/s) where known (the URDF's), `INFINITY` for a joint
+    /// without one; `None` when [`Self::limits`] already account for them.
+    fn velocity_limits(&self) -> Option<[f64; JOINTS]> {
+        None
+    }
+    /// The limits a loop at `control_hz` clamps with: [`Self::limits`] with every step
+    /// capped at one control period of [`Self::velocity_limits`].
+    fn control_limits(&self, control_hz: f64) -> JointLimits {
+        match self.velocity_limits() {
+            Some(v) => self.limits().with_velocity_limits(&v, control_hz),
+            None => self.limits(),
+        }
+    }
     /// Reads the follower's joint state.
     fn read(&mut self) -> Result<JointState, ArmError>;
     /// Sends clamped joint targets.
@@ -28,6 +41,14 @@ pub trait Robot: Send {
     fn prepare_episode(&mut self, _seed: u64) {}
     /// T_base_ee for a follower state, where the kinematics are known.
     fn ee_pose(&self, state: &JointState) -> Option<Isometry3<f64>>;
+    /// The follower's failure action (hold or torque off, see [`Arm::fail_safe`]) for when
+    /// reading or commanding it failed. Default: there is none (an error says so).
+    fn fail_safe(&mut self) -> Result<FailSafeAction, ArmError> {
+        Err(ArmError::Config {
+            arm: self.arm_name().to_string(),
+            message: "no failure action".into(),
+        })
+    }
 }
 
 /// The simulated station driven as a robot: arm 0 is the follower.
@@ -76,6 +97,12 @@ impl Robot for SimRobot {
         self.world = SimWorld::new(self.world.station.clone(), self.task.layout(seed));
         self.world.time_ns = time;
     }
+    /// Holds: the simulated arm's targets become its present position.
+    fn fail_safe(&mut self) -> Result<FailSafeAction, ArmError> {
+        let q = self.world.joint_state(0).position;
+        self.world.command(0, &q);
+        Ok(FailSafeAction::Held)
+    }
     fn ee_pose(&self, state: &JointState) -> Option<Isometry3<f64>> {
         let cfg = &self.world.station.arms[0];
         let q: [f64; ARM_JOINTS] = std::array::from_fn(|i| state.position[i]);
@@ -115,8 +142,19 @@ impl Robot for ArmRobot {
     fn command(&mut self, target: &[f64; JOINTS]) -> Result<(), ArmError> {
         self.arm.command(target)
     }
+    /// The arm joints' URDF velocity limits, where the kinematic model is known (the
+    /// gripper's motor angle has none there).
+    fn velocity_limits(&self) -> Option<[f64; JOINTS]> {
+        let v = self.model.as_ref()?.arm_velocity_limits();
+        Some(std::array::from_fn(|i| {
+            if i < ARM_JOINTS { v[i] } else { f64::INFINITY }
+        }))
+    }
     fn ee_pose(&self, state: &JointState) -> Option<Isometry3<f64>> {
         let q: [f64; ARM_JOINTS] = std::array::from_fn(|i| state.position[i]);
         self.model.as_ref().map(|m| m.ee_pose(&q))
+    }
+    fn fail_safe(&mut self) -> Result<FailSafeAction, ArmError> {
+        self.arm.fail_safe()
     }
 }

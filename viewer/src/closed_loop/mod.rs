@@ -9,7 +9,7 @@ pub mod frames;
 use std::sync::Arc;
 use std::time::Instant;
 
-use geomvla_recorder::arm::{JOINTS, JointState};
+use geomvla_recorder::arm::{JOINTS, JointState, first_non_finite};
 use geomvla_recorder::lifecycle::{EventSource, LifecycleEvent};
 use geomvla_recorder::robot::IkOptions;
 use geomvla_recorder::sim::Task;
@@ -73,6 +73,9 @@ pub struct EpisodeOutcome {
     pub aborted: Option<String>,
     /// The emergency stop was pressed: the follower holds and the run ends.
     pub emergency_stop: bool,
+    /// What the emergency stop did to the follower, when it was pressed: held at its
+    /// present position, or why that failed and what the failure action did instead.
+    pub stop_action: Option<String>,
 }
 
 /// Joint targets that reach `step` (world frame) from the joints `now`: IK for the six arm
@@ -99,6 +102,35 @@ pub fn joint_targets(
         .gripper
         .follower_unnormalize(step.gripper_open.clamp(0.0, 1.0));
     (out, exact)
+}
+
+/// [`joint_targets`] for a chunk step whose pose and gripper are finite, or why not: `Err`
+/// names the non-finite part of the step or of the IK answer.
+fn finite_targets(
+    arm: &ArmConfig,
+    now: &[f64; JOINTS],
+    step: &EePathStep,
+) -> Result<([f64; JOINTS], bool), String> {
+    let t = step.pose.translation.vector;
+    let q = step.pose.rotation.coords;
+    if !(t.iter().all(|v| v.is_finite()) && q.iter().all(|v| v.is_finite())) {
+        return Err(format!(
+            "non-finite end-effector pose from the policy (translation {:?}, rotation {:?})",
+            t.as_slice(),
+            q.as_slice()
+        ));
+    }
+    if !step.gripper_open.is_finite() {
+        return Err(format!(
+            "non-finite gripper openness {} from the policy",
+            step.gripper_open
+        ));
+    }
+    let (target, exact) = joint_targets(arm, now, step);
+    match first_non_finite(&target) {
+        Some(bad) => Err(format!("non-finite IK joint target {bad}")),
+        None => Ok((target, exact)),
+    }
 }
 
 /// One robot, its cameras and (for real robots) the operator's keys.
@@ -157,7 +189,8 @@ pub fn run_episode(
     let arm = &station.arms[0];
     let model = Arc::new(arm.follower.clone());
     let hz = station.control_hz;
-    let limits = r.robot.limits();
+    // The step is also capped at one control period of the follower's velocity limits.
+    let limits = r.robot.control_limits(hz);
     let mut out = EpisodeOutcome {
         seed,
         success: false,
@@ -168,6 +201,7 @@ pub fn run_episode(
         views_dropped: 0,
         aborted: None,
         emergency_stop: false,
+        stop_action: None,
     };
     let mut keys = Keys::default();
     let mut state: JointState = r.robot.read().map_err(robot_err)?;
@@ -226,8 +260,22 @@ pub fn run_episode(
             if keys.stop {
                 break 'episode;
             }
-            let (target, exact) = joint_targets(arm, &state.position, step);
-            out.ik_misses += usize::from(!exact);
+            // A NaN or infinite action (or IK answer) never becomes a goal: the follower
+            // holds its last safe target and the episode ends saying why.
+            let target = match finite_targets(arm, &state.position, step) {
+                Ok((target, exact)) => {
+                    out.ik_misses += usize::from(!exact);
+                    target
+                }
+                Err(why) => {
+                    out.aborted = Some(format!(
+                        "chunk step {}: {why}; the follower holds its last target",
+                        out.steps
+                    ));
+                    r.robot.command(&last_command).map_err(robot_err)?;
+                    break 'episode;
+                }
+            };
             // Joint limits and the per-tick step before anything reaches the robot.
             let target = limits.clamp_step(&last_command, &target);
             r.robot.command(&target).map_err(robot_err)?;
@@ -250,11 +298,23 @@ pub fn run_episode(
         }
     }
     if keys.stop {
-        // Emergency stop: hold where the follower is now.
+        // Emergency stop: hold where the follower is now; if it cannot be read or commanded,
+        // the driver's failure action (hold or torque off, as the rig says).
         out.emergency_stop = true;
-        if let Ok(s) = r.robot.read() {
-            let _ = r.robot.command(&s.position);
-        }
+        let held = match r.robot.read() {
+            Ok(s) => r
+                .robot
+                .command(&s.position)
+                .map_err(|e| format!("the hold command failed ({e})")),
+            Err(e) => Err(format!("the follower could not be read ({e})")),
+        };
+        out.stop_action = Some(match held {
+            Ok(()) => "held at its present position".to_string(),
+            Err(why) => match r.robot.fail_safe() {
+                Ok(action) => format!("{why}; failure action: {action}"),
+                Err(e) => format!("{why}; FAILURE ACTION FAILED: {e}"),
+            },
+        });
     }
     out.success = keys.mark.or(success(&*r.robot)).unwrap_or(false);
     out.mean_query_ms = query_ms / out.queries.max(1) as f64;
@@ -270,11 +330,9 @@ pub fn run_episode(
                 out.aborted
                     .as_ref()
                     .map_or(String::new(), |a| format!(" (stopped: {a})")),
-                if out.emergency_stop {
-                    " (EMERGENCY STOP)"
-                } else {
-                    ""
-                }
+                out.stop_action
+                    .as_ref()
+                    .map_or(String::new(), |a| format!(" (EMERGENCY STOP: {a})"))
             ),
         );
     }
