@@ -92,6 +92,12 @@ pub fn run(command: EvalCommand) -> Result<String> {
     Ok(serde_json::to_string_pretty(&v)? + "\n")
 }
 
+/// Mean of `values`; `None` when there are none.
+fn mean_of(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| sum / n as f64)
+}
+
 fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
     let station = crate::sim_cmd::load_station(a.station.as_deref())?;
     let task = Task::from_name(&a.task)?;
@@ -129,10 +135,15 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
         &options,
         |o: &EpisodeOutcome| {
             eprintln!(
-                "seed {}: {} after {} steps",
+                "seed {}: {} after {} steps{}",
                 o.seed,
                 if o.success { "success" } else { "failure" },
-                o.steps
+                o.steps,
+                o.progress.map_or(String::new(), |p| format!(
+                    " (tool came within {:.1} cm of an object, held one for {} steps)",
+                    p.closest_approach_m * 100.0,
+                    p.steps_holding
+                ))
             );
         },
     )?;
@@ -150,6 +161,11 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
         "successes": ok,
         "episodes": outcomes.len(),
         "success_rate": ok as f64 / outcomes.len().max(1) as f64,
+        "mean_closest_approach_m": mean_of(outcomes.iter().filter_map(|o| o.progress.map(|p| p.closest_approach_m))),
+        "episodes_holding_an_object": outcomes
+            .iter()
+            .filter(|o| o.progress.is_some_and(|p| p.steps_holding > 0))
+            .count(),
         "per_episode": outcomes.iter().map(|o| json!({
             "seed": o.seed,
             "success": o.success,
@@ -158,6 +174,8 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
             "mean_query_ms": o.mean_query_ms,
             "ik_misses": o.ik_misses,
             "queries_with_a_view_dropped": o.views_dropped,
+            "closest_approach_m": o.progress.map(|p| p.closest_approach_m),
+            "steps_holding_an_object": o.progress.map(|p| p.steps_holding),
             "aborted": o.aborted,
         })).collect::<Vec<_>>(),
     }))

@@ -12,9 +12,8 @@ use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::replay::{ReplayOptions, replay};
 
 /// Closed-loop successes of the built-in policy on stack_blocks layouts 1000–1004, as
-/// measured with `geomvla eval sim --episodes 20 --seed 1000` (0 of 20: every episode stops
-/// when the policy brings the wrist camera so close to the table that its view has no valid
-/// depth, which the model still refuses).
+/// measured with `geomvla eval sim --episodes 20 --seed 1000` (0 of 20: the policy follows
+/// the demonstrations to within about 5 cm per chunk, not the 1 cm a block needs).
 const CLOSED_LOOP_SUCCESSES: usize = 0;
 
 fn replay_error_mm(source: &EpisodeSource, policy: &PolicyRunner) -> f64 {
@@ -93,4 +92,12 @@ fn the_built_in_policy_is_trained_and_beats_an_untrained_one_on_unseen_layouts()
     .unwrap();
     let ok = outcomes.iter().filter(|o| o.success).count();
     assert_eq!(ok, CLOSED_LOOP_SUCCESSES, "{outcomes:#?}");
+    // The policy brings the wrist camera so close to the table that some queries have no
+    // wrist depth: they go on with the front view, and no episode stops early.
+    assert!(
+        outcomes
+            .iter()
+            .all(|o| o.aborted.is_none() && o.steps == 900),
+        "{outcomes:#?}"
+    );
 }

@@ -12,7 +12,7 @@ use std::time::Instant;
 use geomvla_recorder::arm::{JOINTS, JointState, first_non_finite};
 use geomvla_recorder::lifecycle::{EventSource, LifecycleEvent};
 use geomvla_recorder::robot::IkOptions;
-use geomvla_recorder::sim::Task;
+use geomvla_recorder::sim::{SimWorld, Task};
 use geomvla_recorder::station::{ArmConfig, StationConfig};
 use geomvla_recorder::teleop::{Clock, Pacing, Robot, SimRobot, Ticker};
 
@@ -76,6 +76,37 @@ pub struct EpisodeOutcome {
     /// What the emergency stop did to the follower, when it was pressed: held at its
     /// present position, or why that failed and what the failure action did instead.
     pub stop_action: Option<String>,
+    /// How close the episode came, on the simulated station: see [`SimProgress`].
+    pub progress: Option<SimProgress>,
+}
+
+/// Partial progress of a simulated episode, for policies that do not succeed yet.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SimProgress {
+    /// Closest the follower's tool centre came to the centre of any graspable object, metres.
+    pub closest_approach_m: f64,
+    /// Control steps during which the follower held an object.
+    pub steps_holding: usize,
+}
+
+impl SimProgress {
+    /// Updates with the world after one control step (arm 0 is the follower).
+    fn observe(progress: &mut Option<SimProgress>, world: &SimWorld) {
+        let tool = world.ee_pose(0).translation.vector;
+        let closest = world
+            .objects
+            .iter()
+            .filter(|o| o.graspable)
+            .map(|o| (o.pose.translation.vector - tool).norm())
+            .fold(f64::INFINITY, f64::min);
+        let held = world.objects.iter().any(|o| o.held);
+        let p = progress.get_or_insert(SimProgress {
+            closest_approach_m: f64::INFINITY,
+            steps_holding: 0,
+        });
+        p.closest_approach_m = p.closest_approach_m.min(closest);
+        p.steps_holding += usize::from(held);
+    }
 }
 
 /// Joint targets that reach `step` (world frame) from the joints `now`: IK for the six arm
@@ -202,6 +233,7 @@ pub fn run_episode(
         aborted: None,
         emergency_stop: false,
         stop_action: None,
+        progress: None,
     };
     let mut keys = Keys::default();
     let mut state: JointState = r.robot.read().map_err(robot_err)?;
@@ -281,6 +313,9 @@ pub fn run_episode(
             r.robot.command(&target).map_err(robot_err)?;
             last_command = target;
             r.robot.step();
+            if let Some(w) = r.robot.world() {
+                SimProgress::observe(&mut out.progress, w);
+            }
             state = r.robot.read().map_err(robot_err)?;
             out.steps += 1;
             *frame_no += 1;
@@ -450,4 +485,34 @@ pub fn run_robot(
         }
     }
     Ok(outcomes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn progress_tracks_the_closest_approach_and_the_steps_holding() {
+        let station = StationConfig::builtin_sim().unwrap();
+        let mut world = SimWorld::new(station, Task::StackBlocks.layout(0));
+        let tool = world.ee_pose(0).translation.vector;
+        let nearest = world
+            .objects
+            .iter()
+            .map(|o| (o.pose.translation.vector - tool).norm())
+            .fold(f64::INFINITY, f64::min);
+        let mut p = None;
+        SimProgress::observe(&mut p, &world);
+        let first = p.unwrap();
+        assert!((first.closest_approach_m - nearest).abs() < 1e-12);
+        assert_eq!(first.steps_holding, 0);
+        // A block under the tool and held: the approach drops to zero, holding counts.
+        world.objects[0].pose.translation.vector = tool;
+        world.objects[0].held = true;
+        SimProgress::observe(&mut p, &world);
+        SimProgress::observe(&mut p, &world);
+        let p = p.unwrap();
+        assert!(p.closest_approach_m < 1e-12);
+        assert_eq!(p.steps_holding, 2);
+    }
 }
