@@ -140,7 +140,9 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
                 if o.success { "success" } else { "failure" },
                 o.steps,
                 o.progress.map_or(String::new(), |p| format!(
-                    " (tool came within {:.1} cm of an object, held one for {} steps)",
+                    " (tool moved up to {:.1} cm from its start, came within {:.1} cm of an \
+                     object, held one for {} steps)",
+                    p.farthest_from_start_m * 100.0,
                     p.closest_approach_m * 100.0,
                     p.steps_holding
                 ))
@@ -162,6 +164,7 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
         "episodes": outcomes.len(),
         "success_rate": ok as f64 / outcomes.len().max(1) as f64,
         "mean_closest_approach_m": mean_of(outcomes.iter().filter_map(|o| o.progress.map(|p| p.closest_approach_m))),
+        "mean_farthest_from_start_m": mean_of(outcomes.iter().filter_map(|o| o.progress.map(|p| p.farthest_from_start_m))),
         "episodes_holding_an_object": outcomes
             .iter()
             .filter(|o| o.progress.is_some_and(|p| p.steps_holding > 0))
@@ -175,6 +178,7 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
             "ik_misses": o.ik_misses,
             "queries_with_a_view_dropped": o.views_dropped,
             "closest_approach_m": o.progress.map(|p| p.closest_approach_m),
+            "farthest_from_start_m": o.progress.map(|p| p.farthest_from_start_m),
             "steps_holding_an_object": o.progress.map(|p| p.steps_holding),
             "aborted": o.aborted,
         })).collect::<Vec<_>>(),

@@ -85,6 +85,11 @@ pub struct EpisodeOutcome {
 pub struct SimProgress {
     /// Closest the follower's tool centre came to the centre of any graspable object, metres.
     pub closest_approach_m: f64,
+    /// Farthest the tool centre got from where it was after the first step, metres (a
+    /// policy that hovers at its start pose shows here).
+    pub farthest_from_start_m: f64,
+    /// Where the tool centre was after the first step.
+    start: [f64; 3],
     /// Control steps during which the follower held an object.
     pub steps_holding: usize,
 }
@@ -102,9 +107,13 @@ impl SimProgress {
         let held = world.objects.iter().any(|o| o.held);
         let p = progress.get_or_insert(SimProgress {
             closest_approach_m: f64::INFINITY,
+            farthest_from_start_m: 0.0,
+            start: [tool.x, tool.y, tool.z],
             steps_holding: 0,
         });
         p.closest_approach_m = p.closest_approach_m.min(closest);
+        let moved = (tool - nalgebra::Vector3::from(p.start)).norm();
+        p.farthest_from_start_m = p.farthest_from_start_m.max(moved);
         p.steps_holding += usize::from(held);
     }
 }
@@ -514,5 +523,24 @@ mod tests {
         let p = p.unwrap();
         assert!(p.closest_approach_m < 1e-12);
         assert_eq!(p.steps_holding, 2);
+        assert_eq!(p.farthest_from_start_m, 0.0);
+        // The waist turns: the tool's distance from where it started is the farthest so far.
+        let mut world = SimWorld::new(
+            StationConfig::builtin_sim().unwrap(),
+            Task::StackBlocks.layout(0),
+        );
+        let mut p = None;
+        SimProgress::observe(&mut p, &world);
+        let mut q = world.joint_state(0).position;
+        q[0] += 0.2;
+        for _ in 0..100 {
+            world.command(0, &q);
+            world.step();
+        }
+        let moved = (world.ee_pose(0).translation.vector - tool).norm();
+        SimProgress::observe(&mut p, &world);
+        let far = p.unwrap().farthest_from_start_m;
+        assert!(moved > 0.02, "the tool moved {moved} m");
+        assert!((far - moved).abs() < 1e-12, "{far} vs {moved}");
     }
 }
