@@ -36,18 +36,10 @@ fn connect(config: &ArmConfig, pose: &[f64; JOINTS]) -> (EmulatedBus, DynamixelA
 #[test]
 fn leader_drives_follower_within_limits_and_max_step() {
     let rig = RigConfig::load(RIG_PATH).unwrap();
-    let mut pose = [0.0; JOINTS];
-    pose[..6].copy_from_slice(&START_POSE);
-    pose[6] = 1.0;
-    let (leader_emu, leader_arm) = connect(&rig.leader, &pose);
-    let (follower_emu, follower_arm) = connect(&rig.follower, &pose);
+    let (leader_emu, leader_arm) = connect(&rig.leader, &start_pose());
+    let (follower_emu, follower_arm) = connect(&rig.follower, &start_pose());
     let limits = rig.follower.limits();
-    let station = StationConfig::builtin_sim().unwrap();
-    let mut gripper = station.arms[0].gripper;
-    gripper.leader_open = rig.gripper.leader.open;
-    gripper.leader_close = rig.gripper.leader.close;
-    gripper.follower_open = rig.gripper.follower.open;
-    gripper.follower_close = rig.gripper.follower.close;
+    let gripper = rig_gripper(&rig);
 
     let leader = ArmLeader::new(Box::new(leader_arm)).unwrap();
     let robot = ArmRobot::new(Box::new(follower_arm), limits, None).unwrap();

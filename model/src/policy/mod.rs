@@ -435,7 +435,7 @@ impl GeomVla {
         // --- Fully denoised trajectories for display.
         let t3 = Instant::now();
         let (anchors, anchor_valid, trajectories) = match &stage {
-            Some(st) if !st.kept.is_empty() => {
+            Some(st) => {
                 let traj = self.trajectory.as_ref().expect("stage implies trajectory");
                 let increments = match &st.increments {
                     Some(inc) => Some(inc.clone()),
@@ -456,7 +456,7 @@ impl GeomVla {
                     .collect();
                 (anchors, st.anchors.valid.clone(), tracks)
             }
-            _ => (Vec::new(), Vec::new(), Vec::new()),
+            None => (Vec::new(), Vec::new(), Vec::new()),
         };
         timings.display_ms = ms(t3);
 
@@ -610,29 +610,22 @@ impl GeomVla {
         timings.vlm_ms = ms(t0);
 
         let t1 = Instant::now();
-        let slots: Vec<usize> = lifted
-            .iter()
-            .map(|(i, _)| encoded.iter().position(|e| e == i).expect("encoded"))
-            .collect();
-        let used = if slots.iter().enumerate().all(|(k, &s)| k == s) {
-            patches.narrow(0, 0, slots.len())?
-        } else {
-            let slots: Vec<u32> = slots.iter().map(|&s| s as u32).collect();
+        // `encoded` is the lifted views in order, behind the front view when it has no depth.
+        let first = usize::from(lifted[0].0 != 0);
+        let scene =
             patches
-                .contiguous()?
-                .index_select(&Tensor::new(slots, dev)?, 0)?
-        };
-        let scene = used.reshape((1, lifted.len() * grid * grid, d))?;
+                .narrow(0, first, lifted.len())?
+                .reshape((1, lifted.len() * grid * grid, d))?;
         let scene_points: Vec<[f32; 3]> = lifted
             .iter()
             .flat_map(|(_, g)| g.positions.clone())
             .collect();
         let scene_positions = points_tensor(&scene_points, dev)?;
-        let valid: Vec<f32> = lifted
+        let masks = lifted
             .iter()
-            .flat_map(|(_, g)| g.valid.iter().map(|&v| v as u8 as f32))
-            .collect();
-        let scene_valid = Tensor::from_vec(valid, (1, scene_points.len()), dev)?;
+            .map(|(_, g)| g.mask_tensor(dev))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let scene_valid = Tensor::cat(&masks, 0)?.unsqueeze(0)?;
 
         // --- Trajectory field → motion tokens, on the front view's valid anchors.
         let stage = match (&self.trajectory, &self.motion) {
