@@ -1,6 +1,7 @@
 //! `geomvla`: teleop recorder, GeomVLA policy runs and the visual debugger in one binary.
 
 mod demo;
+mod export_cmd;
 mod inspect_cmd;
 mod model_cmd;
 mod replay_cmd;
@@ -67,6 +68,11 @@ enum Command {
     Run(run_cmd::RunArgs),
     /// Train GeomVLA on recorded sessions: `--stage traj`, then `--stage policy --init`.
     Train(train_cmd::TrainArgs),
+    /// Export recorded sessions for other tools: `export lerobot` writes a LeRobot v3.0 dataset.
+    Export {
+        #[command(subcommand)]
+        command: export_cmd::ExportCommand,
+    },
     /// Evaluate a checkpoint: closed-loop success, trajectory and action errors (JSON).
     Eval {
         #[command(subcommand)]
@@ -185,6 +191,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Replay(args) => print!("{}", replay_cmd::run(args)?),
         Command::Run(args) => print!("{}", run_cmd::run(args)?),
         Command::Train(args) => print!("{}", train_cmd::run(args)?),
+        Command::Export { command } => print!("{}", export_cmd::run(command)?),
         Command::Eval { command } => print!("{}", eval_cmd::run(command)?),
         Command::Inspect { path, recover } => {
             print!("{}", inspect_cmd::run(&path, recover.as_deref())?)

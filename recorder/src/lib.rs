@@ -8,6 +8,7 @@ pub mod dynamixel;
 pub mod episode;
 pub mod frame;
 pub mod leader;
+pub mod lerobot;
 pub mod lifecycle;
 pub mod pose;
 pub mod record;
