@@ -226,7 +226,11 @@ fn append_adds_episodes_in_new_files_and_keeps_indices_contiguous() {
     record_session(&a, 1, 0.6);
     record_session(&b, 2, 0.6);
     let out = tmp.path().join("dataset");
+    // A build left by a killed export (no such process) is removed by the next export.
+    let stale = tmp.path().join(".dataset.partial-4000000000");
+    std::fs::create_dir_all(stale.join("meta")).unwrap();
     export(&[a], &out, &all_episodes(), &mut |_| {}).unwrap();
+    assert!(!stale.exists());
     let first_data = std::fs::read(out.join(data_file(0))).unwrap();
     let append = ExportOptions {
         append: true,

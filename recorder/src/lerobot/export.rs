@@ -154,6 +154,27 @@ fn sibling(out: &Path, what: &str) -> PathBuf {
     out.with_file_name(format!(".{name}.{what}-{}", std::process::id()))
 }
 
+/// Removes build directories of `out` left by exports that were killed (their process is gone).
+fn remove_stale_builds(out: &Path) {
+    let (Some(parent), Some(name)) = (out.parent(), out.file_name()) else {
+        return;
+    };
+    let prefix = format!(".{}.partial-", name.to_string_lossy());
+    let Ok(entries) = std::fs::read_dir(parent) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let file = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = file.strip_prefix(&prefix) else {
+            continue;
+        };
+        let alive = Path::new("/proc").join(pid).exists() || !Path::new("/proc/self").exists();
+        if !alive {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
 /// Exports the selected episodes of `sessions` to the LeRobot dataset `out`.
 pub fn export(
     sessions: &[PathBuf],
@@ -192,6 +213,7 @@ pub fn export(
     };
     let layout = layout_of(&episodes[0], options, existing.as_ref())?;
 
+    remove_stale_builds(&out);
     let build = BuildDir {
         path: sibling(&out, "partial"),
         keep: false,
