@@ -2,12 +2,14 @@
 //! random weights, for the `tiny` and `base` configurations.
 //!
 //! Run: `cargo bench --profile dev -p geomvla-model --bench florence2_vision`
-//! (the Python counterpart is `model/tools/florence2_vision_bench.py`).
+//! (the Python counterpart is `model/tools/florence2_vision_bench.py`). With `-- --profile`
+//! it also prints where one run's time goes, per operation kind.
 
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use geomvla_model::florence2::{Florence2Config, Florence2Encoder, seeded_random_weights};
+use geomvla_model::profile;
 
 /// User+system CPU seconds of this process so far (Linux `/proc/self/stat`, 100 Hz ticks): the
 /// machine is shared, so CPU time is reported beside wall time.
@@ -19,7 +21,12 @@ fn cpu_seconds() -> Option<f64> {
     Some((utime + stime) / 100.0)
 }
 
-fn bench(name: &str, cfg: &Florence2Config, iters: usize) -> candle_core::Result<()> {
+fn bench(
+    name: &str,
+    cfg: &Florence2Config,
+    iters: usize,
+    profiled: bool,
+) -> candle_core::Result<()> {
     let dev = Device::Cpu;
     let enc = Florence2Encoder::new(cfg, seeded_random_weights(cfg, 7, &dev)?)?;
     let s = cfg.image_size();
@@ -50,7 +57,37 @@ fn bench(name: &str, cfg: &Florence2Config, iters: usize) -> candle_core::Result
         mean,
         times[0],
     );
+    if profiled {
+        profile::reset();
+        profile::enable(true);
+        let t = Instant::now();
+        enc.encode_image(&px)?.sum_all()?.to_scalar::<f32>()?;
+        let wall = t.elapsed();
+        profile::enable(false);
+        print_profile(wall);
+    }
     Ok(())
+}
+
+/// The profile of one run beside its wall time.
+fn print_profile(wall: std::time::Duration) {
+    let rows = profile::report();
+    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+    let counted: f64 = rows.iter().map(|r| ms(r.1)).sum();
+    println!("  profile of one run ({:.1} ms wall):", ms(wall));
+    for (kind, d, calls) in &rows {
+        println!(
+            "    {kind:30} {:9.1} ms {:5.1} %  {calls:5} calls",
+            ms(*d),
+            100.0 * ms(*d) / ms(wall)
+        );
+    }
+    let other = ms(wall) - counted;
+    println!(
+        "    {:30} {other:9.1} ms {:5.1} %",
+        "other (outside the kinds above)",
+        100.0 * other / ms(wall)
+    );
 }
 
 fn main() -> candle_core::Result<()> {
@@ -61,11 +98,12 @@ fn main() -> candle_core::Result<()> {
     // `FLORENCE2_BENCH=tiny` or `=base` runs one configuration only.
     let only = std::env::var("FLORENCE2_BENCH").ok();
     let run = |name: &str| only.as_deref().is_none_or(|o| o == name);
+    let profiled = std::env::args().any(|a| a == "--profile");
     if run("tiny") {
-        bench("tiny", &Florence2Config::tiny(), 20)?;
+        bench("tiny", &Florence2Config::tiny(), 20, profiled)?;
     }
     if run("base") {
-        bench("base", &Florence2Config::base(), 3)?;
+        bench("base", &Florence2Config::base(), 3, profiled)?;
     }
     Ok(())
 }

@@ -13,6 +13,7 @@ pub mod morton;
 pub mod motion;
 pub mod observation;
 pub mod policy;
+pub mod profile;
 pub mod rope3d;
 pub mod rotation;
 pub mod train;

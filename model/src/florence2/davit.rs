@@ -9,54 +9,13 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 
 use super::config::DavitConfig;
+use super::depthwise::DepthwiseConv;
 use super::linear_flat;
 use crate::layers::{LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention};
+use crate::profile::time;
 
-/// Depthwise `k×k` convolution with zero padding `k/2`, applied to channel-last tokens as a sum
-/// of shifted, per-channel-scaled copies (candle's grouped conv2d runs one conv per channel).
-#[derive(Clone, Debug)]
-struct DepthwiseConv {
-    /// `(C, 1, k, k)` as in PyTorch's `Conv2d(groups=C)`.
-    weight: Tensor,
-    bias: Tensor,
-    kernel: usize,
-}
-
-impl DepthwiseConv {
-    fn new(dim: usize, kernel: usize, vb: VarBuilder) -> Result<Self> {
-        let bound = 1.0 / ((kernel * kernel) as f64).sqrt();
-        let init = candle_nn::Init::Uniform {
-            lo: -bound,
-            up: bound,
-        };
-        let weight = vb.get_with_hints((dim, 1, kernel, kernel), "weight", init)?;
-        let bias = vb.get_with_hints(dim, "bias", init)?;
-        Ok(Self {
-            weight,
-            bias,
-            kernel,
-        })
-    }
-
-    /// `(B, H, W, C)` → `(B, H, W, C)`.
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (_, h, w, c) = x.dims4()?;
-        let k = self.kernel;
-        let pad = k / 2;
-        let padded = x.pad_with_zeros(1, pad, pad)?.pad_with_zeros(2, pad, pad)?;
-        // (k·k, C): one row of channel weights per tap.
-        let taps = self.weight.reshape((c, k * k))?.t()?.contiguous()?;
-        let mut acc = self.bias.broadcast_as(x.shape())?.contiguous()?;
-        for dy in 0..k {
-            for dx in 0..k {
-                let tap = taps.get(dy * k + dx)?;
-                let shifted = padded.narrow(1, dy, h)?.narrow(2, dx, w)?;
-                acc = (acc + shifted.broadcast_mul(&tap)?)?;
-            }
-        }
-        Ok(acc)
-    }
-}
+/// Profile kind of the layout copies (padding, window partition and merge, head splits).
+const COPIES: &str = "copies (pad, windows, heads)";
 
 /// Two-layer GELU MLP (`ffn.fn.net.fc1` / `fc2`).
 #[derive(Clone, Debug)]
@@ -76,7 +35,9 @@ impl Mlp {
 
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        linear_flat(&self.fc2, &linear_flat(&self.fc1, x)?.gelu_erf()?)
+        let hidden = linear_flat(&self.fc1, x)?;
+        let hidden = time("gelu", || hidden.gelu_erf())?;
+        linear_flat(&self.fc2, &hidden)
     }
 }
 
@@ -107,30 +68,37 @@ impl WindowAttention {
         let ws = self.window;
         let pad_b = (ws - h % ws) % ws;
         let pad_r = (ws - w % ws) % ws;
-        let x = x.pad_with_zeros(1, 0, pad_b)?.pad_with_zeros(2, 0, pad_r)?;
         let (hp, wp) = (h + pad_b, w + pad_r);
         let (nh, nw) = (hp / ws, wp / ws);
-        let windows = x
-            .reshape((b, nh, ws, nw, ws, c))?
-            .permute((0, 1, 3, 2, 4, 5))?
-            .contiguous()?
-            .reshape((b * nh * nw, ws * ws, c))?;
+        let windows = time(COPIES, || {
+            x.pad_with_zeros(1, 0, pad_b)?
+                .pad_with_zeros(2, 0, pad_r)?
+                .reshape((b, nh, ws, nw, ws, c))?
+                .permute((0, 1, 3, 2, 4, 5))?
+                .contiguous()?
+                .reshape((b * nh * nw, ws * ws, c))
+        })?;
         let n = ws * ws;
         let hd = c / self.heads;
-        let qkv = linear_flat(&self.qkv, &windows)?
-            .reshape((b * nh * nw, n, 3, self.heads, hd))?
-            .permute((2, 0, 3, 1, 4))?
-            .contiguous()?;
+        let qkv = linear_flat(&self.qkv, &windows)?;
+        let qkv = time(COPIES, || {
+            qkv.reshape((b * nh * nw, n, 3, self.heads, hd))?
+                .permute((2, 0, 3, 1, 4))?
+                .contiguous()
+        })?;
         let (q, k, v) = (qkv.get(0)?, qkv.get(1)?, qkv.get(2)?);
         let out = scaled_dot_product_attention(&q, &k, &v, None, (hd as f64).powf(-0.5))?;
-        let out = linear_flat(&self.proj, &merge_heads(&out)?)?;
-        out.reshape((b, nh, nw, ws, ws, c))?
-            .permute((0, 1, 3, 2, 4, 5))?
-            .contiguous()?
-            .reshape((b, hp, wp, c))?
-            .narrow(1, 0, h)?
-            .narrow(2, 0, w)?
-            .contiguous()
+        let merged = time(COPIES, || merge_heads(&out))?;
+        let out = linear_flat(&self.proj, &merged)?;
+        time(COPIES, || {
+            out.reshape((b, nh, nw, ws, ws, c))?
+                .permute((0, 1, 3, 2, 4, 5))?
+                .contiguous()?
+                .reshape((b, hp, wp, c))?
+                .narrow(1, 0, h)?
+                .narrow(2, 0, w)?
+                .contiguous()
+        })
     }
 }
 
@@ -157,16 +125,17 @@ impl ChannelAttention {
         let (b, n, c) = x.dims3()?;
         let g = self.groups;
         // (3, B, G, C/G, N): channels are the "tokens", spatial positions the features.
-        let qkv = linear_flat(&self.qkv, x)?
-            .reshape((b, n, 3, g, c / g))?
-            .permute((2, 0, 3, 4, 1))?
-            .contiguous()?;
+        let qkv = linear_flat(&self.qkv, x)?;
+        let qkv = time(COPIES, || {
+            qkv.reshape((b, n, 3, g, c / g))?
+                .permute((2, 0, 3, 4, 1))?
+                .contiguous()
+        })?;
         let (q, k, v) = (qkv.get(0)?, qkv.get(1)?, qkv.get(2)?);
         let out = scaled_dot_product_attention(&q, &k, &v, None, (n as f64).powf(-0.5))?;
-        let out = out
-            .permute((0, 3, 1, 2))?
-            .contiguous()?
-            .reshape((b, n, c))?;
+        let out = time(COPIES, || {
+            out.permute((0, 3, 1, 2))?.contiguous()?.reshape((b, n, c))
+        })?;
         linear_flat(&self.proj, &out)
     }
 }
@@ -233,7 +202,8 @@ impl DavitBlock {
     /// `(B, H, W, C)` → `(B, H, W, C)`.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (b, h, w, c) = x.dims4()?;
-        let x = (x + self.conv1.forward(x)?)?;
+        let add = |a: &Tensor, b: Tensor| time("residual adds", || a + b);
+        let x = add(x, self.conv1.forward(x)?)?;
         let normed = self.norm1.forward(&x)?;
         let mixed = match &self.mixer {
             Mixer::Window(a) => a.forward(&normed)?,
@@ -241,9 +211,9 @@ impl DavitBlock {
                 .forward(&normed.reshape((b, h * w, c))?)?
                 .reshape((b, h, w, c))?,
         };
-        let x = (x + mixed)?;
-        let x = (&x + self.conv2.forward(&x)?)?;
-        &x + self.ffn.forward(&self.norm2.forward(&x)?)?
+        let x = add(&x, mixed)?;
+        let x = add(&x, self.conv2.forward(&x)?)?;
+        add(&x, self.ffn.forward(&self.norm2.forward(&x)?)?)
     }
 }
 
@@ -295,13 +265,14 @@ impl ConvEmbed {
         } else {
             x.clone()
         };
-        let y = x
-            .permute((0, 3, 1, 2))?
-            .contiguous()?
-            .conv2d(&self.weight, self.padding, self.stride, 1, 1)?
-            .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)?
-            .permute((0, 2, 3, 1))?
-            .contiguous()?;
+        let y = time("conv embed", || {
+            x.permute((0, 3, 1, 2))?
+                .contiguous()?
+                .conv2d(&self.weight, self.padding, self.stride, 1, 1)?
+                .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)?
+                .permute((0, 2, 3, 1))?
+                .contiguous()
+        })?;
         if self.pre_norm {
             Ok(y)
         } else {
@@ -357,27 +328,6 @@ mod tests {
     use super::*;
     use candle_core::{DType, Device, Var};
     use candle_nn::VarMap;
-
-    #[test]
-    fn depthwise_conv_matches_grouped_conv2d() -> Result<()> {
-        let dev = Device::Cpu;
-        let varmap = VarMap::new();
-        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
-        let conv = DepthwiseConv::new(5, 3, vb)?;
-        let x = Tensor::arange(0f32, 2.0 * 4.0 * 6.0 * 5.0, &dev)?
-            .reshape((2, 4, 6, 5))?
-            .sin()?;
-        let ours = conv.forward(&x)?;
-        let reference = x
-            .permute((0, 3, 1, 2))?
-            .contiguous()?
-            .conv2d(&conv.weight, 1, 1, 1, 5)?
-            .broadcast_add(&conv.bias.reshape((1, 5, 1, 1))?)?
-            .permute((0, 2, 3, 1))?;
-        let diff = (ours - reference)?.abs()?.max_all()?.to_scalar::<f32>()?;
-        assert!(diff < 1e-5, "diff {diff}");
-        Ok(())
-    }
 
     #[test]
     fn window_attention_keeps_windows_independent_and_passes_gradients() -> Result<()> {

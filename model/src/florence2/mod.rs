@@ -30,6 +30,7 @@ mod bart;
 mod checkpoint;
 mod config;
 mod davit;
+mod depthwise;
 mod preprocess;
 mod projector;
 
@@ -47,11 +48,12 @@ pub use projector::temporal_embedding_row;
 /// Applies `linear` to the last axis of a tensor of any rank through one 2-D matmul: candle's
 /// `Linear` on 3-D/4-D inputs takes a broadcast batched-matmul path that is ~1.5× slower on CPU.
 pub(crate) fn linear_flat(linear: &candle_nn::Linear, x: &Tensor) -> Result<Tensor> {
-    use candle_core::Module;
     let dims = x.dims();
     let last = dims[dims.len() - 1];
     let rows = x.elem_count() / last.max(1);
-    let y = linear.forward(&x.reshape((rows, last))?)?;
+    let y = crate::profile::time("matmul (linear)", || {
+        crate::layers::blas::linear(&x.reshape((rows, last))?, linear.weight(), linear.bias())
+    })?;
     let mut out_dims = dims.to_vec();
     *out_dims.last_mut().expect("rank ≥ 1") = y.dim(1)?;
     y.reshape(out_dims)

@@ -27,12 +27,22 @@ pub fn scaled_dot_product_attention(
     bias: Option<&Tensor>,
     scale: f64,
 ) -> Result<Tensor> {
-    let scores = (q.matmul(&k.t()?)? * scale)?;
+    use crate::profile::time;
+    let scores = time("attention matmuls", || {
+        super::blas::matmul(q, k, true)? * scale
+    })?;
     let scores = match bias {
         Some(b) => scores.broadcast_add(b)?,
         None => scores,
     };
-    candle_nn::ops::softmax(&scores, D::Minus1)?.matmul(v)
+    // The fused kernel has no backward pass: only where no gradient is needed.
+    let weights = time("softmax", || match scores.track_op() {
+        true => candle_nn::ops::softmax(&scores, D::Minus1),
+        false => candle_nn::ops::softmax_last_dim(&scores.contiguous()?),
+    })?;
+    time("attention matmuls", || {
+        super::blas::matmul(&weights, v, false)
+    })
 }
 
 #[cfg(test)]

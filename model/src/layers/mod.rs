@@ -1,11 +1,14 @@
 //! Differentiable building blocks shared by every module of the model.
 //!
 //! candle's fused `LayerNorm`, `softmax_last_dim` and `rope*` kernels have no backward pass, so
-//! everything here is composed of basic tensor ops that carry gradients.
+//! everything here is composed of basic tensor ops that carry gradients; where no gradient is
+//! needed (inference, frozen layers) layer norm, softmax and Florence-2's linears take fused
+//! kernels and OpenBLAS instead.
 
 pub mod adaln;
 pub mod attention;
 pub mod attention3d;
+pub mod blas;
 pub mod block3d;
 pub mod mlp;
 pub mod norm;

@@ -1,4 +1,5 @@
-//! Layer normalisation from basic ops (the fused candle kernel drops gradients).
+//! Layer normalisation: candle's fused kernel where no gradient is needed, basic ops where one
+//! is (the fused kernel drops gradients).
 
 use candle_core::{D, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
@@ -26,7 +27,25 @@ pub fn layer_norm(dim: usize, eps: f64, vb: VarBuilder) -> Result<LayerNorm> {
 }
 
 impl Module for LayerNorm {
+    /// Without gradients (inference, frozen layers) candle's fused kernel; with them the
+    /// differentiable composition.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        crate::profile::time("layer norm", || {
+            let tracked = x.track_op()
+                || self.weight.track_op()
+                || self.bias.as_ref().is_some_and(Tensor::track_op);
+            match &self.bias {
+                Some(b) if !tracked => {
+                    candle_nn::ops::layer_norm(&x.contiguous()?, &self.weight, b, self.eps as f32)
+                }
+                _ => self.forward_ops(x),
+            }
+        })
+    }
+}
+
+impl LayerNorm {
+    fn forward_ops(&self, x: &Tensor) -> Result<Tensor> {
         let mean = x.mean_keepdim(D::Minus1)?;
         let centred = x.broadcast_sub(&mean)?;
         let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
