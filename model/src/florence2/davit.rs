@@ -9,6 +9,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 
 use super::config::DavitConfig;
+use super::conv_embed::conv2d_channel_last;
 use super::depthwise::DepthwiseConv;
 use super::linear_flat;
 use crate::layers::{LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention};
@@ -266,12 +267,7 @@ impl ConvEmbed {
             x.clone()
         };
         let y = time("conv embed", || {
-            x.permute((0, 3, 1, 2))?
-                .contiguous()?
-                .conv2d(&self.weight, self.padding, self.stride, 1, 1)?
-                .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)?
-                .permute((0, 2, 3, 1))?
-                .contiguous()
+            conv2d_channel_last(&x, &self.weight, &self.bias, self.stride, self.padding)
         })?;
         if self.pre_norm {
             Ok(y)

@@ -29,6 +29,7 @@
 mod bart;
 mod checkpoint;
 mod config;
+mod conv_embed;
 mod davit;
 mod depthwise;
 mod preprocess;

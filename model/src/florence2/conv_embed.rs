@@ -1,0 +1,130 @@
+//! DaViT's strided patch convolutions on channel-last tokens.
+//!
+//! Where no gradient is needed, one im2col straight from the channel-last input (each row one
+//! output pixel's `k×k×C_in` patch) and one OpenBLAS matmul give channel-last output with no
+//! layout copies; otherwise candle's differentiable conv2d between two permutes.
+
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+use crate::layers::blas;
+
+/// `(B, H, W, C_in)` → `(B, H', W', C_out)` with PyTorch `(C_out, C_in, k, k)` weights.
+pub fn conv2d_channel_last(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    stride: usize,
+    padding: usize,
+) -> Result<Tensor> {
+    let tracked = x.track_op() || weight.track_op() || bias.track_op();
+    if tracked || x.dtype() != DType::F32 || !x.device().is_cpu() {
+        return x
+            .permute((0, 3, 1, 2))?
+            .contiguous()?
+            .conv2d(weight, padding, stride, 1, 1)?
+            .broadcast_add(&bias.reshape((1, (), 1, 1))?)?
+            .permute((0, 2, 3, 1))?
+            .contiguous();
+    }
+    let (b, h, w, _) = x.dims4()?;
+    let (c_out, _, k, _) = weight.dims4()?;
+    let cols = x.contiguous()?.apply_op1_no_bwd(&Im2ColChannelLast {
+        kernel: k,
+        stride,
+        padding,
+    })?;
+    // (C_out, k, k, C_in) rows match the patch layout of the columns.
+    let w2 = weight
+        .permute((0, 2, 3, 1))?
+        .contiguous()?
+        .reshape((c_out, ()))?;
+    let oh = (h + 2 * padding - k) / stride + 1;
+    let ow = (w + 2 * padding - k) / stride + 1;
+    blas::linear(&cols, &w2, Some(bias))?.reshape((b, oh, ow, c_out))
+}
+
+/// Patches of a channel-last image: `(B, H, W, C)` → `(B·H'·W', k·k·C)`, zeros outside.
+struct Im2ColChannelLast {
+    kernel: usize,
+    stride: usize,
+    padding: usize,
+}
+
+impl CustomOp1 for Im2ColChannelLast {
+    fn name(&self) -> &'static str {
+        "im2col-channel-last"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (b, h, w, c) = layout.shape().dims4()?;
+        let Some((start, end)) = layout.contiguous_offsets() else {
+            candle_core::bail!("im2col: input is not contiguous")
+        };
+        let x = &storage.as_slice::<f32>()?[start..end];
+        let (k, s, p) = (self.kernel, self.stride, self.padding);
+        if h + 2 * p < k || w + 2 * p < k || s == 0 {
+            candle_core::bail!("im2col: a {k}×{k} kernel does not fit {h}×{w} padded by {p}")
+        }
+        let oh = (h + 2 * p - k) / s + 1;
+        let ow = (w + 2 * p - k) / s + 1;
+        let row = k * k * c;
+        let mut out = vec![0f32; b * oh * ow * row];
+        out.par_chunks_mut(row).enumerate().for_each(|(i, patch)| {
+            let (bi, oy, ox) = (i / (oh * ow), (i / ow) % oh, i % ow);
+            for ky in 0..k {
+                let Some(iy) = (oy * s + ky).checked_sub(p).filter(|&v| v < h) else {
+                    continue;
+                };
+                for kx in 0..k {
+                    let Some(ix) = (ox * s + kx).checked_sub(p).filter(|&v| v < w) else {
+                        continue;
+                    };
+                    let from = ((bi * h + iy) * w + ix) * c;
+                    let to = (ky * k + kx) * c;
+                    patch[to..to + c].copy_from_slice(&x[from..from + c]);
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), Shape::from((b * oh * ow, row))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    #[test]
+    fn im2col_path_equals_candle_conv2d() -> Result<()> {
+        let dev = Device::Cpu;
+        for (h, w, c_in, c_out, k, s, p) in [(13, 11, 3, 8, 7, 4, 3), (9, 10, 6, 5, 3, 2, 1)] {
+            let x = Tensor::randn(0f32, 1.0, (2, h, w, c_in), &dev)?;
+            let weight = Tensor::randn(0f32, 1.0, (c_out, c_in, k, k), &dev)?;
+            let bias = Tensor::randn(0f32, 1.0, c_out, &dev)?;
+            let ours = conv2d_channel_last(&x, &weight, &bias, s, p)?;
+            let want = x
+                .permute((0, 3, 1, 2))?
+                .contiguous()?
+                .conv2d(&weight, p, s, 1, 1)?
+                .broadcast_add(&bias.reshape((1, (), 1, 1))?)?
+                .permute((0, 2, 3, 1))?;
+            assert_eq!(ours.dims(), want.dims());
+            let diff = (ours - want)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(diff < 1e-4, "{h}×{w} k={k}: {diff}");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn tracked_weights_keep_their_gradients() -> Result<()> {
+        let dev = Device::Cpu;
+        let weight = Var::from_tensor(&Tensor::randn(0f32, 1.0, (4, 3, 3, 3), &dev)?)?;
+        let bias = Tensor::zeros(4, DType::F32, &dev)?;
+        let x = Tensor::randn(0f32, 1.0, (1, 6, 6, 3), &dev)?;
+        let y = conv2d_channel_last(&x, weight.as_tensor(), &bias, 2, 1)?;
+        let grads = y.sqr()?.sum_all()?.backward()?;
+        assert!(grads.get(weight.as_tensor()).is_some());
+        Ok(())
+    }
+}
