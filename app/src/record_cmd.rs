@@ -287,21 +287,36 @@ pub fn record(args: RecordArgs) -> Result<SessionReport> {
 pub fn report_text(report: &SessionReport) -> String {
     let mut text = format!("session {}\n", report.dir.display());
     let ok = report.episodes.iter().filter(|e| e.success).count();
-    text += &format!(
-        "{} episodes, {ok} successful, {} unhealthy\n",
-        report.episodes.len(),
-        report.episodes.iter().filter(|e| !e.health.healthy).count()
-    );
+    // Real-time pacing is the only one that measures timing (`realtime` is set exactly then):
+    // under simulated pacing every tick is on time and every episode healthy by construction.
+    let measured = report.control.realtime.is_some();
+    text += &match measured {
+        true => format!(
+            "{} episodes, {ok} successful, {} unhealthy\n",
+            report.episodes.len(),
+            report.episodes.iter().filter(|e| !e.health.healthy).count()
+        ),
+        false => format!(
+            "{} episodes, {ok} successful (simulated pacing: health not measured)\n",
+            report.episodes.len()
+        ),
+    };
     let j = &report.control.jitter;
-    text += &format!(
-        "control loop: {} ticks, jitter p50 {:.3} ms p99 {:.3} ms worst {:.3} ms, {} deadlines skipped, {} ticks dropped\n",
-        report.control.ticks,
-        j.quantile(0.5) * 1e3,
-        j.quantile(0.99) * 1e3,
-        j.worst() * 1e3,
-        report.control.skipped,
-        report.control.dropped_ticks
-    );
+    text += &match measured {
+        true => format!(
+            "control loop: {} ticks, jitter p50 {:.3} ms p99 {:.3} ms worst {:.3} ms, {} deadlines skipped, {} ticks dropped\n",
+            report.control.ticks,
+            j.quantile(0.5) * 1e3,
+            j.quantile(0.99) * 1e3,
+            j.worst() * 1e3,
+            report.control.skipped,
+            report.control.dropped_ticks
+        ),
+        false => format!(
+            "control loop: {} ticks, simulated pacing, no timing measured, {} ticks dropped\n",
+            report.control.ticks, report.control.dropped_ticks
+        ),
+    };
     if let Some(why) = &report.control.first_rejection {
         text += &format!(
             "leader readings rejected on {} ticks (the follower held); first: {why}\n",
@@ -324,4 +339,39 @@ pub fn report_text(report: &SessionReport) -> String {
         text.push('\n');
     }
     text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use geomvla_recorder::teleop::ControlReport;
+
+    fn report(realtime: Option<Result<(), String>>) -> SessionReport {
+        SessionReport {
+            dir: "session".into(),
+            episodes: Vec::new(),
+            control: ControlReport {
+                ticks: 100,
+                realtime,
+                ..Default::default()
+            },
+            cameras: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn simulated_pacing_reports_no_timing_figures() {
+        let simulated = report_text(&report(None));
+        assert!(
+            simulated.contains("simulated pacing, no timing measured"),
+            "{simulated}"
+        );
+        assert!(simulated.contains("health not measured"), "{simulated}");
+        assert!(!simulated.contains("jitter") && !simulated.contains("unhealthy"));
+        let real = report_text(&report(Some(Ok(()))));
+        assert!(
+            real.contains("jitter p50") && real.contains("0 unhealthy"),
+            "{real}"
+        );
+    }
 }

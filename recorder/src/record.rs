@@ -187,10 +187,10 @@ impl Recorder {
         };
         let mut camera_threads = Vec::new();
         for cam in cams {
-            camera_threads.push(
-                cameras::spawn(cam, self.sink.clone(), stop.clone())
-                    .map_err(|e| RecordError::Setup(format!("camera thread: {e}")))?,
-            );
+            let name = cam.name().to_string();
+            let handle = cameras::spawn(cam, self.sink.clone(), stop.clone())
+                .map_err(|e| RecordError::Setup(format!("camera thread: {e}")))?;
+            camera_threads.push((name, handle));
         }
         let meta = EpisodeMeta {
             episode: 0,
@@ -228,7 +228,7 @@ impl Recorder {
         board.close();
         let cameras: Vec<CameraStats> = camera_threads
             .into_iter()
-            .map(|h| h.join().unwrap_or_default())
+            .map(|(camera, h)| joined_camera(camera, h.join()))
             .collect();
         let (session, control) = result.map_err(|e| RecordError::Thread(panic_text(&e)))??;
         Ok(SessionReport {
@@ -238,6 +238,15 @@ impl Recorder {
             cameras,
         })
     }
+}
+
+/// A camera thread's statistics; a thread that panicked is a failed camera, not zero frames.
+pub fn joined_camera(camera: String, joined: std::thread::Result<CameraStats>) -> CameraStats {
+    joined.unwrap_or_else(|e| CameraStats {
+        camera,
+        error: Some(format!("camera thread panicked: {}", panic_text(&e))),
+        ..Default::default()
+    })
 }
 
 fn panic_text(e: &Box<dyn std::any::Any + Send>) -> String {
@@ -509,5 +518,22 @@ impl ControlThread {
             LifecycleAction::Stop => return Ok(true),
         }
         Ok(false)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_camera_thread_that_panics_is_reported_as_a_failed_camera() {
+        let joined = std::thread::spawn(|| -> CameraStats { panic!("sensor gone") }).join();
+        let stats = joined_camera("wrist".into(), joined);
+        assert_eq!(stats.camera, "wrist");
+        let error = stats.error.unwrap_or_default();
+        assert!(
+            error.contains("panicked") && error.contains("sensor gone"),
+            "{error}"
+        );
     }
 }
