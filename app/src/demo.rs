@@ -180,6 +180,7 @@ pub fn run(
         "rrd_bytes": rrd_bytes,
         "rerun_frames_logged": stats.logged,
         "rerun_frames_dropped": stats.dropped,
+        "rerun_frames_failed": stats.errors,
         "mean_cloud_points": replay.mean_cloud_points,
         "replay_wall_seconds": replay_s,
         "snapshot_step": mid,
@@ -200,7 +201,7 @@ pub fn run(
     let text = format!(
         "task: {} (seed {seed})\ninstruction: {}\n{}episode: {} ({} steps, success: {})\n\
          frames: {saved} PNG pairs in {}\ncheckpoint: {}\n{}\
-         rerun: {} ({:.1} MB, {} frames logged, {} dropped); open it with `rerun {}`\n\
+         rerun: {} ({:.1} MB, {}); open it with `rerun {}`\n\
          snapshots: {} PNGs of step {mid} in {} ({snapshot_s:.2} s)\n\
          closed loop on the same layout: {} after {} steps ({} queries, {closed_s:.1} s){}\n\
          wall time: {wall:.1} s (record {record_s:.1} s, replay {replay_s:.1} s)\n",
@@ -215,8 +216,7 @@ pub fn run(
         replay.text(),
         rrd.display(),
         rrd_bytes as f64 / 1e6,
-        stats.logged,
-        stats.dropped,
+        stats.counts_text(),
         rrd.display(),
         snapshots.len(),
         out.join("snapshots").display(),

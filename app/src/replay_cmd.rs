@@ -113,9 +113,6 @@ pub fn run(args: ReplayArgs) -> Result<String> {
     };
     let (summary, stats) = replay_to(&source, policy.as_ref(), &args.rerun, &options)?;
     out += &summary.text();
-    out += &format!(
-        "rerun ({}): {} frames logged, {} dropped\n",
-        args.rerun, stats.logged, stats.dropped
-    );
+    out += &format!("rerun ({}): {}\n", args.rerun, stats.counts_text());
     Ok(out)
 }

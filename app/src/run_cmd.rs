@@ -200,10 +200,6 @@ pub fn run(args: RunArgs) -> Result<String> {
     }
     let ok = outcomes.iter().filter(|o| o.success).count();
     writeln!(out, "success: {ok}/{} on {}", outcomes.len(), args.task)?;
-    writeln!(
-        out,
-        "rerun ({}): {} frames logged, {} dropped",
-        args.rerun, stats.logged, stats.dropped
-    )?;
+    writeln!(out, "rerun ({}): {}", args.rerun, stats.counts_text())?;
     Ok(out)
 }

@@ -46,6 +46,16 @@ pub struct LoggerStats {
     pub busy_s: f64,
 }
 
+impl LoggerStats {
+    /// `N frames logged, M dropped, E failed`, as every command reports it.
+    pub fn counts_text(&self) -> String {
+        format!(
+            "{} frames logged, {} dropped, {} failed",
+            self.logged, self.dropped, self.errors
+        )
+    }
+}
+
 #[derive(Default)]
 struct Counters {
     submitted: AtomicU64,
@@ -110,7 +120,10 @@ impl Logger {
                                     ),
                                 )
                             });
-                            c.logged.fetch_add(1, Ordering::Relaxed);
+                            // Counted as logged only once Rerun took it; failures count as errors.
+                            if r.is_ok() {
+                                c.logged.fetch_add(1, Ordering::Relaxed);
+                            }
                             r.is_ok()
                         }
                         Item::Text {
@@ -218,5 +231,22 @@ impl Drop for Logger {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_name_failed_frames_beside_logged_and_dropped() {
+        let stats = LoggerStats {
+            submitted: 6,
+            logged: 3,
+            dropped: 1,
+            errors: 2,
+            busy_s: 0.0,
+        };
+        assert_eq!(stats.counts_text(), "3 frames logged, 1 dropped, 2 failed");
     }
 }
