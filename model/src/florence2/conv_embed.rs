@@ -4,10 +4,11 @@
 //! output pixel's `k×k×C_in` patch) and one OpenBLAS matmul give channel-last output with no
 //! layout copies; otherwise candle's differentiable conv2d between two permutes.
 
-use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::layers::blas;
+use crate::layers::fast_path::{contiguous_f32, untracked_f32_cpu};
 
 /// `(B, H, W, C_in)` → `(B, H', W', C_out)` with PyTorch `(C_out, C_in, k, k)` weights.
 pub fn conv2d_channel_last(
@@ -17,8 +18,7 @@ pub fn conv2d_channel_last(
     stride: usize,
     padding: usize,
 ) -> Result<Tensor> {
-    let tracked = x.track_op() || weight.track_op() || bias.track_op();
-    if tracked || x.dtype() != DType::F32 || !x.device().is_cpu() {
+    if !untracked_f32_cpu(&[x, weight, bias]) {
         return x
             .permute((0, 3, 1, 2))?
             .contiguous()?
@@ -58,10 +58,7 @@ impl CustomOp1 for Im2ColChannelLast {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let (b, h, w, c) = layout.shape().dims4()?;
-        let Some((start, end)) = layout.contiguous_offsets() else {
-            candle_core::bail!("im2col: input is not contiguous")
-        };
-        let x = &storage.as_slice::<f32>()?[start..end];
+        let x = contiguous_f32(storage, layout, "im2col: input")?;
         let (k, s, p) = (self.kernel, self.stride, self.padding);
         if h + 2 * p < k || w + 2 * p < k || s == 0 {
             candle_core::bail!("im2col: a {k}×{k} kernel does not fit {h}×{w} padded by {p}")
@@ -93,7 +90,7 @@ impl CustomOp1 for Im2ColChannelLast {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
+    use candle_core::{DType, Device, Var};
 
     #[test]
     fn im2col_path_equals_candle_conv2d() -> Result<()> {

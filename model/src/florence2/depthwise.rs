@@ -6,10 +6,11 @@
 //! per tap and writes every output once; otherwise a sum of shifted, per-channel-scaled copies
 //! that candle can differentiate (candle's grouped conv2d would run one conv per channel).
 
-use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
+use crate::layers::fast_path::{contiguous_f32, untracked_f32_cpu};
 use crate::profile::time;
 
 /// A depthwise convolution with PyTorch's `Conv2d(C, C, k, groups=C, padding=k/2)` weights.
@@ -41,11 +42,10 @@ impl DepthwiseConv {
     /// `(B, H, W, C)` → `(B, H, W, C)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         time("depthwise conv", || {
-            let tracked = x.track_op() || self.weight.track_op() || self.bias.track_op();
-            if tracked || x.dtype() != DType::F32 || !x.device().is_cpu() {
-                self.forward_shifted(x)
-            } else {
+            if untracked_f32_cpu(&[x, &self.weight, &self.bias]) {
                 self.forward_direct(x)
+            } else {
+                self.forward_shifted(x)
             }
         })
     }
@@ -93,14 +93,6 @@ struct DirectKernel {
     kernel: usize,
 }
 
-/// The contiguous f32 data of a CPU storage.
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let Some((start, end)) = l.contiguous_offsets() else {
-        candle_core::bail!("depthwise conv: {what} is not contiguous")
-    };
-    Ok(&s.as_slice::<f32>()?[start..end])
-}
-
 impl CustomOp3 for DirectKernel {
     fn name(&self) -> &'static str {
         "depthwise-conv-channel-last"
@@ -118,9 +110,9 @@ impl CustomOp3 for DirectKernel {
         let (b, h, w, c) = xl.shape().dims4()?;
         let k = self.kernel;
         let (x, taps, bias) = (
-            f32_slice(xs, xl, "input")?,
-            f32_slice(ts, tl, "taps")?,
-            f32_slice(bs, bl, "bias")?,
+            contiguous_f32(xs, xl, "depthwise conv: input")?,
+            contiguous_f32(ts, tl, "depthwise conv: taps")?,
+            contiguous_f32(bs, bl, "depthwise conv: bias")?,
         );
         if taps.len() != k * k * c || bias.len() != c {
             candle_core::bail!(
@@ -163,7 +155,7 @@ impl CustomOp3 for DirectKernel {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
+    use candle_core::{DType, Device, Var};
     use candle_nn::VarMap;
 
     fn conv(c: usize, k: usize) -> Result<DepthwiseConv> {

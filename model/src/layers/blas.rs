@@ -7,7 +7,9 @@
 
 use std::os::raw::c_int;
 
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
+
+use super::fast_path::{contiguous_f32, untracked_f32_cpu};
 
 const ROW_MAJOR: c_int = 101;
 const NO_TRANS: c_int = 111;
@@ -78,10 +80,7 @@ fn sgemm(
 /// The contiguous f32 data of a CPU storage and its 2-D shape.
 fn matrix<'a>(s: &'a CpuStorage, l: &Layout) -> Result<(&'a [f32], usize, usize)> {
     let (r, c) = l.shape().dims2()?;
-    let Some((start, end)) = l.contiguous_offsets() else {
-        candle_core::bail!("blas linear: operand is not contiguous")
-    };
-    Ok((&s.as_slice::<f32>()?[start..end], r, c))
+    Ok((contiguous_f32(s, l, "blas linear: operand")?, r, c))
 }
 
 /// `x · wᵀ (+ b)`.
@@ -101,10 +100,7 @@ impl BlasLinear {
         let mut out = vec![0f32; m * n];
         let beta = match bias {
             Some((s, l)) => {
-                let Some((start, end)) = l.contiguous_offsets() else {
-                    candle_core::bail!("blas linear: bias is not contiguous")
-                };
-                let b = &s.as_slice::<f32>()?[start..end];
+                let b = contiguous_f32(s, l, "blas linear: bias")?;
                 if b.len() != n {
                     candle_core::bail!("blas linear: {} biases for {n} outputs", b.len())
                 }
@@ -208,12 +204,6 @@ impl CustomOp2 for BlasBatchedMatmul {
         dims[r - 1] = n;
         Ok((CpuStorage::F32(out), Shape::from(dims)))
     }
-}
-
-/// Whether `ts` can take the OpenBLAS path: no gradient, f32, CPU.
-fn untracked_f32_cpu(ts: &[&Tensor]) -> bool {
-    ts.iter()
-        .all(|t| !t.track_op() && t.dtype() == DType::F32 && t.device().is_cpu())
 }
 
 /// `a · b`, or `a · bᵀ` with `b_transposed`, batched over the leading axes: OpenBLAS when

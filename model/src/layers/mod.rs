@@ -10,6 +10,7 @@ pub mod attention;
 pub mod attention3d;
 pub mod blas;
 pub mod block3d;
+pub mod fast_path;
 pub mod mlp;
 pub mod norm;
 
