@@ -121,6 +121,10 @@ pub struct TrainArgs {
     /// Threads decoding episodes.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
+    /// Samples of a step computed at once, one thread each (default: the machine's cores).
+    /// Changes only the speed: the weights after each step are the same for any value.
+    #[arg(long)]
+    pub workers: Option<usize>,
     /// Stream the metrics to Rerun: spawn, connect[=URL], save=FILE.rrd, serve.
     #[arg(long)]
     pub rerun: Option<geomvla_viewer::rerun_log::SinkSpec>,
@@ -420,13 +424,21 @@ pub fn run(args: TrainArgs) -> Result<String> {
 }
 
 fn finish(
-    mut trainer: Trainer,
+    trainer: Trainer,
     samples: Vec<Sample>,
     provenance: BTreeMap<String, String>,
     args: TrainArgs,
     mut out: String,
     started: Instant,
 ) -> Result<String> {
+    let workers = args.workers.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    // The workers cover the cores: each product runs on its worker's thread.
+    geomvla_model::layers::blas::set_threads(1);
+    let mut trainer = trainer.with_workers(workers);
     let o = trainer.options().clone();
     let cfg = trainer.config();
     let episodes: std::collections::BTreeSet<&str> =
@@ -450,6 +462,7 @@ fn finish(
         "Florence-2 holds RANDOM weights (no pretrained Florence-2 here): it is trained from scratch"
     };
     writeln!(out, "{vlm}")?;
+    writeln!(out, "{workers} worker thread(s) per step")?;
     eprint!("{out}");
     install_sigint();
     let rerun = match &args.rerun {

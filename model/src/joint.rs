@@ -8,13 +8,13 @@
 //! for the flow.
 
 use candle_core::{D, Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder, linear};
+use candle_nn::{Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use crate::action::{PROPRIO_DIM, VelocityOutput};
 use crate::flow;
 use crate::layers::block3d::geometric_context;
-use crate::layers::{GeometricBlock, KeyValues, LayerNorm, Mlp, layer_norm};
+use crate::layers::{GeometricBlock, KeyValues, LayerNorm, Linear, Mlp, layer_norm, linear};
 use crate::rope3d::Rope3d;
 
 /// Joints per arm: waist, shoulder, elbow, forearm_roll, wrist_angle, wrist_rotate, gripper.

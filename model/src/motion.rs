@@ -8,10 +8,11 @@
 //! `f_v^mot = f_v^lift + α·CrossAttn3D(f_v^lift, z^m)` — exactly `f_v^lift` at initialisation.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder, linear};
+use candle_nn::{Init, VarBuilder};
 
 use crate::layers::{
-    Attention3d, LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention, split_heads,
+    Attention3d, LayerNorm, Linear, layer_norm, linear, merge_heads, scaled_dot_product_attention,
+    split_heads,
 };
 
 /// Temporal query pooling and the geometry-aware motion→scene fusion.

@@ -1,6 +1,7 @@
 //! Training checkpoints resume exactly: N steps, a save, a resume and N more steps give the
 //! same weights and AdamW moments as 2N steps in one run (both stages), and a saved
-//! checkpoint loads as a trained policy.
+//! checkpoint loads as a trained policy; and any number of worker threads gives the weights of
+//! one.
 
 mod policy_common;
 
@@ -141,5 +142,34 @@ fn n_steps_and_a_resume_equal_2n_steps_in_one_run() {
         let ckpt = checkpoint::load(&dir.path().join("one"), &Device::Cpu).unwrap();
         assert!(ckpt.trained);
         ckpt.model.step(&data[0].observation, 0).unwrap();
+    }
+}
+
+/// Computing a step's samples on several worker threads changes nothing but the speed: the
+/// weights after the same steps are bit-identical to one worker's, in both stages.
+#[test]
+fn worker_threads_give_the_same_weights_as_one() {
+    let cfg = GeomVlaConfig::preset("tiny").unwrap();
+    let data = samples(&cfg);
+    let (_, init) = random_weights(&cfg, 5, &Device::Cpu).unwrap();
+    for stage in [Stage::Trajectory, Stage::Policy] {
+        let run = |workers: usize| {
+            let mut t = Trainer::new(cfg.clone(), &init, options(stage, 3), false, &Device::Cpu)
+                .unwrap()
+                .with_workers(workers);
+            for _ in 0..3 {
+                t.train_step(&data).unwrap();
+            }
+            t.tensors()
+        };
+        let one = run(1);
+        for workers in [2, 3] {
+            assert_same(&one, &run(workers));
+        }
+        // The steps did move the weights (the comparison is not between two initialisations).
+        assert!(one.iter().any(|(k, t)| {
+            t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+                != init[k].flatten_all().unwrap().to_vec1::<f32>().unwrap()
+        }));
     }
 }

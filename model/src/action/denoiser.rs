@@ -7,14 +7,14 @@
 //! positions). Heads read the translation and rotation velocities and a gripper-open logit.
 
 use candle_core::{D, DType, Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder, linear};
+use candle_nn::{Init, VarBuilder};
 use nalgebra::Isometry3;
 
 use super::config::ActionConfig;
 use super::mode::ActionMode;
 use crate::flow;
 use crate::layers::block3d::geometric_context;
-use crate::layers::{GeometricBlock, KeyValues, LayerNorm, Mlp, layer_norm};
+use crate::layers::{GeometricBlock, KeyValues, LayerNorm, Linear, Mlp, layer_norm, linear};
 use crate::rope3d::{Rope3d, RopeTables};
 use crate::rotation::RotationFormat;
 

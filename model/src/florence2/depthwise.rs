@@ -1,16 +1,18 @@
 //! DaViT's depthwise `k×k` convolution (its conditional position encoding) on channel-last
 //! tokens, zero padding `k/2`.
 //!
-//! Two paths with the same arithmetic (bias, then the taps in row-major order): when no
-//! gradient is needed (inference, or a frozen tower) one direct kernel reads every input once
-//! per tap and writes every output once; otherwise a sum of shifted, per-channel-scaled copies
-//! that candle can differentiate (candle's grouped conv2d would run one conv per channel).
+//! One direct kernel (bias, then the taps in row-major order) reads every input once per tap
+//! and writes every output once, with its own backward pass: the input gradient is the same
+//! kernel over the output gradient with the taps flipped, the tap and bias gradients are sums
+//! per channel. A sum of shifted, per-channel-scaled copies that candle differentiates itself
+//! remains for other devices and dtypes (candle's grouped conv2d would run one conv per channel;
+//! its backward sums every broadcast tap back element by element).
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use crate::layers::fast_path::{contiguous_f32, untracked_f32_cpu};
+use crate::layers::fast_path::{contiguous_f32, f32_cpu, untracked_f32_cpu};
 use crate::profile::time;
 
 /// A depthwise convolution with PyTorch's `Conv2d(C, C, k, groups=C, padding=k/2)` weights.
@@ -42,7 +44,7 @@ impl DepthwiseConv {
     /// `(B, H, W, C)` → `(B, H, W, C)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         time("depthwise conv", || {
-            if untracked_f32_cpu(&[x, &self.weight, &self.bias]) {
+            if f32_cpu(&[x, &self.weight, &self.bias]) {
                 self.forward_direct(x)
             } else {
                 self.forward_shifted(x)
@@ -56,7 +58,7 @@ impl DepthwiseConv {
         self.weight.reshape((c, k * k))?.t()?.contiguous()
     }
 
-    /// The differentiable path: a sum of shifted, per-channel-scaled copies.
+    /// The composed path: a sum of shifted, per-channel-scaled copies.
     pub fn forward_shifted(&self, x: &Tensor) -> Result<Tensor> {
         let (_, h, w, c) = x.dims4()?;
         let k = self.kernel;
@@ -74,23 +76,87 @@ impl DepthwiseConv {
         Ok(acc)
     }
 
-    /// The direct kernel (no gradient).
+    /// The direct kernel, with its backward pass where anything tracks a gradient.
     pub fn forward_direct(&self, x: &Tensor) -> Result<Tensor> {
         let c = x.dim(3)?;
         let taps = self.taps(c)?;
-        x.contiguous()?.apply_op3_no_bwd(
-            &taps,
-            &self.bias.contiguous()?,
-            &DirectKernel {
-                kernel: self.kernel,
-            },
-        )
+        let (x, bias) = (x.contiguous()?, self.bias.contiguous()?);
+        let kernel = DirectKernel {
+            kernel: self.kernel,
+            flipped: false,
+        };
+        match untracked_f32_cpu(&[&x, &taps, &bias]) {
+            true => x.apply_op3_no_bwd(&taps, &bias, &kernel),
+            false => x.apply_op3(&taps, &bias, kernel),
+        }
     }
 }
 
 /// The direct depthwise kernel: arguments `(B, H, W, C)` tokens, `(k·k, C)` taps, `(C)` bias.
+/// `flipped` reads tap `k·k - 1 - t` for tap `t` (the kernel rotated by 180°: the input
+/// gradient of the unflipped kernel, for odd `k`).
 struct DirectKernel {
     kernel: usize,
+    flipped: bool,
+}
+
+/// `∂L/∂taps (k·k, C)` of the depthwise kernel from the output gradient and the input, both
+/// `(B, H, W, C)`.
+struct TapGradients {
+    kernel: usize,
+}
+
+impl candle_core::CustomOp2 for TapGradients {
+    fn name(&self) -> &'static str {
+        "depthwise-conv-tap-gradients"
+    }
+
+    fn cpu_fwd(
+        &self,
+        gs: &CpuStorage,
+        gl: &Layout,
+        xs: &CpuStorage,
+        xl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (b, h, w, c) = xl.shape().dims4()?;
+        if gl.shape() != xl.shape() {
+            candle_core::bail!(
+                "depthwise conv backward: gradient {:?}, input {:?}",
+                gl.shape(),
+                xl.shape()
+            )
+        }
+        let (g, x) = (
+            contiguous_f32(gs, gl, "depthwise conv backward: gradient")?,
+            contiguous_f32(xs, xl, "depthwise conv backward: input")?,
+        );
+        let k = self.kernel;
+        let pad = k / 2;
+        let mut out = vec![0f32; k * k * c];
+        // One tap per task: Σ over images and output pixels of g · the input under the tap.
+        out.par_chunks_mut(c).enumerate().for_each(|(t, acc)| {
+            let (dy, dx) = (t / k, t % k);
+            for bi in 0..b {
+                for y in 0..h {
+                    let Some(yy) = (y + dy).checked_sub(pad).filter(|&v| v < h) else {
+                        continue;
+                    };
+                    for xo in 0..w {
+                        let Some(xx) = (xo + dx).checked_sub(pad).filter(|&v| v < w) else {
+                            continue;
+                        };
+                        let go = ((bi * h + y) * w + xo) * c;
+                        let xi = ((bi * h + yy) * w + xx) * c;
+                        for ((a, gv), xv) in acc.iter_mut().zip(&g[go..go + c]).zip(&x[xi..xi + c])
+                        {
+                            *a += gv * xv;
+                        }
+                    }
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), Shape::from((k * k, c))))
+    }
 }
 
 impl CustomOp3 for DirectKernel {
@@ -122,6 +188,7 @@ impl CustomOp3 for DirectKernel {
             )
         }
         let pad = k / 2;
+        let flipped = self.flipped;
         let mut out = vec![0f32; b * h * w * c];
         // One output row (fixed image and y) per task.
         out.par_chunks_mut(w * c)
@@ -140,7 +207,11 @@ impl CustomOp3 for DirectKernel {
                             };
                             let at = ((bi * h + yy) * w + xx) * c;
                             let input = &x[at..at + c];
-                            let tap = &taps[(dy * k + dx) * c..(dy * k + dx + 1) * c];
+                            let t = match flipped {
+                                true => k * k - 1 - (dy * k + dx),
+                                false => dy * k + dx,
+                            };
+                            let tap = &taps[t * c..(t + 1) * c];
                             for ((o, t), i) in o.iter_mut().zip(tap).zip(input) {
                                 *o += t * i;
                             }
@@ -149,6 +220,43 @@ impl CustomOp3 for DirectKernel {
                 }
             });
         Ok((CpuStorage::F32(out), xl.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        taps: &Tensor,
+        bias: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let g = g.contiguous()?;
+        let c = x.dim(3)?;
+        let gx = match x.track_op() {
+            true => Some(g.apply_op3_no_bwd(
+                &taps.contiguous()?,
+                &bias.zeros_like()?,
+                &DirectKernel {
+                    kernel: self.kernel,
+                    flipped: !self.flipped,
+                },
+            )?),
+            false => None,
+        };
+        let gt = match taps.track_op() {
+            true => Some(g.apply_op2_no_bwd(
+                &x.contiguous()?,
+                &TapGradients {
+                    kernel: self.kernel,
+                },
+            )?),
+            false => None,
+        };
+        let gb = match bias.track_op() {
+            true => Some(crate::layers::blas::column_sums(&g.reshape(((), c))?)?),
+            false => None,
+        };
+        Ok((gx, gt, gb))
     }
 }
 
@@ -194,6 +302,30 @@ mod tests {
             let s = dw.forward_shifted(&x)?;
             let diff = (a - s)?.abs()?.max_all()?.to_scalar::<f32>()?;
             assert!(diff < 1e-5, "{b}×{h}×{w}×{c}, k={k}: {diff}");
+        }
+        Ok(())
+    }
+
+    /// The direct kernel's backward pass equals candle's gradients of the shifted copies.
+    #[test]
+    fn direct_gradients_equal_the_shifted_copies() -> Result<()> {
+        let dev = Device::Cpu;
+        for (b, h, w, c, k) in [(1, 7, 5, 6, 3), (2, 4, 9, 3, 3), (1, 6, 6, 4, 5)] {
+            let map = VarMap::new();
+            let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
+            let dw = DepthwiseConv::new(c, k, vb)?;
+            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, h, w, c), &dev)?)?;
+            let probe = Tensor::randn(0f32, 1.0, (b, h, w, c), &dev)?;
+            let loss = |y: Tensor| (y * &probe)?.sum_all();
+            let gd = loss(dw.forward_direct(x.as_tensor())?)?.backward()?;
+            let gs = loss(dw.forward_shifted(x.as_tensor())?)?.backward()?;
+            for t in [x.as_tensor(), &dw.weight, &dw.bias] {
+                let (Some(a), Some(s)) = (gd.get(t), gs.get(t)) else {
+                    panic!("a gradient is missing")
+                };
+                let diff = (a - s)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+                assert!(diff < 1e-4, "{b}×{h}×{w}×{c}, k={k}: {diff}");
+            }
         }
         Ok(())
     }

@@ -43,21 +43,15 @@ pub use checkpoint::{
     seeded_random_weights, tokenize,
 };
 pub use config::{BartEncoderConfig, DavitConfig, Florence2Config};
-pub use preprocess::{IMAGENET_MEAN, IMAGENET_STD, preprocess_image, resize_bicubic_rgb8};
+pub use preprocess::{
+    IMAGENET_MEAN, IMAGENET_STD, pixels_from_resized, preprocess_image, resize_bicubic_rgb8,
+};
 pub use projector::temporal_embedding_row;
 
 /// Applies `linear` to the last axis of a tensor of any rank through one 2-D matmul: candle's
 /// `Linear` on 3-D/4-D inputs takes a broadcast batched-matmul path that is ~1.5× slower on CPU.
 pub(crate) fn linear_flat(linear: &candle_nn::Linear, x: &Tensor) -> Result<Tensor> {
-    let dims = x.dims();
-    let last = dims[dims.len() - 1];
-    let rows = x.elem_count() / last.max(1);
-    let y = crate::profile::time("matmul (linear)", || {
-        crate::layers::blas::linear(&x.reshape((rows, last))?, linear.weight(), linear.bias())
-    })?;
-    let mut out_dims = dims.to_vec();
-    *out_dims.last_mut().expect("rank ≥ 1") = y.dim(1)?;
-    y.reshape(out_dims)
+    crate::layers::linear::linear_flat(x, linear.weight(), linear.bias())
 }
 
 /// Florence-2's encoder half.

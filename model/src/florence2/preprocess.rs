@@ -156,6 +156,15 @@ pub fn preprocess_image(
     device: &Device,
 ) -> Result<Tensor> {
     let resized = resize_bicubic_rgb8(rgb, width, height, size, size)?;
+    pixels_from_resized(&resized, size, device)
+}
+
+/// The normalised `(3, size, size)` pixels of an RGB image already resized to `size × size`
+/// (the second half of [`preprocess_image`]).
+pub fn pixels_from_resized(resized: &[u8], size: usize, device: &Device) -> Result<Tensor> {
+    if resized.len() != 3 * size * size {
+        candle_core::bail!("{} bytes are not a {size}×{size} RGB image", resized.len())
+    }
     let mut chw = vec![0f32; 3 * size * size];
     for (i, px) in resized.chunks_exact(3).enumerate() {
         for c in 0..3 {

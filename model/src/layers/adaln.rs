@@ -4,9 +4,9 @@
 //! initialisation the block is a plain pre-LN feed-forward: `x + FFN(LN(x)·(1+scale)+shift)`.
 
 use candle_core::{D, DType, Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder};
+use candle_nn::{Init, VarBuilder};
 
-use super::{LayerNorm, Mlp};
+use super::{LayerNorm, Linear, Mlp};
 
 /// Feed-forward sub-block modulated by a conditioning vector `c: (B, cond_dim)`.
 #[derive(Clone, Debug)]

@@ -1,9 +1,9 @@
 //! Multi-head attention with 3D rotary position embeddings on queries and keys.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, linear};
+use candle_nn::VarBuilder;
 
-use super::{merge_heads, scaled_dot_product_attention, split_heads};
+use super::{Linear, linear, merge_heads, scaled_dot_product_attention, split_heads};
 use crate::rope3d::{Rope3d, RopeTables};
 
 /// Geometry-aware attention: `softmax(R(p_q)q · (R(p_k)k)ᵀ/√d) v`, then an output projection.

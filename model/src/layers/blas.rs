@@ -1,15 +1,17 @@
-//! Linear layers through the system's OpenBLAS `sgemm` where no gradient is needed.
+//! Linear layers and attention products through the system's OpenBLAS `sgemm` on the CPU.
 //!
 //! candle's CPU matmul (the `gemm` crate) reaches 50–95 GFLOP/s on this project's 2-core
 //! machine where OpenBLAS reaches 180–290 on DaViT's large shapes (the profile of issue 11 has
-//! the linears at over half of Florence-2's time). Tensors that carry gradients, other dtypes
-//! and other devices keep candle's differentiable path.
+//! the linears at over half of Florence-2's time). A linear layer is one GEMM forward and two
+//! backward (`∂x = g·W`, `∂W = gᵀ·x`, `∂b = Σ_rows g`): candle's own `Linear` broadcasts its
+//! weight over the batch axes and sums the broadcast gradient back element by element, which
+//! took over a quarter of a training step. Other dtypes and devices keep candle's path.
 
 use std::os::raw::c_int;
 
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
-use super::fast_path::{contiguous_f32, untracked_f32_cpu};
+use super::fast_path::{contiguous_f32, f32_cpu, untracked_f32_cpu};
 
 const ROW_MAJOR: c_int = 101;
 const NO_TRANS: c_int = 111;
@@ -33,6 +35,18 @@ unsafe extern "C" {
         c: *mut f32,
         ldc: c_int,
     );
+    fn openblas_set_num_threads(n: c_int);
+}
+
+/// Sets how many threads OpenBLAS may use for one product. Training runs its samples on
+/// several workers, each issuing small products, where OpenBLAS's own threads only wait and
+/// yield: there one thread per product is faster (10.6 against 8.1 samples/s for the `sim`
+/// preset without motion).
+pub fn set_threads(n: usize) {
+    let n = c_int::try_from(n.max(1)).unwrap_or(c_int::MAX);
+    // SAFETY: a plain setter of OpenBLAS's thread count, safe to call at any time between
+    // products; it takes no pointers.
+    unsafe { openblas_set_num_threads(n) }
 }
 
 /// `out (m×n) = beta·out + x (m×k) · w`, where `w` is `n×k` and used transposed when
@@ -45,6 +59,21 @@ fn sgemm(
     w_transposed: bool,
     beta: f32,
 ) -> Result<()> {
+    sgemm_t(x, false, w, w_transposed, out, (m, k, n), beta)
+}
+
+/// `out (m×n) = beta·out + op(a) · op(b)` with `op(a)` `m×k` (`a` stored `k×m` when
+/// `a_transposed`) and `op(b)` `k×n` (`b` stored `n×k` when `b_transposed`); row-major.
+fn sgemm_t(
+    a: &[f32],
+    a_transposed: bool,
+    b: &[f32],
+    b_transposed: bool,
+    out: &mut [f32],
+    (m, k, n): (usize, usize, usize),
+    beta: f32,
+) -> Result<()> {
+    let (x, w, w_transposed) = (a, b, b_transposed);
     if x.len() != m * k || w.len() != n * k || out.len() != m * n {
         candle_core::bail!("blas: buffers do not match ({m}×{k}) · ({k}×{n})")
     }
@@ -54,19 +83,20 @@ fn sgemm(
     };
     let (mi, ki, ni) = (dim(m)?, dim(k)?, dim(n)?);
     // SAFETY: the three slices hold exactly m·k, n·k and m·n f32s (checked above), which is
-    // what sgemm reads and writes for these dimensions and leading dimensions; `out` is a
-    // unique borrow, so nothing else reads it while sgemm writes.
+    // what sgemm reads and writes for these dimensions, transpositions and leading dimensions
+    // (k or m for `a`, k or n for `b`, n for `out`); `out` is a unique borrow, so nothing else
+    // reads it while sgemm writes.
     unsafe {
         cblas_sgemm(
             ROW_MAJOR,
-            NO_TRANS,
+            if a_transposed { TRANS } else { NO_TRANS },
             if w_transposed { TRANS } else { NO_TRANS },
             mi,
             ni,
             ki,
             1.0,
             x.as_ptr(),
-            ki,
+            if a_transposed { mi } else { ki },
             w.as_ptr(),
             if w_transposed { ki } else { ni },
             beta,
@@ -116,6 +146,29 @@ impl BlasLinear {
     }
 }
 
+/// The gradients of `y = x·wᵀ (+ b)` for `g = ∂L/∂y`; `None` for operands that track nothing.
+fn linear_grads(
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    g: &Tensor,
+) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    let g = g.contiguous()?;
+    let gx = match x.track_op() {
+        true => Some(g.apply_op2_no_bwd(&w.contiguous()?, &Gemm::new(false, false))?),
+        false => None,
+    };
+    let gw = match w.track_op() {
+        true => Some(g.apply_op2_no_bwd(&x.contiguous()?, &Gemm::new(true, false))?),
+        false => None,
+    };
+    let gb = match b {
+        Some(b) if b.track_op() => Some(column_sums(&g)?),
+        _ => None,
+    };
+    Ok((gx, gw, gb))
+}
+
 impl CustomOp2 for BlasLinear {
     fn name(&self) -> &'static str {
         "blas-linear"
@@ -129,6 +182,17 @@ impl CustomOp2 for BlasLinear {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         Self::run((s1, l1), (s2, l2), None)
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (gx, gw, _) = linear_grads(x, w, None, g)?;
+        Ok((gx, gw))
     }
 }
 
@@ -147,6 +211,102 @@ impl CustomOp3 for BlasLinear {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         Self::run((s1, l1), (s2, l2), Some((s3, l3)))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        linear_grads(x, w, Some(b), g)
+    }
+}
+
+/// `op(a) · op(b)` of two contiguous matrices (no gradient: it runs inside backward passes).
+struct Gemm {
+    a_transposed: bool,
+    b_transposed: bool,
+}
+
+impl Gemm {
+    fn new(a_transposed: bool, b_transposed: bool) -> Self {
+        Self {
+            a_transposed,
+            b_transposed,
+        }
+    }
+}
+
+impl CustomOp2 for Gemm {
+    fn name(&self) -> &'static str {
+        "blas-gemm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (a, ar, ac) = matrix(s1, l1)?;
+        let (b, br, bc) = matrix(s2, l2)?;
+        let (m, k) = if self.a_transposed {
+            (ac, ar)
+        } else {
+            (ar, ac)
+        };
+        let (kb, n) = if self.b_transposed {
+            (bc, br)
+        } else {
+            (br, bc)
+        };
+        if k != kb {
+            candle_core::bail!(
+                "blas gemm: {ar}×{ac} (transposed: {}) · {br}×{bc} (transposed: {})",
+                self.a_transposed,
+                self.b_transposed
+            )
+        }
+        let mut out = vec![0f32; m * n];
+        sgemm_t(
+            a,
+            self.a_transposed,
+            b,
+            self.b_transposed,
+            &mut out,
+            (m, k, n),
+            0.0,
+        )?;
+        Ok((CpuStorage::F32(out), Shape::from((m, n))))
+    }
+}
+
+/// The sums of a matrix's columns, `(rows, n) → (n)`, without gradient: a bias gradient.
+/// candle's `sum(0)` walks such a reduction element by element with index arithmetic.
+pub fn column_sums(g: &Tensor) -> Result<Tensor> {
+    g.contiguous()?.apply_op1_no_bwd(&ColumnSums)
+}
+
+struct ColumnSums;
+
+impl CustomOp1 for ColumnSums {
+    fn name(&self) -> &'static str {
+        "column-sums"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (g, _, n) = matrix(s, l)?;
+        let mut out = vec![0f32; n];
+        for row in g.chunks_exact(n.max(1)) {
+            for (o, v) in out.iter_mut().zip(row) {
+                *o += v;
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from(n)))
     }
 }
 
@@ -219,21 +379,23 @@ pub fn matmul(a: &Tensor, b: &Tensor, b_transposed: bool) -> Result<Tensor> {
         .apply_op2_no_bwd(&b.contiguous()?, &BlasBatchedMatmul { b_transposed })
 }
 
-/// `x (rows×in) · wᵀ (+ b)` for a linear layer: OpenBLAS when nothing needs a gradient and all
-/// is f32 on the CPU, candle's differentiable matmul otherwise.
+/// `x (rows×in) · wᵀ (+ b)` for a linear layer: OpenBLAS when all is f32 on the CPU (with
+/// its gradients when any operand tracks one), candle's differentiable matmul otherwise.
 pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
-    let fast = untracked_f32_cpu(&[x, w]) && b.is_none_or(|b| untracked_f32_cpu(&[b]));
-    if !fast {
+    if !(f32_cpu(&[x, w]) && b.is_none_or(|b| f32_cpu(&[b]))) {
         let y = x.matmul(&w.t()?)?;
         return match b {
             Some(b) => y.broadcast_add(b),
             None => Ok(y),
         };
     }
+    let tracked = x.track_op() || w.track_op() || b.is_some_and(Tensor::track_op);
     let (x, w) = (x.contiguous()?, w.contiguous()?);
-    match b {
-        Some(b) => x.apply_op3_no_bwd(&w, &b.contiguous()?, &BlasLinear),
-        None => x.apply_op2_no_bwd(&w, &BlasLinear),
+    match (b, tracked) {
+        (Some(b), false) => x.apply_op3_no_bwd(&w, &b.contiguous()?, &BlasLinear),
+        (None, false) => x.apply_op2_no_bwd(&w, &BlasLinear),
+        (Some(b), true) => x.apply_op3(&w, &b.contiguous()?, BlasLinear),
+        (None, true) => x.apply_op2(&w, BlasLinear),
     }
 }
 

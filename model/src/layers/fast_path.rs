@@ -1,12 +1,17 @@
-//! What the inference-only CPU kernels share: when they may run (nothing needs a gradient, f32,
-//! CPU) and how they read their operands (contiguous f32 slices of CPU storage).
+//! What the CPU kernels share: when they may run (f32 on the CPU; for the inference-only ones,
+//! nothing needs a gradient) and how they read their operands (contiguous f32 slices).
 
 use candle_core::{CpuStorage, DType, Layout, Result, Tensor};
 
 /// Whether every tensor can take an inference-only kernel: no gradient tracked, f32, on the CPU.
 pub fn untracked_f32_cpu(ts: &[&Tensor]) -> bool {
+    f32_cpu(ts) && ts.iter().all(|t| !t.track_op())
+}
+
+/// Whether every tensor is f32 on the CPU (what the kernels with a backward pass need).
+pub fn f32_cpu(ts: &[&Tensor]) -> bool {
     ts.iter()
-        .all(|t| !t.track_op() && t.dtype() == DType::F32 && t.device().is_cpu())
+        .all(|t| t.dtype() == DType::F32 && t.device().is_cpu())
 }
 
 /// The contiguous f32 data of a CPU storage; `what` names the operand in the error.

@@ -4,7 +4,9 @@
 //! of the trajectory decoder's CPU time.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, linear};
+use candle_nn::VarBuilder;
+
+use super::{Linear, linear};
 
 /// `fc2(silu(fc1(x)))` over the last dimension.
 #[derive(Clone, Debug)]

@@ -1,9 +1,10 @@
 //! Differentiable building blocks shared by every module of the model.
 //!
-//! candle's fused `LayerNorm`, `softmax_last_dim` and `rope*` kernels have no backward pass, so
-//! everything here is composed of basic tensor ops that carry gradients; where no gradient is
-//! needed (inference, frozen layers) layer norm, softmax and Florence-2's linears take fused
-//! kernels and OpenBLAS instead.
+//! candle's fused `LayerNorm`, `softmax_last_dim` and `rope*` kernels have no backward pass.
+//! Linear layers (OpenBLAS GEMMs) and layer norm (a row kernel) carry their own backward
+//! passes on the CPU; the rest is composed of basic tensor ops that candle differentiates.
+//! Where no gradient is needed (inference, frozen layers) layer norm and softmax take candle's
+//! fused kernels.
 
 pub mod adaln;
 pub mod attention;
@@ -11,6 +12,7 @@ pub mod attention3d;
 pub mod blas;
 pub mod block3d;
 pub mod fast_path;
+pub mod linear;
 pub mod mlp;
 pub mod norm;
 
@@ -18,5 +20,6 @@ pub use adaln::{AdaLnFfn, zero_linear};
 pub use attention::{merge_heads, scaled_dot_product_attention, split_heads};
 pub use attention3d::{Attention3d, KeyValues};
 pub use block3d::GeometricBlock;
+pub use linear::{Linear, linear, linear_no_bias};
 pub use mlp::Mlp;
 pub use norm::{LayerNorm, layer_norm};

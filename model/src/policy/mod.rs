@@ -8,11 +8,15 @@
 //! user are fully denoised separately (`display_ms`).
 
 mod params;
+mod pixel_cache;
 mod prediction;
 mod stage;
 mod text;
 mod training;
 
+pub use pixel_cache::PixelCache;
+
+use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::{D, DType, Device, Tensor};
@@ -135,6 +139,7 @@ pub struct GeomVla {
     joint: Option<JointDenoiser>,
     tokenizer: TextTokenizer,
     frozen_vlm: bool,
+    pixel_cache: Option<Arc<PixelCache>>,
 }
 
 /// Seeded standard-normal tensor (f32) drawn from `rng` in row-major order.
@@ -245,6 +250,7 @@ impl GeomVla {
             action,
             joint,
             frozen_vlm: false,
+            pixel_cache: None,
         })
     }
 
@@ -252,6 +258,14 @@ impl GeomVla {
     /// reaches Florence-2 from either training loss.
     pub fn with_frozen_vlm(mut self, frozen: bool) -> Self {
         self.frozen_vlm = frozen;
+        self
+    }
+
+    /// Keeps every camera image's resized Florence-2 pixels for the next time the same image is
+    /// seen (for training, where each sample comes back every epoch; a live policy sees each
+    /// image once and should not keep them).
+    pub fn with_pixel_cache(mut self) -> Self {
+        self.pixel_cache = Some(Arc::new(PixelCache::default()));
         self
     }
 
@@ -530,7 +544,10 @@ impl GeomVla {
             .iter()
             .map(|&i| {
                 let v = &obs.views[i];
-                preprocess_image(&v.rgb, v.width, v.height, s, dev)
+                match &self.pixel_cache {
+                    Some(cache) => cache.pixels(v, s, dev),
+                    None => preprocess_image(&v.rgb, v.width, v.height, s, dev),
+                }
             })
             .collect::<candle_core::Result<Vec<_>>>()?;
         let views = views.len();

@@ -6,9 +6,11 @@
 //! with the saved AdamW moments this makes N steps, a stop and N resumed steps give the same
 //! weights as 2N steps in one run.
 //!
-//! Samples go through the model one at a time (the policy's step path is batch-1); a step
-//! sums the gradients of `batch_size × grad_accum` samples, each loss scaled by their count,
-//! so batch and accumulation are the same mathematics here and differ only in name.
+//! Samples go through the model one at a time (the policy's step path is batch-1), on
+//! `workers` threads at once; a step sums the gradients of `batch_size × grad_accum` samples in
+//! slot order, each loss scaled by their count, so batch and accumulation are the same
+//! mathematics here and differ only in name, and the number of workers changes nothing but
+//! the speed.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -181,14 +183,15 @@ pub enum TrainError {
     Candle(#[from] candle_core::Error),
 }
 
-/// Where one optimiser step's time went, milliseconds.
+/// Where one optimiser step's time went, milliseconds. Forward and backward are summed over
+/// the step's samples: with several workers they add up to more than the step's wall time.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct StepTimes {
     /// Picking and copying the samples.
     pub data_ms: f64,
-    /// Forward passes (losses).
+    /// Forward passes (losses), summed over the samples.
     pub forward_ms: f64,
-    /// Backward passes and gradient accumulation.
+    /// Backward passes, summed over the samples.
     pub backward_ms: f64,
     /// Clipping and the AdamW update.
     pub optimizer_ms: f64,
@@ -301,6 +304,15 @@ pub fn split_by_episode(
         .partition(|s| !test.contains(&&s.origin.episode))
 }
 
+/// One slot of a step: its loss, loss terms, scaled gradients and timings.
+struct SlotResult {
+    loss: f64,
+    parts: [f64; 3],
+    grads: Vec<Option<Tensor>>,
+    forward_ms: f64,
+    backward_ms: f64,
+}
+
 /// A model being trained, with its variables and optimiser.
 pub struct Trainer {
     cfg: GeomVlaConfig,
@@ -310,6 +322,7 @@ pub struct Trainer {
     options: TrainOptions,
     step: usize,
     pretrained_vlm: bool,
+    workers: usize,
 }
 
 fn file_err(path: &Path, message: impl std::fmt::Display) -> TrainError {
@@ -336,7 +349,8 @@ impl Trainer {
             &cfg,
             VarBuilder::from_varmap(&varmap, candle_core::DType::F32, device),
         )?
-        .with_frozen_vlm(options.freeze_vlm);
+        .with_frozen_vlm(options.freeze_vlm)
+        .with_pixel_cache();
         {
             let data = varmap.data().lock().expect("varmap lock");
             for (name, var) in data.iter() {
@@ -369,6 +383,7 @@ impl Trainer {
             options,
             step: 0,
             pretrained_vlm,
+            workers: 1,
         })
     }
 
@@ -479,6 +494,41 @@ impl Trainer {
         }
     }
 
+    /// Slot `j` of the current step: sample `s`'s loss and its gradients scaled by `scale`.
+    fn slot(
+        &self,
+        s: &Sample,
+        j: usize,
+        vars: &[Var],
+        scale: f64,
+    ) -> Result<SlotResult, TrainError> {
+        let t = Instant::now();
+        let (total, parts) = self.sample_loss(s, sample_seed(self.options.seed, self.step, j))?;
+        let forward_ms = ms(t);
+        let t = Instant::now();
+        let store = (total.clone() * scale)?.backward()?;
+        // Detached: a gradient still carries the graph that computed it, and the moments
+        // built from it would keep every step's activations alive.
+        let grads = vars
+            .iter()
+            .map(|v| store.get(v.as_tensor()).map(Tensor::detach))
+            .collect();
+        Ok(SlotResult {
+            loss: total.to_scalar::<f32>()? as f64,
+            parts,
+            grads,
+            forward_ms,
+            backward_ms: ms(t),
+        })
+    }
+
+    /// Computes each step's samples on `workers` threads (default 1). The weights after a
+    /// step are the same for any number of workers: the gradients are summed in slot order.
+    pub fn with_workers(mut self, workers: usize) -> Self {
+        self.workers = workers.max(1);
+        self
+    }
+
     /// One optimiser step over `samples` (the split); the step picks its own samples.
     pub fn train_step(&mut self, samples: &[Sample]) -> Result<StepReport, TrainError> {
         if samples.is_empty() {
@@ -491,30 +541,74 @@ impl Trainer {
         let picked = batch_indices(o.seed, self.step, per_step, samples.len());
         times.data_ms += ms(start);
         let vars: Vec<Var> = self.optimizer.vars().map(|(_, v)| v.clone()).collect();
-        let mut grads: Vec<Option<Tensor>> = vec![None; vars.len()];
         let scale = 1.0 / per_step as f64;
+        // Every slot's loss and gradients, computed on `workers` threads (slot j on worker
+        // j mod workers); summed below in slot order, so the result does not depend on the
+        // number of workers or on which finished first.
+        let workers = self.workers.clamp(1, per_step);
+        let slots: Vec<Result<SlotResult, TrainError>> = if workers == 1 {
+            picked
+                .iter()
+                .enumerate()
+                .map(|(j, &i)| self.slot(&samples[i], j, &vars, scale))
+                .collect()
+        } else {
+            let this = &*self;
+            let vars = &vars;
+            let picked = &picked;
+            let mut out: Vec<Option<Result<SlotResult, TrainError>>> =
+                (0..per_step).map(|_| None).collect();
+            std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..workers)
+                    .map(|w| {
+                        scope.spawn(move || {
+                            (w..picked.len())
+                                .step_by(workers)
+                                .map(|j| (j, this.slot(&samples[picked[j]], j, vars, scale)))
+                                .collect::<Vec<_>>()
+                        })
+                    })
+                    .collect();
+                for h in handles {
+                    match h.join() {
+                        Ok(done) => {
+                            for (j, r) in done {
+                                out[j] = Some(r);
+                            }
+                        }
+                        Err(_) => {
+                            out.push(Some(Err(TrainError::Data(
+                                "a training worker thread panicked".into(),
+                            ))));
+                        }
+                    }
+                }
+            });
+            out.into_iter()
+                .map(|r| {
+                    r.unwrap_or_else(|| {
+                        Err(TrainError::Data("a training slot was not computed".into()))
+                    })
+                })
+                .collect()
+        };
+        let mut grads: Vec<Option<Tensor>> = vec![None; vars.len()];
         let mut loss = 0.0;
         let mut terms = [0.0; 3];
-        for (j, &i) in picked.iter().enumerate() {
-            let t = Instant::now();
-            let (total, parts) =
-                self.sample_loss(&samples[i], sample_seed(o.seed, self.step, j))?;
-            times.forward_ms += ms(t);
-            let t = Instant::now();
-            let store = (total.clone() * scale)?.backward()?;
-            for (acc, var) in grads.iter_mut().zip(&vars) {
-                // Detached: a gradient still carries the graph that computed it, and the
-                // moments built from it would keep every step's activations alive.
-                if let Some(g) = store.get(var.as_tensor()).map(Tensor::detach) {
+        for slot in slots {
+            let slot = slot?;
+            times.forward_ms += slot.forward_ms;
+            times.backward_ms += slot.backward_ms;
+            for (acc, g) in grads.iter_mut().zip(slot.grads) {
+                if let Some(g) = g {
                     *acc = Some(match acc.take() {
                         Some(a) => (a + g)?,
                         None => g,
                     });
                 }
             }
-            times.backward_ms += ms(t);
-            loss += total.to_scalar::<f32>()? as f64 * scale;
-            for (acc, p) in terms.iter_mut().zip(parts) {
+            loss += slot.loss * scale;
+            for (acc, p) in terms.iter_mut().zip(slot.parts) {
                 *acc += p * scale;
             }
         }

@@ -2,9 +2,11 @@
 //! decoder (built on [`crate::layers::scaled_dot_product_attention`]).
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, linear, linear_no_bias};
+use candle_nn::VarBuilder;
 
-use crate::layers::{merge_heads, scaled_dot_product_attention, split_heads};
+use crate::layers::{
+    Linear, linear, linear_no_bias, merge_heads, scaled_dot_product_attention, split_heads,
+};
 
 /// `W_o · Attn(W_q x, W_k y, W_v y)` with `heads` heads.
 ///

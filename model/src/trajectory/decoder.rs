@@ -7,13 +7,13 @@
 //! the `H` steps of each anchor; Cross lets all `N·H` tokens attend to `[V_g; E]`.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder, linear};
+use candle_nn::{Init, VarBuilder};
 
 use super::attention::MultiHeadAttention;
 use super::context::TrajectoryContext;
 use super::geometry::WindowPlan;
 use crate::flow::sinusoidal_embedding;
-use crate::layers::{LayerNorm, Mlp, layer_norm};
+use crate::layers::{LayerNorm, Linear, Mlp, layer_norm, linear};
 use crate::morton::AxisOrder;
 
 const LN_EPS: f64 = 1e-5;

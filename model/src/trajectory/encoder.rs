@@ -2,11 +2,11 @@
 //! geometry-aware attention over a kNN graph with a learned relative-position bias.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, linear, linear_no_bias};
+use candle_nn::VarBuilder;
 
 use super::attention::MultiHeadAttention;
 use super::geometry::KnnGraph;
-use crate::layers::{LayerNorm, Mlp, layer_norm};
+use crate::layers::{LayerNorm, Linear, Mlp, layer_norm, linear, linear_no_bias};
 
 /// Hidden width of the relative-position bias MLP `b(q̃_j − q̃_i)`.
 const REL_BIAS_HIDDEN: usize = 32;

@@ -13,7 +13,9 @@ pub mod encoder;
 pub mod geometry;
 
 use candle_core::{D, Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, linear};
+use candle_nn::VarBuilder;
+
+use crate::layers::{Linear, linear};
 
 pub use config::{DisplacementStats, LossWeights, TrajectoryConfig};
 pub use context::TrajectoryContext;
