@@ -11,6 +11,10 @@
 //! | right / left trigger (RT, LT) | gripper close / open |
 //! | A (South) | next · B (East) re-record · Y (North) success · X (West) failure |
 //! | Start | stop the session |
+//!
+//! A disconnect zeroes every stick and D-pad value and pauses the leader: the tool holds
+//! still, and no input moves it until the pad is back and a stick is moved again (gilrs keeps
+//! no axis state across a reconnect, and a stale deflection must not carry the arm away).
 
 use std::time::Duration;
 
@@ -35,6 +39,10 @@ pub enum PadEvent {
     Pressed(Button),
     Released(Button),
     Axis(Axis, f32),
+    /// The pad went away (unplugged, out of range, battery).
+    Disconnected,
+    /// The pad is back.
+    Connected,
 }
 
 /// Gamepad events → Cartesian commands and lifecycle events.
@@ -42,6 +50,7 @@ pub struct GamepadSource {
     events: Receiver<PadEvent>,
     axes: [f32; 4],
     dpad: [f32; 2],
+    connected: bool,
 }
 
 impl GamepadSource {
@@ -51,7 +60,13 @@ impl GamepadSource {
             events,
             axes: [0.0; 4],
             dpad: [0.0; 2],
+            connected: true,
         }
+    }
+
+    /// Whether the pad is connected (the leader is paused while it is not).
+    pub fn connected(&self) -> bool {
+        self.connected
     }
 
     /// Opens gilrs on a background thread; fails when no gamepad is connected.
@@ -84,6 +99,8 @@ impl GamepadSource {
                         EventType::ButtonPressed(b, _) => PadEvent::Pressed(b),
                         EventType::ButtonReleased(b, _) => PadEvent::Released(b),
                         EventType::AxisChanged(a, v, _) => PadEvent::Axis(a, v),
+                        EventType::Disconnected => PadEvent::Disconnected,
+                        EventType::Connected => PadEvent::Connected,
                         _ => continue,
                     };
                     if tx.send(pad).is_err() {
@@ -105,6 +122,13 @@ impl GamepadSource {
         let mut events = Vec::new();
         while let Ok(ev) = self.events.try_recv() {
             match ev {
+                PadEvent::Disconnected => {
+                    self.connected = false;
+                    self.axes = [0.0; 4];
+                    self.dpad = [0.0; 2];
+                }
+                PadEvent::Connected => self.connected = true,
+                _ if !self.connected => {}
                 PadEvent::Axis(a, v) => {
                     let i = match a {
                         Axis::LeftStickX => 0,
@@ -113,7 +137,12 @@ impl GamepadSource {
                         Axis::RightStickY => 3,
                         _ => continue,
                     };
-                    self.axes[i] = if v.abs() < DEADZONE { 0.0 } else { v };
+                    // A non-finite value from a driver counts as a centred stick.
+                    self.axes[i] = if !v.is_finite() || v.abs() < DEADZONE {
+                        0.0
+                    } else {
+                        v.clamp(-1.0, 1.0)
+                    };
                 }
                 PadEvent::Pressed(b) => match b {
                     Button::RightTrigger | Button::RightTrigger2 => gripper = Some(false),
@@ -190,5 +219,40 @@ mod tests {
             CartesianSource::poll(&mut g).unwrap().0.linear.x,
             LINEAR_SPEED
         );
+    }
+
+    /// A disconnect stops the tool at once, input while disconnected is ignored, and after
+    /// the reconnect the old deflection does not come back: only a new stick move drives.
+    #[test]
+    fn a_disconnect_zeroes_the_motion_and_pauses_the_leader() {
+        let (tx, rx) = unbounded();
+        let mut g = GamepadSource::from_events(rx);
+        tx.send(PadEvent::Axis(Axis::LeftStickY, 1.0)).unwrap();
+        tx.send(PadEvent::Pressed(Button::DPadUp)).unwrap();
+        let (cmd, _) = CartesianSource::poll(&mut g).unwrap();
+        assert!(cmd.linear.x > 0.0 && cmd.angular.y > 0.0);
+        tx.send(PadEvent::Disconnected).unwrap();
+        tx.send(PadEvent::Axis(Axis::RightStickY, 1.0)).unwrap();
+        let (cmd, _) = CartesianSource::poll(&mut g).unwrap();
+        assert!(!g.connected());
+        assert_eq!(
+            (cmd.linear, cmd.angular),
+            (Vector3::zeros(), Vector3::zeros())
+        );
+        tx.send(PadEvent::Connected).unwrap();
+        let (cmd, _) = CartesianSource::poll(&mut g).unwrap();
+        assert!(g.connected());
+        assert_eq!(
+            (cmd.linear, cmd.angular),
+            (Vector3::zeros(), Vector3::zeros())
+        );
+        tx.send(PadEvent::Axis(Axis::RightStickY, 0.5)).unwrap();
+        let (cmd, _) = CartesianSource::poll(&mut g).unwrap();
+        assert_eq!(cmd.linear, Vector3::new(0.0, 0.0, 0.5 * LINEAR_SPEED));
+        // A driver's NaN is a centred stick, not a command.
+        tx.send(PadEvent::Axis(Axis::RightStickY, f32::NAN))
+            .unwrap();
+        let (cmd, _) = CartesianSource::poll(&mut g).unwrap();
+        assert_eq!(cmd.linear, Vector3::zeros());
     }
 }
