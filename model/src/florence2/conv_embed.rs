@@ -51,6 +51,22 @@ pub fn conv2d_channel_last(
     blas::linear(&cols, &w2, Some(bias))?.reshape((b, oh, ow, c_out))
 }
 
+/// The taps of output pixel `(oy, ox)` that read inside an `h×w` image, as `(tap, iy, ix)`
+/// with `tap = ky·k + kx`: the geometry both im2col and its adjoint walk.
+fn patch_taps(
+    (oy, ox): (usize, usize),
+    (k, s, p): (usize, usize, usize),
+    (h, w): (usize, usize),
+) -> impl Iterator<Item = (usize, usize, usize)> {
+    let inside =
+        move |o: usize, kk: usize, n: usize| (o * s + kk).checked_sub(p).filter(|&v| v < n);
+    (0..k)
+        .filter_map(move |ky| inside(oy, ky, h).map(|iy| (ky, iy)))
+        .flat_map(move |(ky, iy)| {
+            (0..k).filter_map(move |kx| inside(ox, kx, w).map(|ix| (ky * k + kx, iy, ix)))
+        })
+}
+
 /// Patches of a channel-last image: `(B, H, W, C)` → `(B·H'·W', k·k·C)`, zeros outside.
 struct Im2ColChannelLast {
     kernel: usize,
@@ -76,18 +92,9 @@ impl CustomOp1 for Im2ColChannelLast {
         let mut out = vec![0f32; b * oh * ow * row];
         out.par_chunks_mut(row).enumerate().for_each(|(i, patch)| {
             let (bi, oy, ox) = (i / (oh * ow), (i / ow) % oh, i % ow);
-            for ky in 0..k {
-                let Some(iy) = (oy * s + ky).checked_sub(p).filter(|&v| v < h) else {
-                    continue;
-                };
-                for kx in 0..k {
-                    let Some(ix) = (ox * s + kx).checked_sub(p).filter(|&v| v < w) else {
-                        continue;
-                    };
-                    let from = ((bi * h + iy) * w + ix) * c;
-                    let to = (ky * k + kx) * c;
-                    patch[to..to + c].copy_from_slice(&x[from..from + c]);
-                }
+            for (tap, iy, ix) in patch_taps((oy, ox), (k, s, p), (h, w)) {
+                let from = ((bi * h + iy) * w + ix) * c;
+                patch[tap * c..(tap + 1) * c].copy_from_slice(&x[from..from + c]);
             }
         });
         Ok((CpuStorage::F32(out), Shape::from((b * oh * ow, row))))
@@ -137,20 +144,11 @@ impl CustomOp1 for Col2ImChannelLast {
             .zip(g.par_chunks(oh * ow * row))
             .for_each(|(img, patches)| {
                 for (i, patch) in patches.chunks_exact(row).enumerate() {
-                    let (oy, ox) = (i / ow, i % ow);
-                    for ky in 0..k {
-                        let Some(iy) = (oy * s + ky).checked_sub(p).filter(|&v| v < h) else {
-                            continue;
-                        };
-                        for kx in 0..k {
-                            let Some(ix) = (ox * s + kx).checked_sub(p).filter(|&v| v < w) else {
-                                continue;
-                            };
-                            let to = (iy * w + ix) * c;
-                            let from = (ky * k + kx) * c;
-                            for (o, v) in img[to..to + c].iter_mut().zip(&patch[from..from + c]) {
-                                *o += v;
-                            }
+                    for (tap, iy, ix) in patch_taps((i / ow, i % ow), (k, s, p), (h, w)) {
+                        let to = (iy * w + ix) * c;
+                        let from = &patch[tap * c..(tap + 1) * c];
+                        for (o, v) in img[to..to + c].iter_mut().zip(from) {
+                            *o += v;
                         }
                     }
                 }
