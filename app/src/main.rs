@@ -120,8 +120,9 @@ enum ModelCommand {
         out: PathBuf,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// `model.safetensors` of microsoft/Florence-2-base or -large for the VLM.
-        #[arg(long)]
+        /// `model.safetensors` of microsoft/Florence-2-base or -large for the VLM (needs its
+        /// `--tokenizer`: real BART weights read nonsense from the byte-level fallback's ids).
+        #[arg(long, requires = "tokenizer")]
         florence2: Option<PathBuf>,
         /// Its `tokenizer.json`.
         #[arg(long)]
@@ -250,4 +251,22 @@ fn run(cli: Cli) -> Result<()> {
         },
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Real Florence-2 weights are never paired silently with the byte-level tokenizer.
+    #[test]
+    fn florence2_weights_need_their_tokenizer() {
+        let base = ["geomvla", "model", "init", "--preset", "tiny", "--out", "x"];
+        let with = |extra: &[&'static str]| Cli::try_parse_from(base.iter().chain(extra));
+        let err = with(&["--florence2", "m.safetensors"])
+            .err()
+            .expect("refused");
+        assert!(err.to_string().contains("--tokenizer"), "{err}");
+        assert!(with(&["--florence2", "m.safetensors", "--tokenizer", "t.json"]).is_ok());
+        assert!(with(&[]).is_ok());
+    }
 }
