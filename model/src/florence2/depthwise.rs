@@ -311,9 +311,7 @@ mod tests {
     fn direct_gradients_equal_the_shifted_copies() -> Result<()> {
         let dev = Device::Cpu;
         for (b, h, w, c, k) in [(1, 7, 5, 6, 3), (2, 4, 9, 3, 3), (1, 6, 6, 4, 5)] {
-            let map = VarMap::new();
-            let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
-            let dw = DepthwiseConv::new(c, k, vb)?;
+            let dw = conv(c, k)?;
             let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, h, w, c), &dev)?)?;
             let probe = Tensor::randn(0f32, 1.0, (b, h, w, c), &dev)?;
             let loss = |y: Tensor| (y * &probe)?.sum_all();

@@ -546,57 +546,37 @@ impl Trainer {
         // j mod workers); summed below in slot order, so the result does not depend on the
         // number of workers or on which finished first.
         let workers = self.workers.clamp(1, per_step);
-        let slots: Vec<Result<SlotResult, TrainError>> = if workers == 1 {
-            picked
-                .iter()
-                .enumerate()
-                .map(|(j, &i)| self.slot(&samples[i], j, &vars, scale))
-                .collect()
-        } else {
-            let this = &*self;
-            let vars = &vars;
-            let picked = &picked;
-            let mut out: Vec<Option<Result<SlotResult, TrainError>>> =
-                (0..per_step).map(|_| None).collect();
-            std::thread::scope(|scope| {
-                let handles: Vec<_> = (0..workers)
-                    .map(|w| {
-                        scope.spawn(move || {
-                            (w..picked.len())
-                                .step_by(workers)
-                                .map(|j| (j, this.slot(&samples[picked[j]], j, vars, scale)))
-                                .collect::<Vec<_>>()
-                        })
-                    })
-                    .collect();
-                for h in handles {
-                    match h.join() {
-                        Ok(done) => {
-                            for (j, r) in done {
-                                out[j] = Some(r);
-                            }
-                        }
-                        Err(_) => {
-                            out.push(Some(Err(TrainError::Data(
-                                "a training worker thread panicked".into(),
-                            ))));
-                        }
-                    }
-                }
-            });
-            out.into_iter()
-                .map(|r| {
-                    r.unwrap_or_else(|| {
-                        Err(TrainError::Data("a training slot was not computed".into()))
+        let (this, vars_ref, picked_ref) = (&*self, &vars, &picked);
+        let mut slots: Vec<Option<Result<SlotResult, TrainError>>> =
+            (0..per_step).map(|_| None).collect();
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..workers)
+                .map(|w| {
+                    scope.spawn(move || {
+                        (w..picked_ref.len())
+                            .step_by(workers)
+                            .map(|j| {
+                                let s = &samples[picked_ref[j]];
+                                (j, this.slot(s, j, vars_ref, scale))
+                            })
+                            .collect::<Vec<_>>()
                     })
                 })
-                .collect()
-        };
+                .collect();
+            for done in handles.into_iter().filter_map(|h| h.join().ok()) {
+                for (j, r) in done {
+                    slots[j] = Some(r);
+                }
+            }
+        });
         let mut grads: Vec<Option<Tensor>> = vec![None; vars.len()];
         let mut loss = 0.0;
         let mut terms = [0.0; 3];
         for slot in slots {
-            let slot = slot?;
+            // A slot is missing only when its worker panicked.
+            let slot = slot.unwrap_or_else(|| {
+                Err(TrainError::Data("a training worker thread panicked".into()))
+            })?;
             times.forward_ms += slot.forward_ms;
             times.backward_ms += slot.backward_ms;
             for (acc, g) in grads.iter_mut().zip(slot.grads) {
