@@ -36,6 +36,10 @@ pub struct RunArgs {
     /// An RGB-D camera for a station camera, `NAME=DEVICE` (`--robot aloha`; repeatable).
     #[arg(long = "camera", value_name = "NAME=DEVICE")]
     pub cameras: Vec<String>,
+    /// The oldest a camera frame may be when the policy is queried (`--robot aloha`; default:
+    /// five camera periods, at least 200 ms); an older one holds the follower and ends the run.
+    #[arg(long, value_name = "MS")]
+    pub max_frame_age_ms: Option<u64>,
     /// Checkpoint directory (default: the built-in trained `sim` policy).
     #[arg(long)]
     pub policy: Option<PathBuf>,
@@ -156,6 +160,9 @@ pub fn run(args: RunArgs) -> Result<String> {
                 )?));
             }
             let mut frames = LiveFrames::start(&station, cams)?;
+            if let Some(ms) = args.max_frame_age_ms {
+                frames = frames.with_max_age(std::time::Duration::from_millis(ms));
+            }
             let mut robot = ArmRobot::new(
                 Box::new(DynamixelArm::connect(&rig.follower)?),
                 rig.follower.limits(),

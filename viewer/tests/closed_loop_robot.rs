@@ -1,8 +1,8 @@
 //! The real-robot closed loop against the real Dynamixel driver on an emulated ALOHA2
 //! follower, with live cameras on their own threads: the emergency-stop key halts the run and
 //! the follower holds (or, when the hold cannot be sent, gets the rig's failure action), a
-//! policy's NaN actions never become goal positions, and no command is faster than the
-//! URDF's velocity limits.
+//! policy's NaN actions never become goal positions, no command is faster than the URDF's
+//! velocity limits, and a camera that stops ends the run with the follower holding.
 
 mod fixture;
 
@@ -34,10 +34,23 @@ const RIG_PATH: &str = concat!(
     "/../assets/rig/aloha2_right.toml"
 );
 
+/// How a camera's stream ends.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum CameraEnd {
+    /// It never does.
+    Never,
+    /// After this many frames every capture fails.
+    FailsAfter(usize),
+    /// After this many frames the next capture blocks for 2 s, then the stream closes.
+    StallsAfter(usize),
+}
+
 /// A camera that delivers the same RGB-D frame at 50 fps (a stand-in for an RGB-D sensor).
 struct StillCamera {
     spec: CameraSpec,
     frame: RgbdFrame,
+    end: CameraEnd,
+    delivered: usize,
 }
 
 impl Camera for StillCamera {
@@ -48,13 +61,32 @@ impl Camera for StillCamera {
         self.spec.clone()
     }
     fn capture(&mut self) -> Result<Option<RgbdFrame>, CameraError> {
+        match self.end {
+            CameraEnd::FailsAfter(n) if self.delivered >= n => {
+                return Err(CameraError::Capture {
+                    camera: self.spec.name.clone(),
+                    message: "injected: USB transfer error".into(),
+                });
+            }
+            CameraEnd::StallsAfter(n) if self.delivered >= n => {
+                std::thread::sleep(Duration::from_secs(2));
+                return Ok(None);
+            }
+            _ => {}
+        }
         std::thread::sleep(Duration::from_millis(20));
+        self.delivered += 1;
         Ok(Some(self.frame.clone()))
     }
 }
 
 /// Live cameras showing the simulated scene at the start pose, one per station camera.
 fn live_frames(station: &StationConfig) -> LiveFrames {
+    live_frames_ending(station, "", CameraEnd::Never)
+}
+
+/// Like [`live_frames`], with camera `name`'s stream ending as `end`.
+fn live_frames_ending(station: &StationConfig, name: &str, end: CameraEnd) -> LiveFrames {
     let world = SimWorld::new(station.clone(), Task::StackBlocks.layout(1));
     let mut render = StationCameras::new(&world).unwrap();
     let cams: Vec<Box<dyn Camera>> = station
@@ -69,6 +101,12 @@ fn live_frames(station: &StationConfig) -> LiveFrames {
                     body_id: false,
                 },
                 frame: render.render(&world, c).unwrap(),
+                end: if cfg.name == name {
+                    end
+                } else {
+                    CameraEnd::Never
+                },
+                delivered: 0,
             }) as Box<dyn Camera>
         })
         .collect();
@@ -454,5 +492,55 @@ fn nan_actions_never_reach_the_followers_goal_positions() {
         for g in seen.iter().chain([&servo_ticks(&emu, &config).0]) {
             assert_eq!(*g, start, "{tensor}: a goal position changed");
         }
+    }
+}
+
+/// A camera that fails or stalls mid-run: the next query does not pair its old frame with the
+/// follower's present pose. The run ends with an error naming the camera and why, the
+/// follower is told to hold its last target, and no policy step follows.
+#[test]
+fn a_camera_that_stops_delivering_holds_the_follower_and_ends_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = PolicyRunner::load(tiny_checkpoint(dir.path())).unwrap();
+    let station = small_station();
+    let camera = station.cameras[1].name.clone();
+    for (end, why) in [
+        (CameraEnd::FailsAfter(10), "capture failed"),
+        (CameraEnd::StallsAfter(10), "over the 100 ms bound"),
+    ] {
+        let (_emu, _config, mut probe) =
+            follower(&station, FailurePolicy::Hold, 2000.0, Breaks::Nothing);
+        let mut frames =
+            live_frames_ending(&station, &camera, end).with_max_age(Duration::from_millis(100));
+        let options = RunOptions {
+            episodes: 1,
+            // 8 s at 50 Hz: far longer than the camera lives.
+            max_steps: 400,
+            execute: Some(2),
+            ..RunOptions::default()
+        };
+        let mut r = LoopRobot {
+            robot: &mut probe,
+            frames: &mut frames,
+            events: None,
+            pacing: Pacing::RealTime,
+            station: &station,
+        };
+        let err = run_robot(&mut r, "stack", &policy, None, &options, |_| {})
+            .err()
+            .unwrap_or_else(|| panic!("{end:?}: the run went on with a stale `{camera}` frame"));
+        let msg = err.to_string();
+        assert!(
+            msg.contains(&format!("camera `{camera}`")) && msg.contains(why),
+            "{end:?}: {msg}"
+        );
+        // The last command repeats the one before it: the hold.
+        let n = probe.commands.len();
+        assert!(n >= 2, "{end:?}: {n} commands");
+        assert_eq!(probe.commands[n - 1], probe.commands[n - 2], "{end:?}");
+        assert!(
+            n < 100,
+            "{end:?}: {n} commands, the loop ran long past the camera"
+        );
     }
 }

@@ -1,6 +1,8 @@
 //! Where a closed loop gets its camera frames: rendered from the simulated world, or the
 //! latest frames of live cameras captured on their own threads, placed by the station's
-//! camera mounts and the follower's current joint state.
+//! camera mounts and the follower's current joint state. A live frame older than
+//! [`LiveFrames::max_age`] is never paired with the present joint state: the query fails,
+//! naming the camera and why its stream stopped.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -21,6 +23,10 @@ use crate::scene::camera_frame;
 
 /// How long a live source waits for every camera's first frame.
 const FIRST_FRAME_WAIT: Duration = Duration::from_secs(5);
+/// Camera periods a live frame may age before it counts as stale (see [`LiveFrames::start`]).
+const STALE_PERIODS: f64 = 5.0;
+/// The shortest default staleness bound.
+const MIN_MAX_AGE: Duration = Duration::from_millis(200);
 
 /// Camera frames for the robot's current state.
 pub trait FrameSource {
@@ -81,16 +87,36 @@ impl FrameSource for SimFrames {
     }
 }
 
-/// Live cameras, each captured on its own thread; [`FrameSource::frames`] takes the latest.
+/// What a camera thread last handed over.
+#[derive(Default)]
+struct Latest {
+    /// The newest frame and when it arrived.
+    frame: Option<(RgbdFrame, Instant)>,
+    /// Why the capture thread ended (a capture error, or the stream closing).
+    ended: Option<String>,
+}
+
+type Slot = Arc<Mutex<Latest>>;
+
+fn lock(slot: &Slot) -> std::sync::MutexGuard<'_, Latest> {
+    // A capture thread that panicked holding the lock left a valid value behind.
+    slot.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Live cameras, each captured on its own thread; [`FrameSource::frames`] takes the latest,
+/// and refuses one older than [`Self::max_age`].
 pub struct LiveFrames {
     station: StationConfig,
-    latest: Vec<(String, Arc<Mutex<Option<RgbdFrame>>>)>,
+    latest: Vec<(String, Slot)>,
+    max_age: Duration,
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
 }
 
 impl LiveFrames {
     /// Starts a capture thread per camera; each must be a camera of `station` (by name).
+    /// A frame may age five camera periods of the station (at least 200 ms) before it is
+    /// stale; [`Self::with_max_age`] sets another bound.
     pub fn start(
         station: &StationConfig,
         cameras: Vec<Box<dyn Camera>>,
@@ -106,7 +132,7 @@ impl LiveFrames {
                     station.name
                 )));
             }
-            let slot = Arc::new(Mutex::new(None));
+            let slot: Slot = Arc::default();
             let (s, st) = (slot.clone(), stop.clone());
             threads.push(
                 std::thread::Builder::new()
@@ -115,10 +141,17 @@ impl LiveFrames {
                         while !st.load(Ordering::Relaxed) {
                             match cam.capture() {
                                 Ok(Some(f)) => {
-                                    *s.lock().expect("camera slot") = Some(f);
+                                    lock(&s).frame = Some((f, Instant::now()));
                                     cam.frame_done();
                                 }
-                                Ok(None) | Err(_) => break,
+                                Ok(None) => {
+                                    lock(&s).ended = Some("its stream closed".into());
+                                    break;
+                                }
+                                Err(e) => {
+                                    lock(&s).ended = Some(format!("capture failed: {e}"));
+                                    break;
+                                }
                             }
                         }
                     })
@@ -126,12 +159,25 @@ impl LiveFrames {
             );
             latest.push((name, slot));
         }
+        let period = 1.0 / station.camera_hz.max(1e-3);
         Ok(Self {
             station: station.clone(),
             latest,
+            max_age: Duration::from_secs_f64(STALE_PERIODS * period).max(MIN_MAX_AGE),
             stop,
             threads,
         })
+    }
+
+    /// The same source with another staleness bound.
+    pub fn with_max_age(mut self, max_age: Duration) -> Self {
+        self.max_age = max_age;
+        self
+    }
+
+    /// The oldest a frame may be when it is paired with the follower's present state.
+    pub fn max_age(&self) -> Duration {
+        self.max_age
     }
 }
 
@@ -145,16 +191,40 @@ impl FrameSource for LiveFrames {
         let mut out = Vec::new();
         for (name, slot) in &self.latest {
             let frame = loop {
-                if let Some(f) = slot.lock().expect("camera slot").clone() {
-                    break f;
+                let latest = lock(slot);
+                let why = || {
+                    latest
+                        .ended
+                        .as_ref()
+                        .map_or(String::new(), |e| format!(" ({e})"))
+                };
+                match &latest.frame {
+                    Some((f, at)) if at.elapsed() <= self.max_age => break f.clone(),
+                    Some((_, at)) if latest.ended.is_some() || started.elapsed() > self.max_age => {
+                        return Err(ViewerError::Robot(format!(
+                            "camera `{name}`: its latest frame is {} ms old, over the {} ms \
+                             bound{}",
+                            at.elapsed().as_millis(),
+                            self.max_age.as_millis(),
+                            why()
+                        )));
+                    }
+                    None if latest.ended.is_some() || started.elapsed() > FIRST_FRAME_WAIT => {
+                        return Err(ViewerError::Robot(format!(
+                            "camera `{name}` delivered no frame{}{}",
+                            if latest.ended.is_some() {
+                                String::new()
+                            } else {
+                                format!(" in {} s", FIRST_FRAME_WAIT.as_secs())
+                            },
+                            why()
+                        )));
+                    }
+                    // A frame is due within the bound: wait for it.
+                    _ => {}
                 }
-                if started.elapsed() > FIRST_FRAME_WAIT {
-                    return Err(ViewerError::Robot(format!(
-                        "camera `{name}` delivered no frame in {} s",
-                        FIRST_FRAME_WAIT.as_secs()
-                    )));
-                }
-                std::thread::sleep(Duration::from_millis(5));
+                drop(latest);
+                std::thread::sleep(Duration::from_millis(2));
             };
             let c = self
                 .station

@@ -254,7 +254,15 @@ pub fn run_episode(
         if keys.stop || keys.next {
             break;
         }
-        let cameras = r.frames.frames(&*r.robot, &state)?;
+        // Without current frames (a camera failed or fell behind) the policy is not queried:
+        // the follower holds its last target and the run ends saying which camera and why.
+        let cameras = match r.frames.frames(&*r.robot, &state) {
+            Ok(c) => c,
+            Err(e) => {
+                r.robot.command(&last_command).map_err(robot_err)?;
+                return Err(e);
+            }
+        };
         let cloud = lift_cloud(&cameras, options.cloud_stride);
         let mut frame = DebugFrame {
             frame: *frame_no,
