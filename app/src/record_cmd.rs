@@ -272,6 +272,12 @@ pub fn record(args: RecordArgs) -> Result<SessionReport> {
                         " · UNHEALTHY"
                     }
                 ),
+                RecorderStatus::Failed(e) => eprintln!(
+                    "EPISODE {} FAILED ({}): {}",
+                    e.episode,
+                    e.file,
+                    e.error.as_deref().unwrap_or("writer error")
+                ),
                 RecorderStatus::Discarded { episode } => eprintln!("discarded episode {episode}"),
                 RecorderStatus::Reset => eprintln!("reset period"),
                 RecorderStatus::Stopped => break,

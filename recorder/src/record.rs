@@ -44,6 +44,10 @@ pub enum RecordError {
     Setup(String),
     #[error("a recorder thread panicked: {0}")]
     Thread(String),
+    /// The episode writer failed mid-episode; the episode was ended and indexed with the
+    /// error, the follower held and the session stopped.
+    #[error("episode {episode} stopped: {message}; the follower holds, the session stopped")]
+    Writer { episode: u32, message: String },
 }
 
 /// What a session records.
@@ -71,10 +75,19 @@ pub struct RecordOptions {
 /// Progress reports for a UI.
 #[derive(Clone, Debug, PartialEq)]
 pub enum RecorderStatus {
-    Countdown { slot: u32 },
-    Recording { episode: u32 },
+    Countdown {
+        slot: u32,
+    },
+    Recording {
+        episode: u32,
+    },
     Saved(IndexEntry),
-    Discarded { episode: u32 },
+    /// The writer failed: the episode ended early (indexed with the error) and the session
+    /// stops with the follower holding.
+    Failed(IndexEntry),
+    Discarded {
+        episode: u32,
+    },
     Reset,
     Stopped,
 }
@@ -352,6 +365,9 @@ impl ControlThread {
                     }
                     self.record_world(stamp, timing.index, ep.step, ep.layout)?;
                     leader_done = rec.leader_done;
+                    if let Some(why) = self.sink.failure() {
+                        return Err(self.writer_failed(why, &mut ep));
+                    }
                 }
                 self.control.advance();
                 timing = ticker.wait();
@@ -370,6 +386,45 @@ impl ControlThread {
         settled?;
         self.say(RecorderStatus::Stopped);
         Ok((self.session, report))
+    }
+
+    /// Ends the episode whose writer failed: the follower holds where it is, the episode is
+    /// closed as far as the writer still can and indexed with the error (so the operator and
+    /// the index both see it), and the session stops with that error.
+    fn writer_failed(&mut self, why: String, ep: &mut Episodes) -> RecordError {
+        let mut errors = vec![why.clone()];
+        if let Err(e) = self.control.hold() {
+            errors.push(format!("the hold failed: {e}"));
+        }
+        let n = ep.current.take().unwrap_or_default();
+        if let Some(writer) = self.sink.take() {
+            let health = writer.health();
+            let duration_s = ep.step as f64 / self.station.control_hz;
+            // A writer whose file thread died cannot write its final record; the file keeps
+            // what reached its last closed chunk.
+            let mut entry = match writer.finish(false, None) {
+                Ok(summary) => IndexEntry::from_summary(&summary),
+                Err(_) => IndexEntry {
+                    episode: n,
+                    file: Session::file_name(n),
+                    task: self.meta.task.clone(),
+                    instruction: self.meta.instruction.clone(),
+                    success: false,
+                    duration_s,
+                    health,
+                    error: None,
+                },
+            };
+            entry.error = Some(why);
+            match self.session.add(entry.clone()) {
+                Ok(()) => self.say(RecorderStatus::Failed(entry)),
+                Err(e) => errors.push(format!("the index was not updated: {e}")),
+            }
+        }
+        RecordError::Writer {
+            episode: n,
+            message: errors.join("; "),
+        }
     }
 
     /// Publishes the world for the cameras and records `/tf` and body poses.

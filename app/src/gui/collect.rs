@@ -157,6 +157,16 @@ impl CollectScreen {
                     self.episodes.push(e);
                     text
                 }
+                RecorderStatus::Failed(e) => {
+                    let text = format!(
+                        "EPISODE {} FAILED ({}): {}",
+                        e.episode,
+                        e.file,
+                        e.error.as_deref().unwrap_or("writer error")
+                    );
+                    self.episodes.push(e);
+                    text
+                }
                 RecorderStatus::Discarded { episode } => {
                     // Re-record between episodes discards the last kept one.
                     self.episodes.retain(|e| e.episode != episode);

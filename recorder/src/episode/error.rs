@@ -36,12 +36,12 @@ pub enum EpisodeError {
         stamp_ns: u64,
         message: String,
     },
-    /// The MCAP library refused an operation.
-    #[error("{path}: MCAP: {source}")]
+    /// The MCAP library refused an operation (the message carries its whole cause chain,
+    /// e.g. the OS error under an MCAP I/O error).
+    #[error("{path}: MCAP: {}", cause_chain(error))]
     Mcap {
         path: PathBuf,
-        #[source]
-        source: mcap::McapError,
+        error: mcap::McapError,
     },
     /// The writer was configured inconsistently or fed data that does not match its config.
     #[error("{path}: {message}")]
@@ -68,10 +68,21 @@ impl EpisodeError {
     }
 
     /// Wraps an MCAP error with the file it concerns.
-    pub fn mcap(path: impl Into<PathBuf>, source: mcap::McapError) -> Self {
+    pub fn mcap(path: impl Into<PathBuf>, error: mcap::McapError) -> Self {
         Self::Mcap {
             path: path.into(),
-            source,
+            error,
         }
     }
+}
+
+/// `error: its source: the source's source …`.
+fn cause_chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut next = error.source();
+    while let Some(e) = next {
+        text += &format!(": {e}");
+        next = e.source();
+    }
+    text
 }

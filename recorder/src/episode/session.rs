@@ -31,6 +31,10 @@ pub struct IndexEntry {
     pub duration_s: f64,
     /// Recording health.
     pub health: Health,
+    /// Why recording stopped early: the episode writer's error (the file holds what was
+    /// written up to its last closed chunk). Absent for an episode that ended normally.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
 }
 
 impl IndexEntry {
@@ -51,6 +55,7 @@ impl IndexEntry {
             health: m.health.clone().unwrap_or_else(|| {
                 Health::from_stamps(&[], m.control_hz, &Default::default(), m.camera_fps, 0)
             }),
+            error: None,
         }
     }
 }

@@ -350,12 +350,23 @@ impl EpisodeWriter {
     }
 
     /// Whether the queue has room for another item. A producer that may wait (a simulation
-    /// running faster than real time) checks this instead of having items dropped.
+    /// running faster than real time) checks this instead of having items dropped. A closed
+    /// or failed writer has room: the next item gets its error rather than a wait.
     pub fn has_room(&self) -> bool {
-        self.jobs.as_ref().is_some_and(|j| !j.is_full())
+        self.jobs.as_ref().is_none_or(|j| !j.is_full()) || self.writer_stopped()
+    }
+
+    /// Whether the file thread ended before the episode was closed (it failed).
+    fn writer_stopped(&self) -> bool {
+        self.writer.as_ref().is_none_or(|h| h.is_finished())
     }
 
     fn push(&mut self, job: Job) -> Result<bool, EpisodeError> {
+        if self.jobs.is_some() && self.writer_stopped() {
+            // The file thread failed (disk full, I/O error): its result says why.
+            let err = self.close(None).err();
+            return Err(err.unwrap_or_else(|| self.dead("stopped".into())));
+        }
         let Some(jobs) = &self.jobs else {
             return Err(self.dead("already closed".into()));
         };

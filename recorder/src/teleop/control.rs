@@ -164,6 +164,16 @@ impl ControlLoop {
         })
     }
 
+    /// Holds the follower where it stands: its measured position, clamped to the limits, is
+    /// commanded (the hold after a failure, rather than a follower left on a moving target).
+    pub fn hold(&mut self) -> Result<(), TeleopError> {
+        let present = self.robot.read()?.position;
+        let target = self.mapping.limits.clamp_step(&present, &present);
+        self.robot.command(&target)?;
+        self.last_command = Some(target);
+        Ok(())
+    }
+
     /// Advances simulated time (after the tick's snapshot was taken).
     pub fn advance(&mut self) {
         self.robot.step();
@@ -210,6 +220,8 @@ pub struct RecordingSink {
     deferred_rx: Receiver<Deferred>,
     /// Deferred ticks the writer then dropped (its queue was full).
     deferred_dropped_ticks: AtomicU64,
+    /// The open episode writer's first error (reset when an episode opens).
+    failure: Mutex<Option<String>>,
     tick_tap: Mutex<Option<Sender<Tick>>>,
     frame_tap: Mutex<Option<Sender<RgbdFrame>>>,
 }
@@ -232,20 +244,18 @@ impl Deferred {
         }
     }
 
-    /// Queues the item in `o`'s writer: `None` when it predates the episode, `Some(false)`
-    /// when the writer dropped it.
-    fn write(self, o: &mut Open) -> Option<bool> {
+    /// Queues the item in `o`'s writer: `None` when it predates the episode, else whether
+    /// the writer queued it (`Ok(false)`: dropped, queue full) or its error.
+    fn write(self, o: &mut Open) -> Option<Result<bool, EpisodeError>> {
         if self.stamp_ns() < o.start_ns {
             return None;
         }
         let w = &mut o.writer;
-        let r = match self {
+        Some(match self {
             Self::Tick(t) => w.record_tick(t),
             Self::Transforms(s, t) => w.record_transforms(s, t),
             Self::Bodies(s, frame, b) => w.record_body_poses(s, &frame, b),
-        };
-        // A writer whose threads died reports it at finish; here it only drops.
-        Some(r.unwrap_or(false))
+        })
     }
 }
 
@@ -258,6 +268,7 @@ impl Default for RecordingSink {
             deferred_tx,
             deferred_rx,
             deferred_dropped_ticks: AtomicU64::new(0),
+            failure: Mutex::default(),
             tick_tap: Mutex::default(),
             frame_tap: Mutex::default(),
         }
@@ -279,7 +290,31 @@ impl RecordingSink {
 
     /// Opens an episode: items stamped before `start_ns` are ignored.
     pub fn open(&self, writer: EpisodeWriter, start_ns: u64) {
-        *self.open.lock().expect("sink poisoned") = Some(Open { writer, start_ns });
+        let mut g = self.open.lock().expect("sink poisoned");
+        *self.failure.lock().expect("sink poisoned") = None;
+        *g = Some(Open { writer, start_ns });
+    }
+
+    /// The open episode writer's first error: a write that failed (disk full, I/O error),
+    /// its threads gone, or an item it refused (a frame of the wrong size or an unknown
+    /// camera). The control thread ends the episode on it.
+    pub fn failure(&self) -> Option<String> {
+        self.failure.lock().expect("sink poisoned").clone()
+    }
+
+    /// What became of a write: `Some(true)` queued, `Some(false)` dropped (queue full),
+    /// `None` not written (no episode, or the writer's error, kept as [`Self::failure`]).
+    fn settle(&self, r: Option<Result<bool, EpisodeError>>) -> Option<bool> {
+        match r? {
+            Ok(queued) => Some(queued),
+            Err(e) => {
+                self.failure
+                    .lock()
+                    .expect("sink poisoned")
+                    .get_or_insert_with(|| e.to_string());
+                None
+            }
+        }
     }
 
     /// Closes the episode (after writing what waits in the side queue) and returns its
@@ -300,7 +335,7 @@ impl RecordingSink {
         while let Ok(item) = self.deferred_rx.try_recv() {
             let tick = matches!(item, Deferred::Tick(_));
             if let Some(o) = g.as_mut()
-                && item.write(o) == Some(false)
+                && self.settle(item.write(o)) == Some(false)
                 && tick
             {
                 self.deferred_dropped_ticks.fetch_add(1, Ordering::Relaxed);
@@ -309,7 +344,8 @@ impl RecordingSink {
     }
 
     /// The control thread's way in: never waits for a camera thread in real time. `None`
-    /// without an open episode (when that is known), `Some(false)` when dropped.
+    /// without an open episode (when that is known) or on a writer error, `Some(false)` when
+    /// dropped.
     fn hand_over(&self, item: Deferred) -> Option<bool> {
         if self.wait_for_room.load(Ordering::Relaxed) {
             // Simulated time: nothing runs against a wall clock, so wait (exact results).
@@ -319,12 +355,13 @@ impl RecordingSink {
             while !o.writer.has_room() {
                 std::thread::sleep(Duration::from_micros(200));
             }
-            return item.write(o);
+            return self.settle(item.write(o));
         }
         match self.open.try_lock() {
             Ok(mut g) => {
                 self.drain(&mut g);
-                item.write(g.as_mut()?)
+                let r = item.write(g.as_mut()?);
+                self.settle(r)
             }
             Err(TryLockError::WouldBlock) => Some(self.deferred_tx.try_send(item).is_ok()),
             Err(TryLockError::Poisoned(_)) => panic!("sink poisoned"),
@@ -352,11 +389,13 @@ impl RecordingSink {
                 std::thread::sleep(Duration::from_micros(200));
             }
         }
-        // A writer whose threads died reports it at finish; here it only drops.
-        Some(f(&mut o.writer).unwrap_or(false))
+        let r = f(&mut o.writer);
+        drop(g);
+        self.settle(Some(r))
     }
 
-    /// Queues a tick: `None` without an open episode, `Some(false)` when dropped.
+    /// Queues a tick: `None` without an open episode or on a writer error (see
+    /// [`Self::failure`]), `Some(false)` when dropped.
     pub fn record_tick(&self, tick: Tick) -> Option<bool> {
         let tap = self.tick_tap.lock().expect("sink poisoned").clone();
         let copy = tap.as_ref().map(|_| tick.clone());
@@ -369,7 +408,8 @@ impl RecordingSink {
         r
     }
 
-    /// Queues a frame: `None` without an open episode, `Some(false)` when dropped.
+    /// Queues a frame: `None` without an open episode or on a writer error (see
+    /// [`Self::failure`]), `Some(false)` when dropped.
     pub fn record_frame(&self, frame: RgbdFrame) -> Option<bool> {
         let tap = self.frame_tap.lock().expect("sink poisoned").clone();
         let copy = tap.as_ref().map(|_| frame.clone());
@@ -465,5 +505,33 @@ mod sink_tests {
             .map(|s| s.unwrap().arms[0].follower.position[0])
             .collect();
         assert_eq!(q, [0.0, 0.01, 0.02, 0.03, 0.04]);
+    }
+
+    /// A frame the writer refuses is the episode's failure, reported at once, and not a
+    /// queue drop; opening the next episode clears it.
+    #[test]
+    fn a_refused_frame_is_a_failure_not_a_drop() {
+        let dir = tempfile::tempdir().unwrap();
+        let create = |n: &str| {
+            EpisodeWriter::create(&dir.path().join(n), meta(), &[], WriterOptions::default())
+                .unwrap()
+        };
+        let sink = RecordingSink::default();
+        sink.open(create("episode_000000.mcap"), 0);
+        assert_eq!(sink.failure(), None);
+        let frame = RgbdFrame {
+            camera: "thermal".into(),
+            stamp_ns: 5_000,
+            ..RgbdFrame::default()
+        };
+        assert_eq!(sink.record_frame(frame), None, "neither queued nor dropped");
+        let why = sink.failure().unwrap_or_default();
+        assert!(why.contains("unknown camera `thermal`"), "{why}");
+        // Later items do not replace the first error.
+        assert_eq!(sink.record_tick(tick(0)), Some(true));
+        assert_eq!(sink.failure().as_deref(), Some(why.as_str()));
+        sink.take().unwrap().finish(false, None).unwrap();
+        sink.open(create("episode_000001.mcap"), 0);
+        assert_eq!(sink.failure(), None);
     }
 }
