@@ -1,7 +1,9 @@
 //! `geomvla inspect`: channels, rates, health and success of an episode file or a session.
 
 use anyhow::{Result, bail};
-use geomvla_recorder::episode::{EpisodeReader, HEALTHY_FRACTION, Health, Session, recover};
+use geomvla_recorder::episode::{
+    EpisodeReader, HEALTHY_FRACTION, Health, MAX_GAP_PERIODS, Session, recover,
+};
 use std::fmt::Write;
 use std::path::Path;
 
@@ -12,12 +14,25 @@ fn health_line(h: &Health) -> String {
         h.target_control_hz,
         flag(h.control_hz, h.target_control_hz)
     );
+    let camera_gap_ms = MAX_GAP_PERIODS * 1000.0 / h.target_camera_fps;
     for (cam, fps) in &h.camera_fps {
         let _ = write!(
             s,
             " · {cam} {fps:.1}/{:.0} fps{}",
             h.target_camera_fps,
             flag(*fps, h.target_camera_fps)
+        );
+        if let Some(&gap) = h.camera_longest_gap_ms.get(cam)
+            && gap > camera_gap_ms
+        {
+            let _ = write!(s, " (NO FRAME FOR {gap:.0} ms)");
+        }
+    }
+    if h.control_longest_gap_ms > MAX_GAP_PERIODS * 1000.0 / h.target_control_hz {
+        let _ = write!(
+            s,
+            " · NO CONTROL TICK FOR {:.0} ms",
+            h.control_longest_gap_ms
         );
     }
     let _ = write!(

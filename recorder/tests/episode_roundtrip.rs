@@ -175,7 +175,8 @@ fn episode_round_trip_is_exact_except_jpeg() {
         let back =
             geomvla_recorder::episode::messages::transforms_from_msg(&foxglove::FrameTransforms {
                 transforms: vec![t.clone()],
-            });
+            })
+            .unwrap();
         assert_eq!(back[0].child, camera_frame_id(CAMERAS[c]));
         let d = back[0].t_parent_child.inverse() * t_world_cam(c);
         assert!(d.translation.vector.norm() < 1e-12 && d.rotation.angle() < 1e-12);

@@ -59,6 +59,44 @@ fn health_flag_is_ninety_percent_of_target() {
     );
 }
 
+/// A camera that dies after one second of a ten-second episode reads as 2.9 fps with a 9 s
+/// gap, not as the 30 fps of its own first second; one that freezes for half a second keeps
+/// a healthy mean rate but its gap flags the episode.
+#[test]
+fn health_sees_a_camera_that_stops_or_freezes() {
+    let stamps = |hz: f64, from_s: f64, to_s: f64| -> Vec<u64> {
+        let n = ((to_s - from_s) * hz).round() as u64;
+        (0..=n)
+            .map(|k| ((from_s + k as f64 / hz) * 1e9) as u64)
+            .collect()
+    };
+    let ticks = stamps(50.0, 0.0, 10.0);
+    let died = BTreeMap::from([("cam_high".to_string(), stamps(30.0, 0.0, 1.0))]);
+    let h = Health::from_stamps(&ticks, 50.0, &died, 30.0, 0);
+    assert!(!h.healthy, "{h:?}");
+    assert!((h.camera_fps["cam_high"] - 3.0).abs() < 0.01, "{h:?}");
+    assert!(
+        (h.camera_longest_gap_ms["cam_high"] - 9000.0).abs() < 1.0,
+        "{h:?}"
+    );
+    assert!((h.control_longest_gap_ms - 20.0).abs() < 1e-3, "{h:?}");
+
+    let mut frozen = stamps(30.0, 0.0, 4.0);
+    frozen.extend(stamps(30.0, 4.5, 10.0));
+    let cams = BTreeMap::from([("cam_high".to_string(), frozen)]);
+    let h = Health::from_stamps(&ticks, 50.0, &cams, 30.0, 0);
+    assert!(h.camera_fps["cam_high"] >= 27.0, "{h:?}");
+    assert!(
+        (h.camera_longest_gap_ms["cam_high"] - 500.0).abs() < 1.0,
+        "{h:?}"
+    );
+    assert!(!h.healthy, "a half-second freeze went unflagged: {h:?}");
+
+    // The same streams without the freeze are healthy.
+    let cams = BTreeMap::from([("cam_high".to_string(), stamps(30.0, 0.0, 10.0))]);
+    assert!(Health::from_stamps(&ticks, 50.0, &cams, 30.0, 0).healthy);
+}
+
 #[test]
 fn session_index_round_trip_numbering_and_discard() {
     let dir = tempfile::tempdir().unwrap();

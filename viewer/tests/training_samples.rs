@@ -89,6 +89,7 @@ fn recorded() -> &'static Recorded {
                 let msg: geomvla::BodyPoses = m.decode(episode()).unwrap();
                 assert_eq!(msg.frame_id, "base");
                 let poses = body_poses_from_msg(&msg)
+                    .unwrap()
                     .into_iter()
                     .map(|b| BodyPose {
                         id: b.id,

@@ -92,10 +92,22 @@ pub fn action_msg(stamp_ns: u64, arms: &[(&str, &[f64; JOINTS])]) -> geomvla::Ac
     }
 }
 
-/// The targets of `arm` in an action message, if it has seven.
-pub fn action_for_arm(msg: &geomvla::Action, arm: &str) -> Option<[f64; JOINTS]> {
-    let a = msg.arms.iter().find(|a| a.arm == arm)?;
-    a.position.as_slice().try_into().ok()
+/// The seven targets of `arm` in an action message; an action without that arm, or with
+/// another number of targets, is malformed (an error, never "no action").
+pub fn action_for_arm(msg: &geomvla::Action, arm: &str) -> Result<[f64; JOINTS], String> {
+    let a = msg.arms.iter().find(|a| a.arm == arm).ok_or_else(|| {
+        let has: Vec<&str> = msg.arms.iter().map(|a| a.arm.as_str()).collect();
+        format!(
+            "the action has no targets for arm `{arm}` (it has [{}])",
+            has.join(", ")
+        )
+    })?;
+    a.position.as_slice().try_into().map_err(|_| {
+        format!(
+            "arm `{arm}` has {} action targets, expected {JOINTS}",
+            a.position.len()
+        )
+    })
 }
 
 /// An end-effector pose `T_base_ee` as `foxglove.PoseInFrame` in the arm's base frame.
@@ -107,12 +119,9 @@ pub fn ee_pose_msg(stamp_ns: u64, arm: &str, t_base_ee: &Isometry3<f64>) -> foxg
     }
 }
 
-/// Back to `T_base_ee`.
-pub fn ee_pose_from_msg(msg: &foxglove::PoseInFrame) -> Isometry3<f64> {
-    msg.pose
-        .as_ref()
-        .map(pose_from_foxglove)
-        .unwrap_or_else(Isometry3::identity)
+/// Back to `T_base_ee`; a message without a (complete, finite) pose is an error.
+pub fn ee_pose_from_msg(msg: &foxglove::PoseInFrame) -> Result<Isometry3<f64>, String> {
+    pose_from_foxglove(msg.pose.as_ref().ok_or("the message has no pose")?)
 }
 
 /// Transforms as `foxglove.FrameTransforms`.
@@ -134,17 +143,22 @@ pub fn transforms_msg(stamp_ns: u64, transforms: &[Transform]) -> foxglove::Fram
     }
 }
 
-/// Back to [`Transform`]s.
-pub fn transforms_from_msg(msg: &foxglove::FrameTransforms) -> Vec<Transform> {
+/// Back to [`Transform`]s; a transform without a complete, finite pose is an error naming
+/// its child frame.
+pub fn transforms_from_msg(msg: &foxglove::FrameTransforms) -> Result<Vec<Transform>, String> {
     msg.transforms
         .iter()
-        .map(|t| Transform {
-            parent: t.parent_frame_id.clone(),
-            child: t.child_frame_id.clone(),
-            t_parent_child: pose_from_foxglove(&foxglove::Pose {
+        .map(|t| {
+            let pose = pose_from_foxglove(&foxglove::Pose {
                 position: t.translation,
                 orientation: t.rotation,
-            }),
+            })
+            .map_err(|e| format!("transform to `{}`: {e}", t.child_frame_id))?;
+            Ok(Transform {
+                parent: t.parent_frame_id.clone(),
+                child: t.child_frame_id.clone(),
+                t_parent_child: pose,
+            })
         })
         .collect()
 }
@@ -165,18 +179,20 @@ pub fn body_poses_msg(stamp_ns: u64, frame_id: &str, bodies: &[BodyPose]) -> geo
     }
 }
 
-/// Back to [`BodyPose`]s.
-pub fn body_poses_from_msg(msg: &geomvla::BodyPoses) -> Vec<BodyPose> {
+/// Back to [`BodyPose`]s; a body without a complete, finite pose, or with an id beyond
+/// 16 bits, is an error naming it.
+pub fn body_poses_from_msg(msg: &geomvla::BodyPoses) -> Result<Vec<BodyPose>, String> {
     msg.bodies
         .iter()
-        .map(|b| BodyPose {
-            id: b.id as u16,
-            name: b.name.clone(),
-            t_frame_body: b
-                .pose
-                .as_ref()
-                .map(pose_from_foxglove)
-                .unwrap_or_else(Isometry3::identity),
+        .map(|b| {
+            let bad = |e: String| format!("body {} `{}`: {e}", b.id, b.name);
+            let id = u16::try_from(b.id).map_err(|_| bad("the id does not fit 16 bits".into()))?;
+            let pose = b.pose.as_ref().ok_or_else(|| bad("no pose".into()))?;
+            Ok(BodyPose {
+                id,
+                name: b.name.clone(),
+                t_frame_body: pose_from_foxglove(pose).map_err(bad)?,
+            })
         })
         .collect()
 }
@@ -314,4 +330,83 @@ pub fn u16_image_from_msg(msg: &foxglove::RawImage, expected: &str) -> Result<Ve
         );
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Malformed messages are errors that say what is wrong, never "no action" or the
+    /// identity pose.
+    #[test]
+    fn malformed_actions_and_poses_are_errors_not_fallbacks() {
+        let q = [0.1, -0.2, 0.3, 0.0, 0.5, -0.6, 0.9];
+        let ok = action_msg(7, &[("right", &q)]);
+        assert_eq!(action_for_arm(&ok, "right"), Ok(q));
+        let e = action_for_arm(&ok, "left").unwrap_err();
+        assert!(
+            e.contains("no targets for arm `left`") && e.contains("[right]"),
+            "{e}"
+        );
+        let mut short = ok.clone();
+        short.arms[0].position.pop();
+        let e = action_for_arm(&short, "right").unwrap_err();
+        assert!(e.contains("6 action targets, expected 7"), "{e}");
+
+        let t = Isometry3::translation(0.1, 0.2, 0.3);
+        let good = ee_pose_msg(7, "right", &t);
+        assert_eq!(ee_pose_from_msg(&good), Ok(t));
+        let mut no_pose = good.clone();
+        no_pose.pose = None;
+        assert!(ee_pose_from_msg(&no_pose).unwrap_err().contains("no pose"));
+        let mut no_rotation = good.clone();
+        no_rotation.pose.as_mut().unwrap().orientation = None;
+        assert!(
+            ee_pose_from_msg(&no_rotation)
+                .unwrap_err()
+                .contains("no orientation")
+        );
+        let mut zero = good.clone();
+        zero.pose.as_mut().unwrap().orientation = Some(Default::default());
+        assert!(
+            ee_pose_from_msg(&zero)
+                .unwrap_err()
+                .contains("zero quaternion")
+        );
+        let mut nan = good;
+        nan.pose.as_mut().unwrap().position.as_mut().unwrap().y = f64::NAN;
+        assert!(ee_pose_from_msg(&nan).unwrap_err().contains("non-finite"));
+
+        let tf = transforms_msg(
+            7,
+            &[Transform {
+                parent: "base".into(),
+                child: "front".into(),
+                t_parent_child: t,
+            }],
+        );
+        assert_eq!(transforms_from_msg(&tf).unwrap()[0].t_parent_child, t);
+        let mut broken = tf;
+        broken.transforms[0].translation = None;
+        let e = transforms_from_msg(&broken).unwrap_err();
+        assert!(
+            e.contains("transform to `front`") && e.contains("no position"),
+            "{e}"
+        );
+
+        let bodies = [BodyPose {
+            id: 3,
+            name: "red block".into(),
+            t_frame_body: t,
+        }];
+        let msg = body_poses_msg(7, "base", &bodies);
+        assert_eq!(body_poses_from_msg(&msg).unwrap(), bodies);
+        let mut missing = msg.clone();
+        missing.bodies[0].pose = None;
+        let e = body_poses_from_msg(&missing).unwrap_err();
+        assert!(e.contains("body 3 `red block`: no pose"), "{e}");
+        let mut wide = msg;
+        wide.bodies[0].id = 70_000;
+        assert!(body_poses_from_msg(&wide).unwrap_err().contains("16 bits"));
+    }
 }

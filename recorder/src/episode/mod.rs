@@ -56,7 +56,7 @@ pub mod topics;
 pub mod writer;
 
 pub use error::EpisodeError;
-pub use health::{HEALTHY_FRACTION, Health};
+pub use health::{HEALTHY_FRACTION, Health, MAX_GAP_PERIODS};
 pub use messages::{BodyPose, Transform, arm_base_frame_id, camera_frame_id};
 pub use meta::{CameraSpec, EPISODE_METADATA, EpisodeMeta, EpisodeStatus};
 pub use reader::{ChannelInfo, EpisodeReader, Messages, RawMessage};

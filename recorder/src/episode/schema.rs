@@ -124,15 +124,22 @@ pub fn pose_to_foxglove(t: &Isometry3<f64>) -> foxglove::Pose {
     }
 }
 
-/// A Foxglove pose back to a rigid transform (missing parts are identity).
-pub fn pose_from_foxglove(p: &foxglove::Pose) -> Isometry3<f64> {
-    let v = p.position.unwrap_or_default();
-    let q = p
-        .orientation
-        .as_ref()
-        .map(quaternion_from_foxglove)
-        .unwrap_or_else(UnitQuaternion::identity);
-    Isometry3::from_parts(Translation3::new(v.x, v.y, v.z), q)
+/// A Foxglove pose back to a rigid transform. A missing position or orientation, a
+/// non-finite value or a zero quaternion is an error (never silently the identity).
+pub fn pose_from_foxglove(p: &foxglove::Pose) -> Result<Isometry3<f64>, String> {
+    let v = p.position.ok_or("the pose has no position")?;
+    let q = p.orientation.ok_or("the pose has no orientation")?;
+    let values = [v.x, v.y, v.z, q.x, q.y, q.z, q.w];
+    if values.iter().any(|x| !x.is_finite()) {
+        return Err(format!("the pose has a non-finite value: {values:?}"));
+    }
+    if Quaternion::new(q.w, q.x, q.y, q.z).norm() < 1e-9 {
+        return Err("the pose's orientation is a zero quaternion".into());
+    }
+    Ok(Isometry3::from_parts(
+        Translation3::new(v.x, v.y, v.z),
+        quaternion_from_foxglove(&q),
+    ))
 }
 
 #[cfg(test)]

@@ -175,14 +175,15 @@ impl Steps<'_> {
         let path = reader.path();
         let t = msg.log_time;
         let steps = &mut self.steps;
+        let malformed = |m: &RawMessage, message: String| EpisodeError::Decode {
+            path: path.to_path_buf(),
+            topic: m.channel.topic.clone(),
+            stamp_ns: m.log_time,
+            message,
+        };
         let joint = |m: &RawMessage| -> Result<JointState, EpisodeError> {
             let js: foxglove::JointStates = m.decode(path)?;
-            joint_state_from_msg(&js).map_err(|message| EpisodeError::Decode {
-                path: path.to_path_buf(),
-                topic: m.channel.topic.clone(),
-                stamp_ns: m.log_time,
-                message,
-            })
+            joint_state_from_msg(&js).map_err(|e| malformed(m, e))
         };
         match role {
             Role::Follower(i) => {
@@ -193,7 +194,8 @@ impl Steps<'_> {
             }
             Role::EePose(i) => {
                 let p: foxglove::PoseInFrame = msg.decode(path)?;
-                step_at(steps, t, n_arms).ee_pose[i] = Some(ee_pose_from_msg(&p));
+                let pose = ee_pose_from_msg(&p).map_err(|e| malformed(&msg, e))?;
+                step_at(steps, t, n_arms).ee_pose[i] = Some(pose);
             }
             Role::Action => {
                 step_at(steps, t, n_arms).action = Some(msg.decode::<geomvla::Action>(path)?);
@@ -204,7 +206,8 @@ impl Steps<'_> {
             Role::Calibration(c) => self.frames[c].entry(t).or_default().calibration = Some(msg),
             Role::Tf => {
                 let tf: foxglove::FrameTransforms = msg.decode(path)?;
-                for (ft, tr) in tf.transforms.iter().zip(transforms_from_msg(&tf)) {
+                let transforms = transforms_from_msg(&tf).map_err(|e| malformed(&msg, e))?;
+                for (ft, tr) in tf.transforms.iter().zip(transforms) {
                     let stamp = ft.timestamp.as_ref().map_or(t, stamp_ns);
                     self.tf
                         .entry(tr.child.clone())
@@ -254,20 +257,34 @@ impl Steps<'_> {
             return Ok(None);
         }
         let meta = self.reader.meta();
-        let arms = meta
-            .arms
-            .iter()
-            .enumerate()
-            .filter_map(|(i, arm)| {
-                Some(ArmStep {
-                    arm: arm.clone(),
-                    follower: p.follower[i]?,
-                    leader: p.leader[i],
-                    action: p.action.as_ref().and_then(|a| action_for_arm(a, arm)),
-                    ee_pose: p.ee_pose[i],
-                })
-            })
-            .collect();
+        let mut arms = Vec::with_capacity(meta.arms.len());
+        for (i, arm) in meta.arms.iter().enumerate() {
+            let Some(follower) = p.follower[i] else {
+                continue;
+            };
+            // An action recorded at this tick that lacks this arm or has the wrong number
+            // of targets is malformed, not "no action".
+            let action = match &p.action {
+                Some(a) => {
+                    Some(
+                        action_for_arm(a, arm).map_err(|message| EpisodeError::Decode {
+                            path: self.reader.path().to_path_buf(),
+                            topic: topics::ACTION.to_string(),
+                            stamp_ns: t,
+                            message,
+                        })?,
+                    )
+                }
+                None => None,
+            };
+            arms.push(ArmStep {
+                arm: arm.clone(),
+                follower,
+                leader: p.leader[i],
+                action,
+                ee_pose: p.ee_pose[i],
+            });
+        }
         let mut frames = Vec::new();
         for c in 0..self.frames.len() {
             if let Some(f) = self.nearest_frame(c, t)? {

@@ -158,20 +158,28 @@ pub fn read_episode(
         }
     }
 
-    // Complete ticks: every arm's follower state and its action.
-    let complete: Vec<(u64, Vec<f32>, Vec<f32>)> = ticks
-        .into_iter()
-        .filter_map(|(t, tick)| {
-            let action = tick.action?;
-            let mut state = Vec::with_capacity(arms.len() * JOINTS);
-            let mut targets = Vec::with_capacity(arms.len() * JOINTS);
-            for (i, arm) in arms.iter().enumerate() {
-                state.extend(tick.follower.get(i).copied().flatten()?.map(|v| v as f32));
-                targets.extend(action_for_arm(&action, arm)?.map(|v| v as f32));
-            }
-            Some((t, state, targets))
-        })
-        .collect();
+    // Complete ticks: every arm's follower state and its action. An action that lacks an
+    // arm or has the wrong number of targets is malformed: an error naming it.
+    let mut complete: Vec<(u64, Vec<f32>, Vec<f32>)> = Vec::new();
+    'ticks: for (t, tick) in ticks {
+        let Some(action) = tick.action else {
+            continue;
+        };
+        let mut state = Vec::with_capacity(arms.len() * JOINTS);
+        let mut targets = Vec::with_capacity(arms.len() * JOINTS);
+        for (i, arm) in arms.iter().enumerate() {
+            let Some(q) = tick.follower.get(i).copied().flatten() else {
+                continue 'ticks;
+            };
+            state.extend(q.map(|v| v as f32));
+            let a = action_for_arm(&action, arm).map_err(|message| ExportError::Input {
+                path: path.to_path_buf(),
+                message: format!("{} at {t} ns: {message}", topics::ACTION),
+            })?;
+            targets.extend(a.map(|v| v as f32));
+        }
+        complete.push((t, state, targets));
+    }
     let (Some(first), Some(last)) = (complete.first(), complete.last()) else {
         return Err(ExportError::input(
             path,

@@ -84,10 +84,14 @@ impl BodyPoseTimeline {
                 Some(_) => {}
             }
             let bodies = body_poses_from_msg(&m)
+                .map_err(|e| {
+                    data_error(
+                        path,
+                        format!("{} at {} ns: {e}", topics::BODY_POSES, msg.log_time),
+                    )
+                })?
                 .into_iter()
-                .zip(&m.bodies)
-                .filter(|(_, raw)| raw.pose.is_some())
-                .map(|(b, _)| BodyPose {
+                .map(|b| BodyPose {
                     id: b.id,
                     name: b.name,
                     pose: b.t_frame_body,
