@@ -128,15 +128,16 @@ fn truncated_episode_reads_to_last_chunk_and_recovers() {
 /// Environment variable that turns [`sigkill_child_entry`] into the recording child.
 const CHILD_ENV: &str = "GEOMVLA_EPISODE_SIGKILL_CHILD";
 
-/// Harness entry of the child process of [`episode_survives_sigkill`]; does nothing unless
-/// [`CHILD_ENV`] names the episode to record. Records until killed: ticks at 50 Hz and frames
-/// at 30 Hz, stamped with a monotonic clock; every tick stamp handed to the writer is
-/// appended to `<episode>.ticks` first-hand, so the parent knows what was queued.
+/// Harness entry of the child process of [`episode_survives_sigkill`], not a test of its own
+/// (ignored; it refuses to run unless [`CHILD_ENV`] names the episode to record). Records
+/// until killed: ticks at 50 Hz and frames at 30 Hz, stamped with a monotonic clock; every
+/// tick stamp handed to the writer is appended to `<episode>.ticks` first-hand, so the parent
+/// knows what was queued.
 #[test]
+#[ignore = "the child process of episode_survives_sigkill"]
 fn sigkill_child_entry() {
-    let Ok(path) = std::env::var(CHILD_ENV) else {
-        return;
-    };
+    let path = std::env::var(CHILD_ENV)
+        .unwrap_or_else(|_| panic!("the recording child of episode_survives_sigkill: run that"));
     let path = std::path::PathBuf::from(path);
     let mut log = std::fs::File::create(path.with_extension("ticks")).unwrap();
     let mut w = EpisodeWriter::create(
@@ -175,6 +176,7 @@ fn episode_survives_sigkill() {
     let path = dir.path().join("episode_000002.mcap");
     let mut child = Command::new(std::env::current_exe().unwrap())
         .args([
+            "--ignored",
             "--exact",
             "sigkill_child_entry",
             "--nocapture",

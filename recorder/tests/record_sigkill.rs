@@ -14,12 +14,15 @@ use record_fixture::*;
 
 const CHILD_ENV: &str = "GEOMVLA_RECORD_SIGKILL_CHILD";
 
-/// The child: records a real-time episode with simulated cameras until killed.
+/// The child: records a real-time episode with simulated cameras until killed. Not a test
+/// of its own (ignored; it refuses to run without [`CHILD_ENV`]): the parent runs it with
+/// `--ignored --exact`.
 #[test]
+#[ignore = "the child process of sigkill_mid_episode_recovers_all_but_one_second"]
 fn sigkill_record_child() {
-    let Ok(out) = std::env::var(CHILD_ENV) else {
-        return;
-    };
+    let out = std::env::var(CHILD_ENV).unwrap_or_else(|_| {
+        panic!("the recording child of sigkill_mid_episode_recovers_all_but_one_second: run that")
+    });
     let lifecycle = LifecycleConfig {
         countdown_ns: 0,
         time_limit_ns: 120 * S,
@@ -50,6 +53,7 @@ fn sigkill_mid_episode_recovers_all_but_one_second() {
     let dir = tempfile::tempdir().unwrap();
     let mut child = Command::new(std::env::current_exe().unwrap())
         .args([
+            "--ignored",
             "--exact",
             "sigkill_record_child",
             "--nocapture",

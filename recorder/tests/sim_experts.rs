@@ -1,4 +1,6 @@
-//! Each scripted expert succeeds on at least 9 of 10 seeds of its task.
+//! Each scripted expert succeeds on at least 9 of 10 seeds of its task, and each task's
+//! success predicate is false on every seed's starting layout (so a predicate that is always
+//! true fails here).
 
 use geomvla_recorder::sim::{Task, run_scripted};
 use geomvla_recorder::station::StationConfig;
@@ -8,7 +10,17 @@ fn success_count(task: Task) -> (usize, Vec<String>) {
     let mut ok = 0;
     let mut notes = Vec::new();
     for seed in 0..10 {
-        let out = run_scripted(&station, task, seed, 5000, |_| {});
+        let mut at_start = None;
+        let out = run_scripted(&station, task, seed, 5000, |t| {
+            if t.step == 1 {
+                at_start = Some(task.success(t.world));
+            }
+        });
+        assert_eq!(
+            at_start,
+            Some(false),
+            "{task} seed {seed}: the starting layout already counts as a success"
+        );
         if out.success {
             ok += 1;
         } else {

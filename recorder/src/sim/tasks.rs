@@ -248,6 +248,13 @@ impl Task {
                 for i in (1..3).rev() {
                     colors.swap(i, rng.random_range(0..=i));
                 }
+                // Ranking starts from an unranked row (the ranked order puts pink at +y).
+                if self == Task::RankByColor
+                    && colors[2].0 == "pink bottle"
+                    && colors[0].0 == "blue bottle"
+                {
+                    colors.swap(0, 2);
+                }
                 let x = rng.random_range(0.27..0.33);
                 for (k, (name, color)) in colors.iter().enumerate() {
                     let xy = [
