@@ -174,10 +174,31 @@ pub struct V4l2Camera {
 // SAFETY: the mapped buffers belong to this camera alone and are only touched through &mut self.
 unsafe impl Send for V4l2Camera {}
 
-/// An all-zero kernel struct.
-fn unsafe_zeroed<T: Copy>() -> T {
-    // SAFETY: only used for the plain-data `repr(C)` structs above, for which all-zero bytes
-    // are a valid value.
+/// Kernel structs for which all-zero bytes are a valid value.
+///
+/// # Safety
+/// Implement only for `repr(C)` plain data: integers, arrays and unions of such, and
+/// `timeval`; no references, no `NonZero*`, no enums, no pointers that are dereferenced.
+unsafe trait Zeroable: Sized {}
+
+// SAFETY: each is a `repr(C)` struct or union of integers, integer arrays, `timeval` and other
+// types of this list (`BufferM::userptr` is an address the kernel reads, never dereferenced here).
+unsafe impl Zeroable for Capability {}
+// SAFETY: as above.
+unsafe impl Zeroable for PixFormat {}
+// SAFETY: as above.
+unsafe impl Zeroable for Format {}
+// SAFETY: as above.
+unsafe impl Zeroable for Buffer {}
+// SAFETY: as above.
+unsafe impl Zeroable for CaptureParm {}
+// SAFETY: as above.
+unsafe impl Zeroable for StreamParm {}
+
+/// An all-zero kernel struct (only for [`Zeroable`] types, so no reference or other type with
+/// invalid all-zero values can be made this way).
+fn zeroed<T: Zeroable>() -> T {
+    // SAFETY: `T: Zeroable` promises all-zero bytes are a valid `T`.
     unsafe { std::mem::zeroed() }
 }
 
@@ -239,8 +260,7 @@ impl V4l2Camera {
 
     fn setup(&mut self, fps: f64) -> Result<(), CameraError> {
         let dev = self.device.clone();
-        // SAFETY: all-zero is a valid value of these plain-data kernel structs.
-        let mut cap: Capability = unsafe { std::mem::zeroed() };
+        let mut cap: Capability = zeroed();
         if xioctl(self.fd, QUERYCAP, &mut cap) < 0 {
             return Err(os_err(&dev, "not a V4L2 device (VIDIOC_QUERYCAP)"));
         }
@@ -258,16 +278,14 @@ impl V4l2Camera {
         let (w, h) = (self.spec.intrinsics.width, self.spec.intrinsics.height);
         let mut chosen = None;
         for pf in [PIX_MJPEG, PIX_YUYV] {
-            // SAFETY: as above.
-            let mut f: Format = unsafe { std::mem::zeroed() };
+            let mut f: Format = zeroed();
             f.kind = BUF_TYPE_VIDEO_CAPTURE;
             f.fmt.pix = PixFormat {
                 width: w,
                 height: h,
                 pixelformat: pf,
                 field: FIELD_ANY,
-                // SAFETY: zeroed plain data.
-                ..unsafe { std::mem::zeroed() }
+                ..zeroed()
             };
             if xioctl(self.fd, S_FMT, &mut f) == 0 {
                 // SAFETY: S_FMT filled the `pix` member for a capture buffer type.
@@ -292,10 +310,9 @@ impl V4l2Camera {
             });
         }
         self.pixelformat = pix.pixelformat;
-        // SAFETY: as above.
-        let mut parm: StreamParm = unsafe { std::mem::zeroed() };
+        let mut parm: StreamParm = zeroed();
         parm.kind = BUF_TYPE_VIDEO_CAPTURE;
-        let mut capture: CaptureParm = unsafe_zeroed();
+        let mut capture: CaptureParm = zeroed();
         capture.timeperframe = [1000, (fps * 1000.0).round() as u32];
         parm.parm.capture = capture;
         // Frame-rate control is optional in V4L2; a driver without it keeps its default.
@@ -344,8 +361,7 @@ impl V4l2Camera {
     }
 
     fn empty_buffer(&self, index: u32) -> Buffer {
-        // SAFETY: zeroed plain data.
-        let mut b: Buffer = unsafe { std::mem::zeroed() };
+        let mut b: Buffer = zeroed();
         b.index = index;
         b.kind = BUF_TYPE_VIDEO_CAPTURE;
         b.memory = MEMORY_MMAP;
