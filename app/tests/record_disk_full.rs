@@ -3,6 +3,9 @@
 //! file reads up to its last closed chunk, the index records the failure, and the episode
 //! recorded before it, with its index line, stays byte-identical.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Command, Output};
@@ -56,7 +59,7 @@ fn a_full_disk_ends_the_episode_with_an_error_and_keeps_what_came_before() {
     );
     let episode0 = std::fs::read(out.join("episode_000000.mcap")).unwrap();
     let index0 = std::fs::read_to_string(out.join("index.jsonl")).unwrap();
-    let full_steps = EpisodeReader::open(&out.join("episode_000000.mcap"))
+    let full_steps = EpisodeReader::open(out.join("episode_000000.mcap"))
         .unwrap()
         .steps()
         .count();

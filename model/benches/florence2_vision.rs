@@ -5,6 +5,9 @@
 //! (the Python counterpart is `model/tools/florence2_vision_bench.py`). With `-- --profile`
 //! it also prints where one run's time goes, per operation kind.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};

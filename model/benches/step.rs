@@ -9,6 +9,9 @@
 //! The paper reports 37 / 38 / 202 ms (VLM / trajectory field / action policy) for CALVIN on
 //! one NVIDIA L40S.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 #[path = "../tests/policy_common/mod.rs"]
 mod policy_common;
 

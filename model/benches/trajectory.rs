@@ -3,6 +3,9 @@
 //!
 //! Run: `cargo bench --profile dev -p geomvla-model --bench trajectory`
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::time::Instant;
 
 use candle_core::{DType, Device, Result, Tensor};

@@ -1,6 +1,9 @@
 //! The 3D action denoiser: action-mode round trips, gradients reach every parameter, the
 //! numerically stable BCE, and metric token placement.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{Optimizer, SGD, VarBuilder, VarMap};
 use geomvla_model::action::{

@@ -5,6 +5,9 @@
 //! open probability near 0.5). The model carries the joint-angle denoiser of GeomVLA-JA,
 //! trained by the same loss on the demonstrated joints, which must learn its chunk too.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod policy_common;
 
 use candle_core::Device;

@@ -8,6 +8,9 @@
 //! proves its tolerance is tight enough to catch a wrong LayerNorm epsilon or one weight off by
 //! 0.1 % of its range.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
 use std::path::PathBuf;

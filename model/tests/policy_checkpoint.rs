@@ -1,6 +1,9 @@
 //! Checkpoint directories: save → load reproduces the step output exactly, the `trained` flag,
 //! and clear errors for weights that do not fit the configuration.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod policy_common;
 
 use candle_core::Device;

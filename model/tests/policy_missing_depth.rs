@@ -2,6 +2,9 @@
 //! looking past its range): the step leaves them out, says so, and acts on what it has; only
 //! an observation with no depth anywhere is refused. Training follows the same rule.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod policy_common;
 
 use candle_core::Device;

@@ -1,6 +1,9 @@
 //! `GeomVla::step` on the tiny preset: shapes, determinism, every ablation, the joint-angle
 //! head, the arbitrary-frame consistency and the observation errors.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod policy_common;
 
 use candle_core::Device;

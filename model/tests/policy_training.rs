@@ -2,6 +2,9 @@
 //! Florence-2, the motion fusion's zero-initialised scale, the action denoiser and — once that
 //! scale has moved — the trajectory denoiser.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod policy_common;
 
 use candle_core::{DType, Device, Tensor};

@@ -3,6 +3,9 @@
 //! checkpoint loads as a trained policy; and any number of worker threads gives the weights of
 //! one.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod policy_common;
 
 use std::collections::BTreeMap;

@@ -1,6 +1,9 @@
 //! The 3D Scene Trajectory Denoiser: feature sampling, gradients, determinism, equivariance,
 //! loss weights and trajectory integration.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use geomvla_model::morton::AxisOrder;

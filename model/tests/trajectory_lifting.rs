@@ -1,5 +1,8 @@
 //! Lifting patch centres into the base frame, bilinear depth and observation validation.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_model::error::ModelError;
 use geomvla_model::lifting::{
     bilinear_depth, lift_anchors, lift_grid, patch_centre_pixel, project, unproject,

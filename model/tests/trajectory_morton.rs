@@ -1,5 +1,8 @@
 //! Morton codes, sorting permutations and (shifted) window partitions.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_model::morton::{
     AxisOrder, WindowPartition, inverse_permutation, morton_code, morton_codes,
     normalise_unit_cube, quantise, sort_permutation,

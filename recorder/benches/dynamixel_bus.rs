@@ -8,6 +8,9 @@
 //!
 //! Run: `cargo bench --profile dev -p geomvla-recorder --bench dynamixel_bus`
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::time::{Duration, Instant};
 
 use geomvla_recorder::arm::{Arm, JOINTS, START_POSE};

@@ -4,6 +4,9 @@
 //! Prints JPEG cost per frame, sustained frames/s with the queue kept full, the real-time
 //! factor, drops when paced in real time, and MB per minute of episode.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 #[path = "../tests/episode_fixture/mod.rs"]
 mod fixture;
 

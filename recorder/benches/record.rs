@@ -6,6 +6,9 @@
 //! `cargo bench --profile dev -p geomvla-recorder --bench record`
 //! (`GEOMVLA_BENCH_SECONDS=10` for a shorter run).
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::arm::{JOINTS, START_POSE};
 use geomvla_recorder::episode::WriterOptions;
 use geomvla_recorder::leader::{Leader, LeaderError, LeaderInput, LeaderOutput};

@@ -4,6 +4,9 @@
 //! above the objects). Single thread. Run:
 //! `cargo bench --profile dev -p geomvla-recorder --bench render`
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::time::Instant;
 
 use geomvla_recorder::camera::CameraIntrinsics;

@@ -3,6 +3,9 @@
 //!
 //! `cargo bench --profile dev -p geomvla-recorder --bench sim_station`
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::frame::RgbdFrame;
 use geomvla_recorder::sim::{ScriptedExpert, SimWorld, StationCameras, Task, camera_due};
 use geomvla_recorder::station::StationConfig;

@@ -1,6 +1,9 @@
 //! `DynamixelArm` (the real driver) against the emulated ALOHA2 arm over a pty: setup,
 //! state, commands, limits, shadow servos and the failure policy.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::time::Duration;
 
 use geomvla_recorder::arm::{Arm, ArmError, JOINTS, START_POSE};

@@ -1,6 +1,9 @@
 //! The bus driver over a pseudo-terminal against the emulated servos: transactions, retries,
 //! faults and the control table's access rules.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::time::Duration;
 
 use geomvla_recorder::dynamixel::control_table as ct;

@@ -1,5 +1,8 @@
 //! Rig config loading and its errors, ticks ↔ radians, and the ALOHA gripper mapping.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::f64::consts::{FRAC_PI_2, PI};
 
 use geomvla_recorder::arm::JOINT_NAMES;

@@ -1,6 +1,9 @@
 //! Protocol 2.0 packets: golden bytes from the ROBOTIS e-manual examples, CRC, byte
 //! stuffing and the decoder's handling of garbage, partial and corrupt input.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::dynamixel::crc::crc16;
 use geomvla_recorder::dynamixel::packet::{encode_frame, stuff, unstuff};
 use geomvla_recorder::dynamixel::{

@@ -1,6 +1,9 @@
 //! Episodes cut off by a crash: truncated files read up to their last complete chunk, and
 //! `recover` writes a properly closed copy. Includes a real SIGKILL of a recording process.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod episode_fixture;
 
 use std::io::Write;

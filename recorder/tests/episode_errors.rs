@@ -1,5 +1,8 @@
 //! Files that are not (intact) geomvla episodes give clear errors naming the file.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod episode_fixture;
 
 use std::collections::BTreeMap;

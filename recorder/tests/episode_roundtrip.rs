@@ -1,5 +1,8 @@
 //! Write → read round trip of a synthetic 640×480 RGB-D episode through an MCAP file.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod episode_fixture;
 
 use std::collections::BTreeSet;

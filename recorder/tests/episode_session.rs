@@ -1,6 +1,9 @@
 //! Session directories: episode numbering, the index round trip, discarding, and the 90 %
 //! health flag.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod episode_fixture;
 
 use std::collections::BTreeMap;

@@ -1,5 +1,8 @@
 //! Forward kinematics against hand-computed values and IK round trips, for both ALOHA2 arms.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_assets::{VX300S_URDF, WX250S_URDF};
 use geomvla_recorder::arm::START_POSE;
 use geomvla_recorder::robot::{ArmModel, IkOptions};

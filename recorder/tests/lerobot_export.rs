@@ -3,6 +3,9 @@
 //! presentation times and a key frame per episode, depth round-trips exactly, `--append`
 //! extends a dataset without touching its files, and bad input leaves nothing behind.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod lerobot_fixture;
 mod record_fixture;
 

@@ -5,6 +5,9 @@
 //! test command creates it from `tests/lerobot/requirements.txt`); without either the test
 //! fails and says how to make one.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod lerobot_fixture;
 mod record_fixture;
 

@@ -1,6 +1,9 @@
 //! The episode lifecycle driven by synthetic key presses through the real recorder:
 //! record → next → re-record → stop leaves exactly the kept episodes and their index.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod record_fixture;
 
 use crossbeam_channel::{Sender, unbounded};

@@ -1,6 +1,9 @@
 //! A simulated episode recorded through the real record path reads back exactly: every joint
 //! state and action equal, depth and body ids exact, JPEG colour within tolerance.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod record_fixture;
 
 use std::collections::HashMap;

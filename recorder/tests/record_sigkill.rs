@@ -1,6 +1,9 @@
 //! A recording process killed with SIGKILL mid-episode leaves a file from which everything
 //! but the last second is recovered. The test re-executes itself as the recorder.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod record_fixture;
 
 use std::process::{Command, Stdio};

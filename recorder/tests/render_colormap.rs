@@ -1,5 +1,8 @@
 //! Depth colormap for people: endpoints, clamping, invalid pixels, and a perceptual ramp.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::render::{depth_colormap, turbo};
 
 #[test]

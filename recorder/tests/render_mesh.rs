@@ -1,5 +1,8 @@
 //! Mesh primitives: closed and consistently wound, exact polygonal volumes, bounds, errors.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::collections::HashMap;
 
 use geomvla_recorder::render::{Mesh, MeshError};

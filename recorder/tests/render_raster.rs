@@ -1,6 +1,9 @@
 //! Geometric checks of the CPU rasteriser against analytic ray casting: depth, body ids,
 //! occlusion, coverage without cracks, near-plane clipping, depth range, determinism.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::camera::CameraIntrinsics;
 use geomvla_recorder::frame::RgbdFrame;
 use geomvla_recorder::render::{Mesh, Rasterizer, RenderItem, RenderSettings};

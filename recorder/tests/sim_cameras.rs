@@ -1,6 +1,9 @@
 //! The simulated cameras agree with the camera model, move with the gripper, are deterministic,
 //! and the recorded body poses give exact point tracks.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::frame::BODY_NONE;
 use geomvla_recorder::sim::tracks::{body_point_at_pixel, track};
 use geomvla_recorder::sim::world::OBJECT_BODY_BASE;

@@ -2,6 +2,9 @@
 //! success predicate is false on every seed's starting layout (so a predicate that is always
 //! true fails here).
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::sim::{Task, run_scripted};
 use geomvla_recorder::station::StationConfig;
 

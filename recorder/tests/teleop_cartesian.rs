@@ -1,6 +1,9 @@
 //! End-effector teleoperation: key presses integrate the tool pose, IK follows it, and the
 //! gripper closes at its rate — checked through forward kinematics.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use crossbeam_channel::unbounded;
 use geomvla_recorder::arm::{ARM_JOINTS, JOINTS};
 use geomvla_recorder::leader::cartesian::GRIPPER_RATE;

@@ -3,6 +3,9 @@
 //! (capped by the URDF's velocity limits), and a leader's NaN or infinite reading never
 //! reaching the follower's servos.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::time::Duration;
 
 use geomvla_recorder::arm::{ARM_JOINTS, JOINT_NAMES, JOINTS, START_POSE};

@@ -3,6 +3,9 @@
 //! demonstration than an untrained checkpoint, and its closed-loop outcome on 5 unseen
 //! layouts is the one stated here.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_app::policy_source::builtin_policy;
 use geomvla_model::checkpoint;
 use geomvla_recorder::sim::Task;

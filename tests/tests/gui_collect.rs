@@ -3,6 +3,9 @@
 //! kept episodes in the session directory. Plus a golden of the screen before a session, and
 //! the Debug screen attached to a running session.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod gui_common;
 
 use egui_kittest::kittest::Queryable;

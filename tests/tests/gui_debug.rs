@@ -2,6 +2,9 @@
 //! the 3D view, the timeline, and errors from a corrupt episode and a wrong-preset checkpoint
 //! shown in the UI.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod gui_common;
 
 use egui_kittest::kittest::Queryable;

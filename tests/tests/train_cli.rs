@@ -2,6 +2,9 @@
 //! looks like a finished checkpoint: an empty session directory, episodes without a view the
 //! preset needs, `--init` from another preset, a corrupt SpatialTrackerV2 `.npz`.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::path::Path;
 
 use clap::Parser;

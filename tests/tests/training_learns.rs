@@ -2,6 +2,9 @@
 //! of one recorded simulator episode lowers its action loss at least 10× and replays that
 //! episode within 10 mm of what the demonstrator did.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::collections::BTreeMap;
 use std::sync::atomic::AtomicBool;
 

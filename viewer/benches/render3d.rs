@@ -3,6 +3,9 @@
 //!
 //! `cargo bench --profile dev -p geomvla-viewer --bench render3d`
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::render3d::fixture::{resample_cloud, synthetic_prediction};

@@ -8,6 +8,9 @@
 //!
 //! `cargo bench --profile dev -p geomvla-viewer --bench rerun_log`
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 

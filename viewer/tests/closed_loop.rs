@@ -3,6 +3,9 @@
 //! most a step from outside them), a non-finite IK answer holds the follower, and the run
 //! logs what it did.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod fixture;
 
 use fixture::*;

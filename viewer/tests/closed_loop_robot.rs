@@ -4,6 +4,9 @@
 //! policy's NaN actions never become goal positions, no command is faster than the URDF's
 //! velocity limits, and a camera that stops ends the run with the follower holding.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod fixture;
 
 use std::path::{Path, PathBuf};

@@ -1,6 +1,9 @@
 //! The wgpu renderer against the CPU camera math: points land on the pixel they project to,
 //! trajectory strips are drawn along their projection, rendering is deterministic.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::debug_frame::{DebugFrame, PolicyFrame};

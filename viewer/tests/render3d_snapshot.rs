@@ -1,6 +1,9 @@
 //! Headless snapshots: every view and camera panel is written as a PNG of the right size, the
 //! same frame gives the same bytes, and the 3D views show the scene.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::render3d::renderer::BACKGROUND;

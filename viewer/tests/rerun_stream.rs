@@ -2,6 +2,9 @@
 //! trajectory strips, cloud sizes, robot transforms against forward kinematics, the bounded
 //! queue under a stalled consumer, and determinism.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod fixture;
 
 use std::collections::{BTreeSet, HashMap};

@@ -2,6 +2,9 @@
 //! action targets are the follower's forward kinematics, masks drop what cannot be tracked,
 //! SpatialTrackerV2 pseudo-labels land in the base frame, and bad input is named.
 
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 mod fixture;
 
 use std::collections::BTreeMap;

@@ -1,6 +1,6 @@
 //! Episodes as MCAP files that Foxglove and Rerun open unchanged (the layout below): one
 //! `episode_NNNNNN.mcap` per demonstration, written by [`EpisodeWriter`] on its own threads,
-//! read back by [`EpisodeReader`] (messages, per-step samples), repaired by [`recover`] after a
+//! read back by [`EpisodeReader`] (messages, per-step samples), repaired by [`recover()`] after a
 //! crash, and listed by a [`Session`] index.
 //!
 //! | topic | schema |

@@ -14,7 +14,7 @@
 //! streams are sampled and held onto it ([`source`]). `observation.state` holds the follower's
 //! measured joint positions and `action` the joint targets sent, `<arm>_<joint>` named, left arm
 //! first. Depth (optional) is an image feature of 16-bit PNGs in millimetres. Each run of
-//! [`export`] writes new `file-NNN` data and video files, so `append` never rewrites frames.
+//! [`export()`] writes new `file-NNN` data and video files, so `append` never rewrites frames.
 
 pub mod append;
 pub mod error;
