@@ -139,6 +139,15 @@ pub fn session(dir: &Path) -> Result<String> {
     }
     let ok = s.entries().iter().filter(|e| e.success).count();
     writeln!(t, "{ok} successful, {unhealthy} unhealthy")?;
+    for f in s.unindexed()? {
+        let stem = f.trim_end_matches(".mcap");
+        writeln!(
+            t,
+            "{f} · NOT IN THE INDEX (cut off by a crash?) · repair: geomvla inspect {} --recover {}",
+            dir.join(&f).display(),
+            dir.join(format!("{stem}.recovered.mcap")).display()
+        )?;
+    }
     Ok(t)
 }
 

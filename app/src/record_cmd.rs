@@ -250,6 +250,7 @@ pub fn run(args: RecordArgs) -> Result<String> {
 pub fn record(args: RecordArgs) -> Result<SessionReport> {
     let (tx, rx) = crossbeam_channel::unbounded();
     let (mut recorder, keyboard_events) = recorder(&args, tx, None)?;
+    let out = args.out.display().to_string();
     // Lifecycle keys from the terminal when it is interactive (the keyboard leader has them).
     if keyboard_events && std::io::IsTerminal::is_terminal(&std::io::stdin()) {
         recorder = recorder.add_events(Box::new(KeyboardSource::terminal()?));
@@ -258,6 +259,12 @@ pub fn record(args: RecordArgs) -> Result<SessionReport> {
     let printer = std::thread::spawn(move || {
         for s in rx {
             match s {
+                RecorderStatus::Unindexed(files) => eprintln!(
+                    "{out} holds episode files its index does not know (cut off by a crash?): \
+                     {}; they are kept, new episodes are numbered after them; repair one with \
+                     `geomvla inspect FILE --recover OUT.mcap`",
+                    files.join(", ")
+                ),
                 RecorderStatus::Countdown { slot } => eprintln!("countdown: episode slot {slot}"),
                 RecorderStatus::Recording { episode } => eprintln!("recording episode {episode}"),
                 RecorderStatus::Saved(e) => eprintln!(

@@ -6,46 +6,10 @@
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
 
-use std::os::unix::process::CommandExt;
-use std::path::Path;
-use std::process::{Command, Output};
+mod cli;
 
+use cli::record;
 use geomvla_recorder::episode::EpisodeReader;
-
-/// `geomvla record` of `episodes` scripted stack_blocks episodes into `out`, at most
-/// `file_limit` bytes per file when given.
-fn record(out: &Path, episodes: usize, seed: u64, file_limit: Option<u64>) -> Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_geomvla"));
-    cmd.args(["record", "--robot", "sim", "--leader", "scripted"])
-        .args(["--task", "stack_blocks", "--fast"])
-        .args([
-            "--episodes",
-            &episodes.to_string(),
-            "--seed",
-            &seed.to_string(),
-        ])
-        .arg("--out")
-        .arg(out);
-    if let Some(limit) = file_limit {
-        // SAFETY: between fork and exec the closure only calls the async-signal-safe
-        // `setrlimit` and `signal`.
-        unsafe {
-            cmd.pre_exec(move || {
-                let l = libc::rlimit {
-                    rlim_cur: limit,
-                    rlim_max: limit,
-                };
-                if libc::setrlimit(libc::RLIMIT_FSIZE, &l) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                // A write past the limit then fails with EFBIG instead of killing the process.
-                libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
-                Ok(())
-            });
-        }
-    }
-    cmd.output().expect("geomvla runs")
-}
 
 #[test]
 fn a_full_disk_ends_the_episode_with_an_error_and_keeps_what_came_before() {

@@ -75,6 +75,9 @@ pub struct RecordOptions {
 /// Progress reports for a UI.
 #[derive(Clone, Debug, PartialEq)]
 pub enum RecorderStatus {
+    /// At start: episode files the session's index does not know (cut off by a crash); they
+    /// are kept as they are and new episodes are numbered after them.
+    Unindexed(Vec<String>),
     Countdown {
         slot: u32,
     },
@@ -173,6 +176,12 @@ impl Recorder {
             ));
         }
         let session = Session::create(&self.options.out)?;
+        let unindexed = session.unindexed()?;
+        if !unindexed.is_empty()
+            && let Some(tx) = &self.status
+        {
+            let _ = tx.send(RecorderStatus::Unindexed(unindexed));
+        }
         self.sink
             .set_wait_for_room(self.options.pacing == Pacing::Simulated);
         let stop = Arc::new(AtomicBool::new(false));

@@ -150,6 +150,11 @@ impl CollectScreen {
         let Some(s) = &self.session else { return };
         for st in s.status.try_iter() {
             self.phase = match st {
+                RecorderStatus::Unindexed(files) => format!(
+                    "not in the index (cut off by a crash?), kept: {}; repair with `geomvla \
+                     inspect FILE --recover OUT.mcap`",
+                    files.join(", ")
+                ),
                 RecorderStatus::Countdown { slot } => format!("countdown to episode {slot}"),
                 RecorderStatus::Recording { episode } => format!("recording episode {episode}"),
                 RecorderStatus::Saved(e) => {

@@ -60,6 +60,14 @@ impl IndexEntry {
     }
 }
 
+/// The number of an episode file name, `episode_NNNNNN.mcap`.
+fn episode_number(name: &str) -> Option<u32> {
+    name.strip_prefix("episode_")?
+        .strip_suffix(".mcap")?
+        .parse()
+        .ok()
+}
+
 /// A directory of episodes with its index.
 #[derive(Clone, Debug)]
 pub struct Session {
@@ -128,6 +136,23 @@ impl Session {
         self.dir.join(Self::file_name(n))
     }
 
+    /// Episode files in the directory that the index does not know, sorted: episodes cut off
+    /// by a crash before they were indexed (`inspect FILE --recover OUT` repairs them). They
+    /// are never overwritten: [`Self::next_episode`] numbers new episodes after them.
+    pub fn unindexed(&self) -> Result<Vec<String>, EpisodeError> {
+        let mut out = Vec::new();
+        let list = std::fs::read_dir(&self.dir).map_err(|e| EpisodeError::io(&self.dir, e))?;
+        for entry in list {
+            let entry = entry.map_err(|e| EpisodeError::io(&self.dir, e))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if episode_number(&name).is_some() && !self.entries.iter().any(|e| e.file == name) {
+                out.push(name);
+            }
+        }
+        out.sort();
+        Ok(out)
+    }
+
     /// The next free episode number: one past the highest in the index or on disk.
     pub fn next_episode(&self) -> Result<u32, EpisodeError> {
         let mut next = self
@@ -139,13 +164,7 @@ impl Session {
         let list = std::fs::read_dir(&self.dir).map_err(|e| EpisodeError::io(&self.dir, e))?;
         for entry in list {
             let entry = entry.map_err(|e| EpisodeError::io(&self.dir, e))?;
-            let name = entry.file_name();
-            let name = name.to_string_lossy();
-            if let Some(n) = name
-                .strip_prefix("episode_")
-                .and_then(|s| s.strip_suffix(".mcap"))
-                .and_then(|s| s.parse::<u32>().ok())
-            {
+            if let Some(n) = episode_number(&entry.file_name().to_string_lossy()) {
                 next = next.max(n + 1);
             }
         }

@@ -148,7 +148,8 @@ impl EpisodeWriter {
         meta.success = None;
         meta.health = None;
 
-        let file = File::create(path).map_err(|e| EpisodeError::io(path, e))?;
+        // Never over an existing file (an earlier episode, or one a crash left unindexed).
+        let file = File::create_new(path).map_err(|e| EpisodeError::io(path, e))?;
         let mcap_err = |e| EpisodeError::mcap(path, e);
         let mut w = WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
