@@ -1,11 +1,12 @@
 //! `DynamixelArm` (the real driver) against the emulated ALOHA2 arm over a pty: setup,
-//! state, commands, limits, shadow servos and the failure policy.
+//! state, commands, limits, the servos' own velocity limit, shadow servos and the failure policy.
 
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
 
 use std::time::Duration;
 
+use geomvla_assets::VX300S_URDF;
 use geomvla_recorder::arm::{Arm, ArmError, JOINTS, START_POSE};
 use geomvla_recorder::dynamixel::control_table as ct;
 use geomvla_recorder::dynamixel::units::RAD_PER_TICK;
@@ -13,6 +14,7 @@ use geomvla_recorder::dynamixel::{
     ArmConfig, DynamixelArm, EmulatedBus, EmulatorConfig, FailurePolicy, RigConfig, SafetyOutcome,
     ServoFaults, servos_for_arm,
 };
+use geomvla_recorder::robot::ArmModel;
 
 const RIG_PATH: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -72,6 +74,28 @@ fn setup_writes_modes_shadows_and_current_limit() {
         assert_eq!(s.get(ct::OPERATING_MODE), 3, "servo {id}");
         assert_eq!(s.get(ct::RETURN_DELAY_TIME), 0, "servo {id}");
         assert!(!s.torque_enabled());
+    }
+    // The servos' own velocity limit (Profile Velocity, 0.229 rev/min per unit) is set on
+    // every arm servo, shadows included, at or below the URDF's joint velocity limits.
+    let urdf = ArmModel::from_urdf_str(VX300S_URDF, "vx300s.urdf").unwrap();
+    let velocity = urdf.arm_velocity_limits();
+    for (id, joint) in [
+        (1, 0),
+        (2, 1),
+        (3, 1),
+        (4, 2),
+        (5, 2),
+        (6, 3),
+        (7, 4),
+        (8, 5),
+    ] {
+        let units = emu.servo(id).unwrap().get(ct::PROFILE_VELOCITY);
+        let rad_s = f64::from(units) * 0.229 * std::f64::consts::TAU / 60.0;
+        assert!(
+            units > 0 && rad_s <= velocity[joint],
+            "servo {id}: profile velocity {units} = {rad_s:.3} rad/s, URDF {}",
+            velocity[joint]
+        );
     }
     let gripper = emu.servo(9).unwrap();
     assert_eq!(gripper.get(ct::OPERATING_MODE), 5);

@@ -125,15 +125,17 @@ impl EmulatedServo {
         }
     }
 
-    /// Advances the motion model by `dt` seconds at `default_speed` ticks/s.
+    /// Advances the motion model by `dt` seconds at `default_speed` ticks/s (the motor's own
+    /// speed), capped by Profile Velocity where it is set.
     pub(super) fn step(&mut self, dt: f64, default_speed: f64) {
         let goal = f64::from(self.goal_position());
         let mut velocity = 0.0;
         if self.torque_enabled() {
             let profile = self.get(ct::PROFILE_VELOCITY);
             let speed = if profile > 0 {
-                f64::from(profile) * VELOCITY_UNIT_RAD_S / std::f64::consts::TAU
-                    * f64::from(TICKS_PER_TURN)
+                (f64::from(profile) * VELOCITY_UNIT_RAD_S / std::f64::consts::TAU
+                    * f64::from(TICKS_PER_TURN))
+                .min(default_speed)
             } else {
                 default_speed
             };
