@@ -47,6 +47,7 @@ pub mod messages;
 pub mod meta;
 mod pipeline;
 pub mod reader;
+mod record_bounds;
 pub mod recover;
 pub mod schema;
 pub mod session;

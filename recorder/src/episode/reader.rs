@@ -9,10 +9,12 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use mcap::records::{Record, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use prost::{Message, Name};
 
 use super::error::EpisodeError;
 use super::meta::{EPISODE_METADATA, EpisodeMeta};
+use super::record_bounds::check_lengths;
 use super::writer::EpisodeAttachment;
 
 /// MCAP magic bytes at both ends of a file.
@@ -287,12 +289,14 @@ impl EpisodeReader {
                 });
             } else if wanted {
                 let body = self.read_at(body_start, rec_len as usize)?;
-                let record = match mcap::parse_record(opcode, &body) {
+                let parsed = check_lengths(opcode, &body)
+                    .and_then(|()| mcap::parse_record(opcode, &body).map_err(|e| e.to_string()));
+                let record = match parsed {
                     Ok(r) => r.into_owned(),
                     // A record that fits but does not parse is damage, not truncation, unless
                     // nothing follows it.
                     Err(_) if body_end == len => break,
-                    Err(e) => return Err(self.corrupt(pos, e.to_string())),
+                    Err(e) => return Err(self.corrupt(pos, e)),
                 };
                 match record {
                     Record::Schema { header, data } => {
@@ -454,19 +458,66 @@ impl EpisodeReader {
             chunk.body.start,
             (chunk.body.end - chunk.body.start) as usize,
         )?;
+        check_lengths(op::CHUNK, &body).map_err(|e| self.corrupt(chunk.offset, e))?;
         let (header, compressed) = match mcap::parse_record(op::CHUNK, &body) {
             Ok(Record::Chunk { header, data }) => (header, data),
             Ok(_) => unreachable!("parse_record(CHUNK) returns a chunk"),
             Err(e) => return Err(self.corrupt(chunk.offset, e.to_string())),
         };
-        let reader = mcap::read::ChunkReader::new(header, &compressed)
-            .map_err(|e| self.corrupt(chunk.offset, format!("chunk: {e}")))?;
-        reader
-            .map(|r| {
-                r.map(Record::into_owned)
-                    .map_err(|e| self.corrupt(chunk.offset, format!("chunk: {e}")))
-            })
-            .collect()
+        // The mcap crate allocates the header's uncompressed size before decompressing: a
+        // damaged size field must not become a huge allocation.
+        let bound = max_uncompressed(compressed.len() as u64);
+        if header.uncompressed_size > bound {
+            return Err(self.corrupt(
+                chunk.offset,
+                format!(
+                    "chunk claims {} uncompressed bytes from {} compressed (at most {bound} \
+                     accepted): a damaged size field",
+                    header.uncompressed_size,
+                    compressed.len()
+                ),
+            ));
+        }
+        // Through the sans-io reader, not `ChunkReader`: it bounds every record it buffers
+        // (inner records included) by the chunk's validated size, so a damaged length field
+        // inside the decompressed data cannot become a huge allocation either.
+        let limit = usize::try_from(header.uncompressed_size.max(body.len() as u64 + 9))
+            .unwrap_or(usize::MAX);
+        drop(compressed);
+        let mut record = Vec::with_capacity(body.len() + 9);
+        record.push(op::CHUNK);
+        record.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        record.extend_from_slice(&body);
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_skip_start_magic(true)
+                .with_skip_end_magic(true)
+                .with_validate_chunk_crcs(true)
+                .with_record_length_limit(limit),
+        );
+        let mut input = &record[..];
+        let mut out = Vec::new();
+        let chunk_err = |e: mcap::McapError| self.corrupt(chunk.offset, format!("chunk: {e}"));
+        while let Some(event) = reader.next_event() {
+            match event.map_err(chunk_err)? {
+                LinearReadEvent::ReadRequest(need) => {
+                    let n = need.min(input.len());
+                    reader.insert(n).copy_from_slice(&input[..n]);
+                    reader.notify_read(n);
+                    input = &input[n..];
+                }
+                LinearReadEvent::Record { data, opcode } => {
+                    check_lengths(opcode, data)
+                        .map_err(|e| self.corrupt(chunk.offset, format!("chunk: {e}")))?;
+                    out.push(
+                        mcap::parse_record(opcode, data)
+                            .map_err(chunk_err)?
+                            .into_owned(),
+                    );
+                }
+            }
+        }
+        Ok(out)
     }
 
     /// The messages of one chunk in file order.
@@ -501,6 +552,16 @@ impl EpisodeReader {
 }
 
 /// Placeholder until the metadata record is parsed (never returned to callers).
+/// The largest uncompressed size accepted for a chunk of `compressed` bytes: 1024 times it
+/// plus 1 MiB (a recorded chunk mixes JPEG colour with depth, far below that ratio), and
+/// never over 1 GiB.
+pub(crate) fn max_uncompressed(compressed: u64) -> u64 {
+    compressed
+        .saturating_mul(1024)
+        .saturating_add(1 << 20)
+        .min(1 << 30)
+}
+
 fn placeholder_meta() -> EpisodeMeta {
     EpisodeMeta {
         episode: 0,

@@ -1,0 +1,272 @@
+//! A mutation harness on stable Rust for the readers: seeded mutators (bit flips, byte edits,
+//! truncations, splices, zeroed ranges and, for MCAP, edits of record length and chunk size
+//! fields) over a real file, each case run under a global allocator that refuses any single
+//! allocation over 1 GiB (printing the case's seed first) and timed against a 10 s bound.
+//! A case passes when the reader returns a value or an error that names the file.
+#![allow(dead_code)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::panic::AssertUnwindSafe;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// The largest single allocation a case may make.
+pub const MAX_ALLOCATION: usize = 1 << 30;
+/// The longest a case may take.
+pub const MAX_CASE_TIME: Duration = Duration::from_secs(10);
+
+/// The seed of the case being run (for the allocator's message).
+static CASE_SEED: AtomicU64 = AtomicU64::new(u64::MAX);
+
+/// `System`, refusing allocations over [`MAX_ALLOCATION`]: it writes the running case's seed
+/// to stderr (without allocating) and returns null, which aborts the test binary.
+pub struct BoundedAlloc;
+
+fn write_stderr(bytes: &[u8]) {
+    // SAFETY: writes `bytes.len()` bytes from a valid slice to file descriptor 2.
+    unsafe {
+        libc::write(2, bytes.as_ptr().cast(), bytes.len());
+    }
+}
+
+fn oversized(size: usize) {
+    let mut buf = [0u8; 160];
+    let mut n = 0;
+    let mut put = |s: &[u8]| {
+        for &b in s {
+            if n < buf.len() {
+                buf[n] = b;
+                n += 1;
+            }
+        }
+    };
+    let digits = |mut v: u64, put: &mut dyn FnMut(&[u8])| {
+        let mut d = [0u8; 20];
+        let mut i = d.len();
+        loop {
+            i -= 1;
+            d[i] = b'0' + (v % 10) as u8;
+            v /= 10;
+            if v == 0 {
+                break;
+            }
+        }
+        put(&d[i..]);
+    };
+    put(b"\nmutation harness: an allocation of ");
+    digits(size as u64, &mut put);
+    put(b" bytes (over 1 GiB) in case seed ");
+    digits(CASE_SEED.load(Ordering::Relaxed), &mut put);
+    put(b"\n");
+    write_stderr(&buf[..n]);
+}
+
+// SAFETY: forwards to `System` unchanged, except that it refuses (returns null for) requests
+// over the bound, which `GlobalAlloc` allows.
+unsafe impl GlobalAlloc for BoundedAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if layout.size() > MAX_ALLOCATION {
+            oversized(layout.size());
+            return std::ptr::null_mut();
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        if layout.size() > MAX_ALLOCATION {
+            oversized(layout.size());
+            return std::ptr::null_mut();
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if new_size > MAX_ALLOCATION {
+            oversized(new_size);
+            return std::ptr::null_mut();
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+/// Byte ranges of length fields a mutator may edit with plausible-looking sizes (for MCAP:
+/// every record's 8-byte length and every chunk's uncompressed size).
+pub type LengthFields = Vec<std::ops::Range<usize>>;
+
+/// The 8-byte length fields of an MCAP file's records and its chunks' uncompressed sizes.
+pub fn mcap_length_fields(bytes: &[u8]) -> LengthFields {
+    const MAGIC: usize = 8;
+    const CHUNK: u8 = 0x06;
+    let mut out = Vec::new();
+    let mut pos = MAGIC;
+    while pos + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().expect("8 bytes"));
+        out.push(pos + 1..pos + 9);
+        if bytes[pos] == CHUNK && pos + 9 + 24 <= bytes.len() {
+            // start time, end time, then the uncompressed size.
+            out.push(pos + 9 + 16..pos + 9 + 24);
+        }
+        let Some(next) = (pos + 9).checked_add(len as usize) else {
+            break;
+        };
+        pos = next;
+    }
+    out
+}
+
+/// What a mutator did, for failure messages.
+pub fn mutate(original: &[u8], fields: &LengthFields, seed: u64) -> (Vec<u8>, String) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut b = original.to_vec();
+    let n = b.len().max(1);
+    let what = match rng.random_range(0..6) {
+        0 => {
+            let flips = rng.random_range(1..=8);
+            for _ in 0..flips {
+                let i = rng.random_range(0..n).min(b.len().saturating_sub(1));
+                if let Some(x) = b.get_mut(i) {
+                    *x ^= 1 << rng.random_range(0..8);
+                }
+            }
+            format!("{flips} bit flips")
+        }
+        1 => {
+            let edits = rng.random_range(1..=4);
+            for _ in 0..edits {
+                let i = rng.random_range(0..n).min(b.len().saturating_sub(1));
+                let v = match rng.random_range(0..3) {
+                    0 => 0,
+                    1 => 0xff,
+                    _ => rng.random(),
+                };
+                if let Some(x) = b.get_mut(i) {
+                    *x = v;
+                }
+            }
+            format!("{edits} byte edits")
+        }
+        2 => {
+            let at = rng.random_range(0..n);
+            b.truncate(at);
+            format!("truncated to {at} bytes")
+        }
+        3 => {
+            let from = rng.random_range(0..n);
+            let len = rng.random_range(1..=4096.min(n - from.min(n - 1)));
+            let to = rng.random_range(0..n);
+            let piece: Vec<u8> = b[from.min(b.len())..(from + len).min(b.len())].to_vec();
+            if rng.random_bool(0.5) {
+                let end = (to + piece.len()).min(b.len());
+                b[to.min(end)..end].copy_from_slice(&piece[..end - to.min(end)]);
+                format!("{len} bytes from {from} copied over {to}")
+            } else {
+                let at = to.min(b.len());
+                b.splice(at..at, piece);
+                format!("{len} bytes from {from} inserted at {to}")
+            }
+        }
+        4 => {
+            let from = rng.random_range(0..n);
+            let len = rng.random_range(1..=65536);
+            let end = (from + len).min(b.len());
+            b[from.min(end)..end].fill(0);
+            format!("{len} bytes zeroed at {from}")
+        }
+        _ => match fields.get(rng.random_range(0..fields.len().max(1))) {
+            Some(f) if f.end <= b.len() => {
+                let old = u64::from_le_bytes(b[f.clone()].try_into().expect("8 bytes"));
+                let new = match rng.random_range(0..5) {
+                    0 => u64::MAX - rng.random_range(0..16),
+                    1 => 1 << rng.random_range(20..63),
+                    2 => old.wrapping_add(rng.random_range(1..64)),
+                    3 => old.wrapping_sub(rng.random_range(1..64)),
+                    _ => rng.random(),
+                };
+                b[f.clone()].copy_from_slice(&new.to_le_bytes());
+                format!("length field at {} {old} -> {new}", f.start)
+            }
+            _ => {
+                b.truncate(n / 2);
+                format!("truncated to {} bytes", n / 2)
+            }
+        },
+    };
+    (b, what)
+}
+
+/// What a run of cases found.
+#[derive(Debug, Default)]
+pub struct RunReport {
+    pub cases: u64,
+    /// Cases the reader accepted (a value) rather than refused (an error).
+    pub accepted: u64,
+    pub failures: Vec<String>,
+    pub elapsed: Duration,
+}
+
+impl RunReport {
+    /// Cases per second.
+    pub fn rate(&self) -> f64 {
+        self.cases as f64 / self.elapsed.as_secs_f64().max(1e-9)
+    }
+}
+
+/// Runs `cases` seeded mutations (seeds `first_seed..`) of `original` through `read`, which
+/// gets the mutated bytes and returns `Ok` or an error message; errors must contain
+/// `must_name` (the file's name). A panic, a case over [`MAX_CASE_TIME`] or an error that does
+/// not name the file is a failure (with its seed and mutation); an allocation over 1 GiB
+/// aborts with the seed.
+pub fn run(
+    original: &[u8],
+    fields: &LengthFields,
+    first_seed: u64,
+    cases: u64,
+    must_name: &str,
+    mut read: impl FnMut(&[u8]) -> Result<(), String>,
+) -> RunReport {
+    let mut report = RunReport::default();
+    let start = Instant::now();
+    let hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    for seed in first_seed..first_seed + cases {
+        let (bytes, what) = mutate(original, fields, seed);
+        CASE_SEED.store(seed, Ordering::Relaxed);
+        let t = Instant::now();
+        let r = std::panic::catch_unwind(AssertUnwindSafe(|| read(&bytes)));
+        let took = t.elapsed();
+        let fail = |why: String| format!("seed {seed} ({what}): {why}");
+        match r {
+            Err(p) => {
+                let msg = p
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| p.downcast_ref::<String>().cloned())
+                    .unwrap_or_default();
+                report.failures.push(fail(format!("panicked: {msg}")));
+            }
+            Ok(Err(e)) if !e.contains(must_name) => {
+                report
+                    .failures
+                    .push(fail(format!("the error does not name the file: {e}")));
+            }
+            Ok(Err(_)) => {}
+            Ok(Ok(())) => report.accepted += 1,
+        }
+        if took > MAX_CASE_TIME {
+            report.failures.push(fail(format!("took {took:?}")));
+        }
+        report.cases += 1;
+    }
+    std::panic::set_hook(hook);
+    CASE_SEED.store(u64::MAX, Ordering::Relaxed);
+    report.elapsed = start.elapsed();
+    report
+}

@@ -1,0 +1,239 @@
+//! Every reader of the recorder on damaged input: a seeded set of mutated copies of a real
+//! episode file, station TOML, rig TOML and URDF, each read with no panic, no allocation over
+//! 1 GiB and no case over 10 s, giving either a value or an error that names the file. The
+//! episode cases open the file, read every step and every message, verify the chunks and run
+//! `recover` on it.
+//!
+//! The long run (at least 100,000 cases per reader; prints cases/s and any failure's seed):
+//! `GEOMVLA_MUTATION_CASES=100000 cargo test -p geomvla-recorder --test reader_mutations -- --ignored --nocapture`
+
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
+mod episode_fixture;
+mod mutation;
+
+use std::path::Path;
+
+use episode_fixture::*;
+use geomvla_recorder::dynamixel::RigConfig;
+use geomvla_recorder::episode::{EpisodeReader, EpisodeWriter, WriterOptions, recover};
+use geomvla_recorder::robot::ArmModel;
+use geomvla_recorder::station::StationConfig;
+use mutation::{BoundedAlloc, LengthFields, RunReport, mcap_length_fields, run};
+
+#[global_allocator]
+static ALLOC: BoundedAlloc = BoundedAlloc;
+
+/// Cases per reader in `cargo test`.
+const CASES: u64 = 300;
+
+const RIG: &str = include_str!("../../assets/rig/aloha2_right.toml");
+
+/// A short synthetic episode (two cameras, small frames, ticks and frames over 1.2 s) written
+/// by the real writer with small chunks, so that mutations hit many records.
+fn episode_bytes(dir: &Path) -> Vec<u8> {
+    let path = dir.join("episode_000000.mcap");
+    let cams = &CAMERAS[..2];
+    let mut w = EpisodeWriter::create(
+        &path,
+        meta(0, cams, 32, 24, true),
+        &[],
+        WriterOptions {
+            chunk_size: 16 << 10,
+            ..WriterOptions::default()
+        },
+    )
+    .unwrap();
+    let wait = |w: &EpisodeWriter| {
+        while !w.has_room() {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+    };
+    for k in 0..60 {
+        wait(&w);
+        assert!(w.record_tick(tick(k)).unwrap());
+        if k % 5 < 3 {
+            for (c, cam) in cams.iter().enumerate() {
+                wait(&w);
+                assert!(
+                    w.record_frame(frame(cam, c, k * 3 / 5, 32, 24, true))
+                        .unwrap()
+                );
+            }
+        }
+    }
+    w.finish(true, None).unwrap();
+    std::fs::read(&path).unwrap()
+}
+
+/// Writes `bytes` as `name` in `dir` and reads it as an episode the way `inspect`, `replay`,
+/// training and `inspect --recover` do.
+fn read_episode(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), String> {
+    let path = dir.join(name);
+    std::fs::write(&path, bytes).unwrap();
+    let text = |e: geomvla_recorder::episode::EpisodeError| e.to_string();
+    let reader = EpisodeReader::open(&path).map_err(text)?;
+    for s in reader.steps() {
+        s.map_err(text)?;
+    }
+    for m in reader.messages() {
+        m.map_err(text)?;
+    }
+    reader.verify().map_err(text)?;
+    let out = dir.join("recovered.mcap");
+    let _ = std::fs::remove_file(&out);
+    recover(&path, &out).map_err(text)?;
+    Ok(())
+}
+
+/// Reads mutated bytes: `Ok`, or the reader's error message.
+type ReadFn = Box<dyn FnMut(&[u8]) -> Result<(), String>>;
+
+struct Reader {
+    name: &'static str,
+    original: Vec<u8>,
+    fields: LengthFields,
+    must_name: &'static str,
+    read: ReadFn,
+}
+
+fn readers(dir: &Path) -> Vec<Reader> {
+    let episode = episode_bytes(dir);
+    let fields = mcap_length_fields(&episode);
+    assert!(fields.len() > 20, "{} length fields", fields.len());
+    let d = dir.to_path_buf();
+    let d2 = dir.to_path_buf();
+    vec![
+        Reader {
+            name: "episode (MCAP)",
+            original: episode,
+            fields,
+            must_name: "damaged.mcap",
+            read: Box::new(move |b| read_episode(&d, "damaged.mcap", b)),
+        },
+        Reader {
+            name: "station TOML",
+            original: geomvla_assets::ALOHA2_SIM_STATION.as_bytes().to_vec(),
+            fields: Vec::new(),
+            must_name: "station.toml",
+            read: Box::new(|b| {
+                StationConfig::from_toml_str(&String::from_utf8_lossy(b), "station.toml", None)
+                    .map(drop)
+                    .map_err(|e| e.to_string())
+            }),
+        },
+        Reader {
+            name: "rig TOML",
+            original: RIG.as_bytes().to_vec(),
+            fields: Vec::new(),
+            must_name: "rig.toml",
+            read: Box::new(move |b| {
+                let path = d2.join("rig.toml");
+                std::fs::write(&path, b).unwrap();
+                RigConfig::load(&path).map(drop).map_err(|e| e.to_string())
+            }),
+        },
+        Reader {
+            name: "URDF",
+            original: geomvla_assets::VX300S_URDF.as_bytes().to_vec(),
+            fields: Vec::new(),
+            must_name: "vx300s.urdf",
+            read: Box::new(|b| {
+                ArmModel::from_urdf_str(&String::from_utf8_lossy(b), "vx300s.urdf")
+                    .map(drop)
+                    .map_err(|e| e.to_string())
+            }),
+        },
+    ]
+}
+
+fn check(name: &str, report: &RunReport) {
+    assert!(
+        report.failures.is_empty(),
+        "{name}: {} of {} cases failed:\n{}",
+        report.failures.len(),
+        report.cases,
+        report.failures.join("\n")
+    );
+}
+
+/// The seeded set: every reader survives 300 mutations, and refuses most of them (a
+/// mutation harness whose cases all parse would be testing nothing).
+#[test]
+fn every_reader_survives_the_seeded_mutations() {
+    let dir = tempfile::tempdir().unwrap();
+    for mut r in readers(dir.path()) {
+        // The unmutated file reads.
+        (r.read)(&r.original).unwrap_or_else(|e| panic!("{}: the original fails: {e}", r.name));
+        let report = run(&r.original, &r.fields, 0, CASES, r.must_name, &mut r.read);
+        check(r.name, &report);
+        assert!(
+            report.accepted < report.cases,
+            "{}: every mutation was accepted",
+            r.name
+        );
+    }
+}
+
+/// A chunk whose uncompressed size field is flipped to a huge value is refused before the
+/// mcap crate allocates it (the crate trusts the field).
+#[test]
+fn a_huge_chunk_size_field_is_refused_not_allocated() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut bytes = episode_bytes(dir.path());
+    let fields = mcap_length_fields(&bytes);
+    // The first chunk's uncompressed size: the field after a chunk record's length.
+    let chunk = bytes
+        .iter()
+        .enumerate()
+        .skip(8)
+        .find(|(i, b)| **b == 0x06 && fields.iter().any(|f| f.start == i + 1))
+        .map(|(i, _)| i)
+        .unwrap();
+    let size = chunk + 9 + 16;
+    bytes[size..size + 8].copy_from_slice(&(3u64 << 50).to_le_bytes());
+    let err = read_episode(dir.path(), "damaged.mcap", &bytes).unwrap_err();
+    assert!(
+        err.contains("damaged.mcap") && err.contains("uncompressed bytes"),
+        "{err}"
+    );
+}
+
+/// The long run: `GEOMVLA_MUTATION_CASES` cases per reader (default 100,000), printing cases/s.
+#[test]
+#[ignore = "long run: GEOMVLA_MUTATION_CASES=100000 cargo test -p geomvla-recorder --test reader_mutations -- --ignored --nocapture"]
+fn long_run() {
+    let cases = std::env::var("GEOMVLA_MUTATION_CASES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(100_000);
+    let dir = tempfile::tempdir().unwrap();
+    let mut failed = Vec::new();
+    for mut r in readers(dir.path()) {
+        let report = run(
+            &r.original,
+            &r.fields,
+            1 << 32,
+            cases,
+            r.must_name,
+            &mut r.read,
+        );
+        println!(
+            "{}: {} cases in {:.1} s ({:.0} cases/s), {} accepted, {} failures",
+            r.name,
+            report.cases,
+            report.elapsed.as_secs_f64(),
+            report.rate(),
+            report.accepted,
+            report.failures.len()
+        );
+        for f in report.failures.iter().take(20) {
+            println!("  {f}");
+        }
+        if !report.failures.is_empty() {
+            failed.push(r.name);
+        }
+    }
+    assert!(failed.is_empty(), "failures in {failed:?}");
+}
