@@ -177,6 +177,15 @@ pub fn run(path: &Path, recover_to: Option<&Path>) -> Result<String> {
         if !r.skipped_chunks.is_empty() {
             t += &format!("skipped damaged chunks at offsets {:?}\n", r.skipped_chunks);
         }
+        for (a, b) in &r.skipped_ranges {
+            t += &format!("skipped damaged bytes {a}..{b}\n");
+        }
+        for (a, b) in &r.lost_time_ranges {
+            t += &format!("lost messages logged from {a} to {b} ns\n");
+        }
+        for (topic, n) in &r.lost_messages {
+            t += &format!("lost {n} messages on {topic}\n");
+        }
         t += &episode(out)?;
         return Ok(t);
     }

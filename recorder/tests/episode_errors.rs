@@ -124,6 +124,53 @@ fn damaged_chunk_is_corrupt_with_offset() {
     assert_eq!(f.messages().count() as u64, report.messages);
 }
 
+/// A middle chunk's record length is damaged, so the file cannot be walked past it: recovery
+/// resynchronises at the next intact record and keeps every message of every other chunk
+/// (counted against the original, chunk by chunk), and the report names the lost log-time
+/// range: the one the damaged chunk's header claims.
+#[test]
+fn recovery_resynchronises_after_a_damaged_record_length() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("episode_000004.mcap");
+    small_episode(&path);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    assert!(
+        summary.chunk_indexes.len() >= 3,
+        "the test needs three chunks"
+    );
+    let per_chunk: Vec<u64> = summary
+        .chunk_indexes
+        .iter()
+        .map(|c| summary.stream_chunk(&bytes, c).unwrap().count() as u64)
+        .collect();
+    let k = summary.chunk_indexes.len() / 2;
+    let chunk = &summary.chunk_indexes[k];
+    let at = chunk.chunk_start_offset as usize + 1;
+    bytes[at..at + 8].copy_from_slice(&(u64::MAX - 3).to_le_bytes());
+    let bad = dir.path().join("damaged.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+
+    let fixed = dir.path().join("fixed.mcap");
+    let report = recover(&bad, &fixed).unwrap();
+    let kept: u64 = per_chunk.iter().sum::<u64>() - per_chunk[k];
+    assert_eq!(report.messages, kept, "{report:?}");
+    assert_eq!(
+        EpisodeReader::open(&fixed).unwrap().messages().count() as u64,
+        kept
+    );
+    assert_eq!(report.skipped_ranges.len(), 1, "{report:?}");
+    assert_eq!(report.skipped_ranges[0].0, chunk.chunk_start_offset);
+    // The lost range is the one the damaged chunk's (intact) header claims.
+    assert_eq!(
+        report.lost_time_ranges,
+        vec![(chunk.message_start_time, chunk.message_end_time)]
+    );
+    // Without recovery the file reads as cut off at the damage, not as an error.
+    let r = EpisodeReader::open(&bad).unwrap();
+    assert!(!r.is_complete());
+}
+
 #[test]
 fn garbage_after_magic_is_corrupt() {
     let dir = tempfile::tempdir().unwrap();

@@ -41,6 +41,7 @@
 //! # }
 //! ```
 
+mod chunk_decode;
 pub mod error;
 pub mod health;
 pub mod messages;
@@ -49,6 +50,7 @@ mod pipeline;
 pub mod reader;
 mod record_bounds;
 pub mod recover;
+mod resync;
 pub mod schema;
 pub mod session;
 pub mod station;

@@ -9,12 +9,13 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use mcap::records::{Record, op};
-use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use prost::{Message, Name};
 
+use super::chunk_decode::chunk_records;
 use super::error::EpisodeError;
 use super::meta::{EPISODE_METADATA, EpisodeMeta};
 use super::record_bounds::check_lengths;
+use super::resync;
 use super::writer::EpisodeAttachment;
 
 /// MCAP magic bytes at both ends of a file.
@@ -114,6 +115,10 @@ pub struct EpisodeReader {
     meta: EpisodeMeta,
     complete: bool,
     valid_len: u64,
+    /// Recovery mode: a damaged record is skipped up to the next intact one.
+    salvage: bool,
+    /// Byte ranges skipped that way.
+    skipped: Vec<(u64, u64)>,
 }
 
 impl EpisodeReader {
@@ -123,7 +128,23 @@ impl EpisodeReader {
     /// [`EpisodeReader::is_complete`]. Chunk CRCs are checked when chunks are read; call
     /// [`EpisodeReader::verify`] to check them all.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, EpisodeError> {
-        let path = path.as_ref().to_path_buf();
+        Self::open_with(path.as_ref(), false)
+    }
+
+    /// Like [`Self::open`], for recovery: a damaged record (a length that runs past the file
+    /// or a record that does not parse) is skipped, and reading resynchronises at the next
+    /// intact record; [`Self::skipped_ranges`] lists what was skipped.
+    pub fn open_salvaging(path: impl AsRef<Path>) -> Result<Self, EpisodeError> {
+        Self::open_with(path.as_ref(), true)
+    }
+
+    /// Byte ranges `[start, end)` that [`Self::open_salvaging`] skipped over damage.
+    pub fn skipped_ranges(&self) -> &[(u64, u64)] {
+        &self.skipped
+    }
+
+    fn open_with(path: &Path, salvage: bool) -> Result<Self, EpisodeError> {
+        let path = path.to_path_buf();
         let mut file = File::open(&path).map_err(|e| EpisodeError::io(&path, e))?;
         let file_len = file
             .metadata()
@@ -145,6 +166,8 @@ impl EpisodeReader {
             meta: placeholder_meta(),
             complete: false,
             valid_len: MAGIC.len() as u64,
+            salvage,
+            skipped: Vec::new(),
         };
         r.scan()?;
         r.count_messages()?;
@@ -246,6 +269,28 @@ impl EpisodeReader {
         self.chunks.len()
     }
 
+    /// The chunks the scan found, in file order.
+    pub(crate) fn chunks(&self) -> &[ChunkEntry] {
+        &self.chunks
+    }
+
+    /// The log-time range a damaged chunk at `offset` claims in its header, if the record
+    /// there is a chunk and its start and end times survived in order.
+    pub(crate) fn claimed_chunk_times(&self, offset: u64) -> Option<(u64, u64)> {
+        if offset + 25 > self.file_len {
+            return None;
+        }
+        let head = self.read_at(offset, 25).ok()?;
+        let start = u64::from_le_bytes(head[9..17].try_into().ok()?);
+        let end = u64::from_le_bytes(head[17..25].try_into().ok()?);
+        (head[0] == op::CHUNK && start <= end).then_some((start, end))
+    }
+
+    /// The topic of channel `id`, if the file declares it.
+    pub(crate) fn topic(&self, id: u16) -> Option<&str> {
+        self.channels.get(&id).map(|c| c.topic.as_str())
+    }
+
     /// Walks the top-level records: chunks are located (only their time range is read),
     /// schemas, channels, metadata and attachments are parsed, index records skipped.
     fn scan(&mut self) -> Result<(), EpisodeError> {
@@ -258,7 +303,14 @@ impl EpisodeReader {
             let rec_len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
             let body_start = pos + 9;
             let Some(body_end) = body_start.checked_add(rec_len).filter(|&e| e <= len) else {
-                break; // cut off by a crash
+                // Cut off by a crash, or (when recovering) a damaged length field.
+                match self.resync(pos)? {
+                    Some(next) => {
+                        pos = next;
+                        continue;
+                    }
+                    None => break,
+                }
             };
             if first && opcode != op::HEADER {
                 return Err(self.corrupt(pos, "first record is not an MCAP header".into()));
@@ -277,6 +329,10 @@ impl EpisodeReader {
             );
             if opcode == op::CHUNK {
                 if rec_len < 16 {
+                    if let Some(next) = self.resync(pos)? {
+                        pos = next;
+                        continue;
+                    }
                     return Err(self.corrupt(pos, "chunk record too short".into()));
                 }
                 let times = self.read_at(body_start, 16)?;
@@ -296,7 +352,13 @@ impl EpisodeReader {
                     // A record that fits but does not parse is damage, not truncation, unless
                     // nothing follows it.
                     Err(_) if body_end == len => break,
-                    Err(e) => return Err(self.corrupt(pos, e)),
+                    Err(e) => match self.resync(pos)? {
+                        Some(next) => {
+                            pos = next;
+                            continue;
+                        }
+                        None => return Err(self.corrupt(pos, e)),
+                    },
                 };
                 match record {
                     Record::Schema { header, data } => {
@@ -318,8 +380,11 @@ impl EpisodeReader {
                         })
                     }
                     Record::MessageIndex(ix) => {
+                        // An index after skipped damage may belong to a lost chunk.
+                        let skip_after = self.skipped.last().map(|&(_, end)| end);
                         if let Some(chunk) = self.chunks.last_mut()
                             && !ix.records.is_empty()
+                            && skip_after.is_none_or(|end| end <= chunk.offset)
                         {
                             let first = ix.records.iter().map(|r| r.log_time).min();
                             let last = ix.records.iter().map(|r| r.log_time).max();
@@ -349,6 +414,20 @@ impl EpisodeReader {
             return Err(self.corrupt(MAGIC.len() as u64, "no complete MCAP header".into()));
         }
         Ok(())
+    }
+
+    /// When salvaging, the next intact record after the damaged one at `pos` (recording the
+    /// skipped range); `None` otherwise or when none follows.
+    fn resync(&mut self, pos: u64) -> Result<Option<u64>, EpisodeError> {
+        if !self.salvage {
+            return Ok(None);
+        }
+        let read = |offset: u64, len: usize| self.read_at(offset, len);
+        let next = resync::next_record(&read, self.file_len, pos + 1)?;
+        if let Some(next) = next {
+            self.skipped.push((pos, next));
+        }
+        Ok(next)
     }
 
     /// Reads `len` bytes at `offset`.
@@ -458,66 +537,7 @@ impl EpisodeReader {
             chunk.body.start,
             (chunk.body.end - chunk.body.start) as usize,
         )?;
-        check_lengths(op::CHUNK, &body).map_err(|e| self.corrupt(chunk.offset, e))?;
-        let (header, compressed) = match mcap::parse_record(op::CHUNK, &body) {
-            Ok(Record::Chunk { header, data }) => (header, data),
-            Ok(_) => unreachable!("parse_record(CHUNK) returns a chunk"),
-            Err(e) => return Err(self.corrupt(chunk.offset, e.to_string())),
-        };
-        // The mcap crate allocates the header's uncompressed size before decompressing: a
-        // damaged size field must not become a huge allocation.
-        let bound = max_uncompressed(compressed.len() as u64);
-        if header.uncompressed_size > bound {
-            return Err(self.corrupt(
-                chunk.offset,
-                format!(
-                    "chunk claims {} uncompressed bytes from {} compressed (at most {bound} \
-                     accepted): a damaged size field",
-                    header.uncompressed_size,
-                    compressed.len()
-                ),
-            ));
-        }
-        // Through the sans-io reader, not `ChunkReader`: it bounds every record it buffers
-        // (inner records included) by the chunk's validated size, so a damaged length field
-        // inside the decompressed data cannot become a huge allocation either.
-        let limit = usize::try_from(header.uncompressed_size.max(body.len() as u64 + 9))
-            .unwrap_or(usize::MAX);
-        drop(compressed);
-        let mut record = Vec::with_capacity(body.len() + 9);
-        record.push(op::CHUNK);
-        record.extend_from_slice(&(body.len() as u64).to_le_bytes());
-        record.extend_from_slice(&body);
-        let mut reader = LinearReader::new_with_options(
-            LinearReaderOptions::default()
-                .with_skip_start_magic(true)
-                .with_skip_end_magic(true)
-                .with_validate_chunk_crcs(true)
-                .with_record_length_limit(limit),
-        );
-        let mut input = &record[..];
-        let mut out = Vec::new();
-        let chunk_err = |e: mcap::McapError| self.corrupt(chunk.offset, format!("chunk: {e}"));
-        while let Some(event) = reader.next_event() {
-            match event.map_err(chunk_err)? {
-                LinearReadEvent::ReadRequest(need) => {
-                    let n = need.min(input.len());
-                    reader.insert(n).copy_from_slice(&input[..n]);
-                    reader.notify_read(n);
-                    input = &input[n..];
-                }
-                LinearReadEvent::Record { data, opcode } => {
-                    check_lengths(opcode, data)
-                        .map_err(|e| self.corrupt(chunk.offset, format!("chunk: {e}")))?;
-                    out.push(
-                        mcap::parse_record(opcode, data)
-                            .map_err(chunk_err)?
-                            .into_owned(),
-                    );
-                }
-            }
-        }
-        Ok(out)
+        chunk_records(&body).map_err(|e| self.corrupt(chunk.offset, e))
     }
 
     /// The messages of one chunk in file order.
@@ -552,16 +572,6 @@ impl EpisodeReader {
 }
 
 /// Placeholder until the metadata record is parsed (never returned to callers).
-/// The largest uncompressed size accepted for a chunk of `compressed` bytes: 1024 times it
-/// plus 1 MiB (a recorded chunk mixes JPEG colour with depth, far below that ratio), and
-/// never over 1 GiB.
-pub(crate) fn max_uncompressed(compressed: u64) -> u64 {
-    compressed
-        .saturating_mul(1024)
-        .saturating_add(1 << 20)
-        .min(1 << 30)
-}
-
 fn placeholder_meta() -> EpisodeMeta {
     EpisodeMeta {
         episode: 0,

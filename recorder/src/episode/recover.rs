@@ -26,14 +26,23 @@ pub struct RecoveryReport {
     pub last_ns: u64,
     /// Damaged chunks (bad CRC or compression) that were skipped, by file offset.
     pub skipped_chunks: Vec<u64>,
+    /// Damaged byte ranges `[start, end)` skipped up to the next intact record.
+    pub skipped_ranges: Vec<(u64, u64)>,
+    /// Log-time ranges `[first, last]` (nanoseconds) whose messages were lost: each skipped
+    /// chunk's range, and the gap between the intact chunks around each skipped byte range.
+    pub lost_time_ranges: Vec<(u64, u64)>,
+    /// Messages lost per topic, where the skipped chunks' message indexes survived.
+    pub lost_messages: BTreeMap<String, u64>,
 }
 
 /// Copies the readable part of episode `src` into a new, properly closed episode `dst`:
-/// schemas, channels, every message of every complete chunk, the attachments, and the
-/// `geomvla.episode` record with status `recovered` (unless `src` had finished). Damaged
-/// chunks are skipped and listed in the report.
+/// schemas, channels, every message of every intact chunk, the attachments and metadata, and
+/// the `geomvla.episode` record with status `recovered` (unless `src` had finished). Damaged
+/// chunks are skipped, damaged records are skipped up to the next intact one (MCAP's opcodes
+/// and lengths let reading resynchronise), and the report says what was lost: byte ranges,
+/// log-time ranges and, where the message indexes survived, messages per topic.
 pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
-    let reader = EpisodeReader::open(src)?;
+    let reader = EpisodeReader::open_salvaging(src)?;
     let mcap_err = |e| EpisodeError::mcap(dst, e);
     let file = File::create(dst).map_err(|e| EpisodeError::io(dst, e))?;
     let mut w = WriteOptions::new()
@@ -83,11 +92,19 @@ pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
     let mut messages = 0u64;
     let mut last_ns = 0u64;
     let mut skipped_chunks = Vec::new();
+    let mut lost_time_ranges = Vec::new();
+    let mut lost_messages: BTreeMap<String, u64> = BTreeMap::new();
     for chunk in 0..reader.chunk_count() {
         let msgs = match reader.chunk_messages(chunk) {
             Ok(m) => m,
             Err(EpisodeError::Corrupt { offset, .. }) => {
+                let c = &reader.chunks()[chunk];
                 skipped_chunks.push(offset);
+                lost_time_ranges.push((c.start_ns, c.end_ns));
+                for (&id, &(count, _, _)) in c.index.iter().flatten() {
+                    let topic = reader.topic(id).unwrap_or("?").to_string();
+                    *lost_messages.entry(topic).or_default() += count;
+                }
                 continue;
             }
             Err(e) => return Err(e),
@@ -128,11 +145,28 @@ pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
     let mut inner = w.into_inner();
     std::io::Write::flush(&mut inner).map_err(|e| EpisodeError::io(dst, e))?;
 
+    // A skipped byte range lost the time range its chunk header claims, where that survived;
+    // else what lies between the intact chunks around it.
+    let chunks = reader.chunks();
+    for &(start, end) in reader.skipped_ranges() {
+        let range = reader.claimed_chunk_times(start).unwrap_or_else(|| {
+            let before = chunks.iter().rev().find(|c| c.body.end <= start);
+            let after = chunks.iter().find(|c| c.offset >= end);
+            let from = before.map_or(0, |c| c.end_ns);
+            let to = after.map_or(u64::MAX, |c| c.start_ns);
+            (from.min(to), from.max(to))
+        });
+        lost_time_ranges.push(range);
+    }
+    lost_time_ranges.sort();
     Ok(RecoveryReport {
         source_complete: reader.is_complete(),
         lost_bytes: reader.file_len() - reader.valid_len(),
         messages,
         last_ns,
         skipped_chunks,
+        skipped_ranges: reader.skipped_ranges().to_vec(),
+        lost_time_ranges,
+        lost_messages,
     })
 }
