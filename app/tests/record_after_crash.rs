@@ -7,20 +7,14 @@
 
 mod cli;
 
-use cli::{geomvla, record};
+use cli::{first_episode, geomvla, record};
 
 #[test]
 fn a_crashed_episode_is_listed_kept_and_numbered_after() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("session");
-    let first = record(&out, 1, 0, None);
-    assert!(
-        first.status.success(),
-        "{}",
-        String::from_utf8_lossy(&first.stderr)
-    );
+    let episode0 = first_episode(&out);
     // A crash mid-episode 1: its file holds the first part of a recording, the index nothing.
-    let episode0 = std::fs::read(out.join("episode_000000.mcap")).unwrap();
     let crashed = episode0[..episode0.len() / 2].to_vec();
     std::fs::write(out.join("episode_000001.mcap"), &crashed).unwrap();
 

@@ -8,20 +8,14 @@
 
 mod cli;
 
-use cli::record;
+use cli::{first_episode, record};
 use geomvla_recorder::episode::EpisodeReader;
 
 #[test]
 fn a_full_disk_ends_the_episode_with_an_error_and_keeps_what_came_before() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("session");
-    let first = record(&out, 1, 0, None);
-    assert!(
-        first.status.success(),
-        "{}",
-        String::from_utf8_lossy(&first.stderr)
-    );
-    let episode0 = std::fs::read(out.join("episode_000000.mcap")).unwrap();
+    let episode0 = first_episode(&out);
     let index0 = std::fs::read_to_string(out.join("index.jsonl")).unwrap();
     let full_steps = EpisodeReader::open(out.join("episode_000000.mcap"))
         .unwrap()

@@ -20,7 +20,7 @@ use geomvla_recorder::dynamixel::RigConfig;
 use geomvla_recorder::episode::{EpisodeReader, EpisodeWriter, WriterOptions, recover};
 use geomvla_recorder::robot::ArmModel;
 use geomvla_recorder::station::StationConfig;
-use mutation::{BoundedAlloc, LengthFields, RunReport, mcap_length_fields, run};
+use mutation::{BoundedAlloc, Reader, long_run as long_run_of, mcap_length_fields, seeded};
 
 #[global_allocator]
 static ALLOC: BoundedAlloc = BoundedAlloc;
@@ -87,17 +87,6 @@ fn read_episode(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), String> {
     Ok(())
 }
 
-/// Reads mutated bytes: `Ok`, or the reader's error message.
-type ReadFn = Box<dyn FnMut(&[u8]) -> Result<(), String>>;
-
-struct Reader {
-    name: &'static str,
-    original: Vec<u8>,
-    fields: LengthFields,
-    must_name: &'static str,
-    read: ReadFn,
-}
-
 fn readers(dir: &Path) -> Vec<Reader> {
     let episode = episode_bytes(dir);
     let fields = mcap_length_fields(&episode);
@@ -148,32 +137,12 @@ fn readers(dir: &Path) -> Vec<Reader> {
     ]
 }
 
-fn check(name: &str, report: &RunReport) {
-    assert!(
-        report.failures.is_empty(),
-        "{name}: {} of {} cases failed:\n{}",
-        report.failures.len(),
-        report.cases,
-        report.failures.join("\n")
-    );
-}
-
 /// The seeded set: every reader survives 300 mutations, and refuses most of them (a
 /// mutation harness whose cases all parse would be testing nothing).
 #[test]
 fn every_reader_survives_the_seeded_mutations() {
     let dir = tempfile::tempdir().unwrap();
-    for mut r in readers(dir.path()) {
-        // The unmutated file reads.
-        (r.read)(&r.original).unwrap_or_else(|e| panic!("{}: the original fails: {e}", r.name));
-        let report = run(&r.original, &r.fields, 0, CASES, r.must_name, &mut r.read);
-        check(r.name, &report);
-        assert!(
-            report.accepted < report.cases,
-            "{}: every mutation was accepted",
-            r.name
-        );
-    }
+    seeded(readers(dir.path()), CASES);
 }
 
 /// A chunk whose uncompressed size field is flipped to a huge value is refused before the
@@ -204,36 +173,6 @@ fn a_huge_chunk_size_field_is_refused_not_allocated() {
 #[test]
 #[ignore = "long run: GEOMVLA_MUTATION_CASES=100000 cargo test -p geomvla-recorder --test reader_mutations -- --ignored --nocapture"]
 fn long_run() {
-    let cases = std::env::var("GEOMVLA_MUTATION_CASES")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(100_000);
     let dir = tempfile::tempdir().unwrap();
-    let mut failed = Vec::new();
-    for mut r in readers(dir.path()) {
-        let report = run(
-            &r.original,
-            &r.fields,
-            1 << 32,
-            cases,
-            r.must_name,
-            &mut r.read,
-        );
-        println!(
-            "{}: {} cases in {:.1} s ({:.0} cases/s), {} accepted, {} failures",
-            r.name,
-            report.cases,
-            report.elapsed.as_secs_f64(),
-            report.rate(),
-            report.accepted,
-            report.failures.len()
-        );
-        for f in report.failures.iter().take(20) {
-            println!("  {f}");
-        }
-        if !report.failures.is_empty() {
-            failed.push(r.name);
-        }
-    }
-    assert!(failed.is_empty(), "failures in {failed:?}");
+    long_run_of(readers(dir.path()));
 }

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 use geomvla_viewer::model::checkpoint::{self, CONFIG_FILE, WEIGHTS_FILE};
 use geomvla_viewer::training_samples::npz_tracks::read_labels;
-use mutation::{BoundedAlloc, RunReport, run};
+use mutation::{BoundedAlloc, Reader, long_run as long_run_of, seeded};
 
 #[global_allocator]
 static ALLOC: BoundedAlloc = BoundedAlloc;
@@ -26,17 +26,6 @@ const CASES: u64 = 300;
 const POINTS: usize = 16;
 const HORIZON: usize = 3;
 
-/// Reads mutated bytes: `Ok`, or the reader's error message.
-type ReadFn = Box<dyn FnMut(&[u8]) -> Result<(), String>>;
-
-/// A reader: its file's original bytes, the name its errors must carry, and the read.
-struct Reader {
-    name: &'static str,
-    original: Vec<u8>,
-    must_name: &'static str,
-    read: ReadFn,
-}
-
 /// A tiny checkpoint in `dir`, with one file of it replaced by the mutated bytes per case.
 fn checkpoint_reader(dir: &Path, file: &'static str, name: &'static str) -> Reader {
     let ckpt = dir.join(format!("ckpt-{name}"));
@@ -45,6 +34,7 @@ fn checkpoint_reader(dir: &Path, file: &'static str, name: &'static str) -> Read
     Reader {
         name,
         original,
+        fields: Vec::new(),
         must_name: file,
         read: Box::new(move |b| {
             std::fs::write(ckpt.join(file), b).unwrap();
@@ -80,6 +70,7 @@ fn readers(dir: &Path) -> Vec<Reader> {
         Reader {
             name: "SpatialTrackerV2 .npz",
             original,
+            fields: Vec::new(),
             must_name: "frame_000000_result.npz",
             read: Box::new(move |b| {
                 std::fs::write(&npz, b).unwrap();
@@ -91,66 +82,17 @@ fn readers(dir: &Path) -> Vec<Reader> {
     ]
 }
 
-fn check(name: &str, report: &RunReport) {
-    assert!(
-        report.failures.is_empty(),
-        "{name}: {} of {} cases failed:\n{}",
-        report.failures.len(),
-        report.cases,
-        report.failures.join("\n")
-    );
-}
-
 /// The seeded set: each reader survives 300 mutations and refuses at least some of them.
 #[test]
 fn every_model_reader_survives_the_seeded_mutations() {
     let dir = tempfile::tempdir().unwrap();
-    for mut r in readers(dir.path()) {
-        (r.read)(&r.original).unwrap_or_else(|e| panic!("{}: the original fails: {e}", r.name));
-        let report = run(&r.original, &Vec::new(), 0, CASES, r.must_name, &mut r.read);
-        check(r.name, &report);
-        assert!(
-            report.accepted < report.cases,
-            "{}: every mutation was accepted",
-            r.name
-        );
-    }
+    seeded(readers(dir.path()), CASES);
 }
 
 /// The long run: `GEOMVLA_MUTATION_CASES` cases per reader (default 100,000), printing cases/s.
 #[test]
 #[ignore = "long run: GEOMVLA_MUTATION_CASES=100000 cargo test -p geomvla-viewer --test reader_mutations -- --ignored --nocapture"]
 fn long_run() {
-    let cases = std::env::var("GEOMVLA_MUTATION_CASES")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(100_000);
     let dir = tempfile::tempdir().unwrap();
-    let mut failed = Vec::new();
-    for mut r in readers(dir.path()) {
-        let report = run(
-            &r.original,
-            &Vec::new(),
-            1 << 32,
-            cases,
-            r.must_name,
-            &mut r.read,
-        );
-        println!(
-            "{}: {} cases in {:.1} s ({:.0} cases/s), {} accepted, {} failures",
-            r.name,
-            report.cases,
-            report.elapsed.as_secs_f64(),
-            report.rate(),
-            report.accepted,
-            report.failures.len()
-        );
-        for f in report.failures.iter().take(20) {
-            println!("  {f}");
-        }
-        if !report.failures.is_empty() {
-            failed.push(r.name);
-        }
-    }
-    assert!(failed.is_empty(), "failures in {failed:?}");
+    long_run_of(readers(dir.path()));
 }

@@ -45,3 +45,15 @@ pub fn record(out: &Path, episodes: usize, seed: u64, file_limit: Option<u64>) -
     }
     cmd.output().expect("geomvla runs")
 }
+
+/// Records one scripted episode (layout seed 0) into a new session `out` and returns the
+/// bytes of its file, `episode_000000.mcap`.
+pub fn first_episode(out: &Path) -> Vec<u8> {
+    let first = record(out, 1, 0, None);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    std::fs::read(out.join("episode_000000.mcap")).expect("the first episode's file")
+}

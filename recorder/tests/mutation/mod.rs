@@ -270,3 +270,75 @@ pub fn run(
     report.elapsed = start.elapsed();
     report
 }
+
+/// Reads mutated bytes: `Ok`, or the reader's error message.
+pub type ReadFn = Box<dyn FnMut(&[u8]) -> Result<(), String>>;
+
+/// A reader under test: its file's original bytes, the length fields a mutator may edit,
+/// the file name its errors must carry, and the read.
+pub struct Reader {
+    pub name: &'static str,
+    pub original: Vec<u8>,
+    pub fields: LengthFields,
+    pub must_name: &'static str,
+    pub read: ReadFn,
+}
+
+/// The seeded set of `cargo test`: each reader reads its original, then survives `cases`
+/// mutations (seeds from 0) and refuses at least one (a harness whose cases all parse would
+/// be testing nothing).
+pub fn seeded(readers: Vec<Reader>, cases: u64) {
+    for mut r in readers {
+        (r.read)(&r.original).unwrap_or_else(|e| panic!("{}: the original fails: {e}", r.name));
+        let report = run(&r.original, &r.fields, 0, cases, r.must_name, &mut r.read);
+        assert!(
+            report.failures.is_empty(),
+            "{}: {} of {} cases failed:\n{}",
+            r.name,
+            report.failures.len(),
+            report.cases,
+            report.failures.join("\n")
+        );
+        assert!(
+            report.accepted < report.cases,
+            "{}: every mutation was accepted",
+            r.name
+        );
+    }
+}
+
+/// The long run: `GEOMVLA_MUTATION_CASES` cases per reader (default 100,000, seeds from
+/// 2³²), printing each reader's cases/s and its first failures with their seeds.
+pub fn long_run(readers: Vec<Reader>) {
+    let cases = std::env::var("GEOMVLA_MUTATION_CASES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(100_000);
+    let mut failed = Vec::new();
+    for mut r in readers {
+        let report = run(
+            &r.original,
+            &r.fields,
+            1 << 32,
+            cases,
+            r.must_name,
+            &mut r.read,
+        );
+        println!(
+            "{}: {} cases in {:.1} s ({:.0} cases/s), {} accepted, {} failures",
+            r.name,
+            report.cases,
+            report.elapsed.as_secs_f64(),
+            report.rate(),
+            report.accepted,
+            report.failures.len()
+        );
+        for f in report.failures.iter().take(20) {
+            println!("  {f}");
+        }
+        if !report.failures.is_empty() {
+            failed.push(r.name);
+        }
+    }
+    assert!(failed.is_empty(), "failures in {failed:?}");
+}
