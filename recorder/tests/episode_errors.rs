@@ -171,6 +171,35 @@ fn recovery_resynchronises_after_a_damaged_record_length() {
     assert!(!r.is_complete());
 }
 
+/// A damaged chunk whose message indexes are gone too (so opening must decode it to count its
+/// messages): opening fails naming the file, and recovery skips the chunk instead of failing.
+#[test]
+fn recovery_skips_a_damaged_chunk_without_message_indexes() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("episode_000005.mcap");
+    small_episode(&path);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let chunk = summary.chunk_indexes[summary.chunk_indexes.len() / 2].clone();
+    let mid = (chunk.chunk_start_offset + chunk.chunk_length / 2) as usize;
+    for b in &mut bytes[mid..mid + 16] {
+        *b ^= 0x5a;
+    }
+    // Its message index records become records of an unknown kind (skipped by length).
+    let mut pos = (chunk.chunk_start_offset + chunk.chunk_length) as usize;
+    while bytes[pos] == 0x07 {
+        bytes[pos] = 0x7f;
+        pos += 9 + u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+    }
+    let bad = dir.path().join("damaged.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let err = EpisodeReader::open(&bad).err().unwrap();
+    assert!(err.to_string().contains("damaged.mcap"), "{err}");
+    let report = recover(&bad, &dir.path().join("fixed.mcap")).unwrap();
+    assert_eq!(report.skipped_chunks, vec![chunk.chunk_start_offset]);
+    assert!(report.messages > 0);
+}
+
 #[test]
 fn garbage_after_magic_is_corrupt() {
     let dir = tempfile::tempdir().unwrap();

@@ -497,7 +497,13 @@ impl EpisodeReader {
                 }
                 continue;
             }
-            for record in self.chunk_records(&chunk)? {
+            let records = match self.chunk_records(&chunk) {
+                Ok(r) => r,
+                // Recovery skips a damaged chunk (and reports it) instead of refusing the file.
+                Err(EpisodeError::Corrupt { .. }) if self.salvage => continue,
+                Err(e) => return Err(e),
+            };
+            for record in records {
                 match record {
                     Record::Schema { header, data } => {
                         self.schema(header.id, &header.name, &header.encoding, &data)
