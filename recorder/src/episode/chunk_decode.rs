@@ -65,6 +65,13 @@ pub(crate) fn chunk_records(body: &[u8]) -> Result<Vec<Record<'static>>, String>
                 input = &input[n..];
             }
             LinearReadEvent::Record { data, opcode } => {
+                // MCAP chunks hold only schemas, channels and messages; anything else is
+                // damage (and would be parsed, and allocated, unchecked).
+                if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+                    return Err(format!(
+                        "chunk: a record of kind {opcode:#04x}, which chunks never hold"
+                    ));
+                }
                 check_lengths(opcode, data).map_err(|e| format!("chunk: {e}"))?;
                 let r = mcap::parse_record(opcode, data).map_err(|e| format!("chunk: {e}"))?;
                 out.push(r.into_owned());
@@ -72,4 +79,44 @@ pub(crate) fn chunk_records(body: &[u8]) -> Result<Vec<Record<'static>>, String>
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An uncompressed chunk record body holding `records` (opcode, body).
+    fn chunk_body(records: &[(u8, Vec<u8>)]) -> Vec<u8> {
+        let mut data = Vec::new();
+        for (op, body) in records {
+            data.push(*op);
+            data.extend_from_slice(&(body.len() as u64).to_le_bytes());
+            data.extend_from_slice(body);
+        }
+        let mut b = Vec::new();
+        b.extend_from_slice(&0u64.to_le_bytes()); // start time
+        b.extend_from_slice(&0u64.to_le_bytes()); // end time
+        b.extend_from_slice(&(data.len() as u64).to_le_bytes());
+        b.extend_from_slice(&0u32.to_le_bytes()); // CRC 0: not checked
+        b.extend_from_slice(&0u32.to_le_bytes()); // compression "" (stored as is)
+        b.extend_from_slice(&(data.len() as u64).to_le_bytes());
+        b.extend_from_slice(&data);
+        b
+    }
+
+    /// What the long mutation run found: an attachment-index record inside a chunk, whose
+    /// name length the mcap crate would allocate (2.2 GB) before failing. Chunks never hold
+    /// one: refused before parsing.
+    #[test]
+    fn a_chunk_holding_a_record_chunks_never_hold_is_refused() {
+        let message = (op::MESSAGE, vec![0u8; 22]);
+        assert_eq!(
+            chunk_records(&chunk_body(&[message.clone()])).map(|r| r.len()),
+            Ok(1)
+        );
+        let mut index = vec![0u8; 32];
+        index.extend_from_slice(&2_256_823_811u32.to_le_bytes());
+        let e = chunk_records(&chunk_body(&[message, (op::ATTACHMENT_INDEX, index)])).unwrap_err();
+        assert!(e.contains("which chunks never hold"), "{e}");
+    }
 }
