@@ -111,7 +111,7 @@ mod tests {
     fn a_chunk_holding_a_record_chunks_never_hold_is_refused() {
         let message = (op::MESSAGE, vec![0u8; 22]);
         assert_eq!(
-            chunk_records(&chunk_body(&[message.clone()])).map(|r| r.len()),
+            chunk_records(&chunk_body(std::slice::from_ref(&message))).map(|r| r.len()),
             Ok(1)
         );
         let mut index = vec![0u8; 32];
