@@ -1,5 +1,5 @@
 //! Every reader of the recorder on damaged input: a seeded set of mutated copies of a real
-//! episode file, station TOML, rig TOML and URDF, each read with no panic, no allocation over
+//! episode file, station TOML, rig TOML, a session's `index.jsonl` and URDF, each read with no panic, no allocation over
 //! 1 GiB and no case over 10 s, giving either a value or an error that names the file. The
 //! episode cases open the file, read every step and every message, verify the chunks and run
 //! `recover` on it.
@@ -17,7 +17,9 @@ use std::path::Path;
 
 use episode_fixture::*;
 use geomvla_recorder::dynamixel::RigConfig;
-use geomvla_recorder::episode::{EpisodeReader, EpisodeWriter, WriterOptions, recover};
+use geomvla_recorder::episode::{
+    EpisodeReader, EpisodeWriter, Health, IndexEntry, Session, WriterOptions, recover,
+};
 use geomvla_recorder::robot::ArmModel;
 use geomvla_recorder::station::StationConfig;
 use mutation::{BoundedAlloc, Reader, long_run as long_run_of, mcap_length_fields, seeded};
@@ -87,12 +89,35 @@ fn read_episode(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), String> {
     Ok(())
 }
 
+/// A session index of two episodes, as the recorder writes it.
+fn index_bytes() -> Vec<u8> {
+    let ticks: Vec<u64> = (0..50).map(|k| T0 + k * TICK_NS).collect();
+    let health = Health::from_stamps(&ticks, 50.0, &Default::default(), 30.0, 0);
+    let mut text = String::new();
+    for n in 0..2 {
+        let entry = IndexEntry {
+            episode: n,
+            file: Session::file_name(n),
+            task: "stack_blocks".into(),
+            instruction: "stack the red block on the blue block".into(),
+            success: n == 0,
+            duration_s: 1.0,
+            health: health.clone(),
+            error: (n == 1).then(|| "disk full".to_string()),
+        };
+        text += &serde_json::to_string(&entry).unwrap();
+        text.push('\n');
+    }
+    text.into_bytes()
+}
+
 fn readers(dir: &Path) -> Vec<Reader> {
     let episode = episode_bytes(dir);
     let fields = mcap_length_fields(&episode);
     assert!(fields.len() > 20, "{} length fields", fields.len());
     let d = dir.to_path_buf();
     let d2 = dir.to_path_buf();
+    let d3 = dir.to_path_buf();
     vec![
         Reader {
             name: "episode (MCAP)",
@@ -121,6 +146,20 @@ fn readers(dir: &Path) -> Vec<Reader> {
                 let path = d2.join("rig.toml");
                 std::fs::write(&path, b).unwrap();
                 RigConfig::load(&path).map(drop).map_err(|e| e.to_string())
+            }),
+        },
+        Reader {
+            name: "session index.jsonl",
+            original: index_bytes(),
+            fields: Vec::new(),
+            must_name: "index.jsonl",
+            read: Box::new(move |b| {
+                let session = d3.join("session");
+                std::fs::create_dir_all(&session).unwrap();
+                std::fs::write(session.join("index.jsonl"), b).unwrap();
+                let s = Session::open(&session).map_err(|e| e.to_string())?;
+                s.unindexed().map_err(|e| e.to_string())?;
+                s.next_episode().map(drop).map_err(|e| e.to_string())
             }),
         },
         Reader {
