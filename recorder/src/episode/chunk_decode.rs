@@ -43,10 +43,11 @@ pub(crate) fn chunk_records(body: &[u8]) -> Result<Vec<Record<'static>>, String>
     let limit =
         usize::try_from(header.uncompressed_size.max(body.len() as u64 + 9)).unwrap_or(usize::MAX);
     drop(compressed);
-    let mut record = Vec::with_capacity(body.len() + 9);
-    record.push(op::CHUNK);
-    record.extend_from_slice(&(body.len() as u64).to_le_bytes());
-    record.extend_from_slice(body);
+    // The reader is fed the chunk record: its 9-byte head, then the body as it is.
+    let mut head = [0u8; 9];
+    head[0] = op::CHUNK;
+    head[1..].copy_from_slice(&(body.len() as u64).to_le_bytes());
+    let mut parts = [&head[..], body];
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_skip_start_magic(true)
@@ -54,15 +55,17 @@ pub(crate) fn chunk_records(body: &[u8]) -> Result<Vec<Record<'static>>, String>
             .with_validate_chunk_crcs(true)
             .with_record_length_limit(limit),
     );
-    let mut input = &record[..];
     let mut out = Vec::new();
     while let Some(event) = reader.next_event() {
         match event.map_err(|e| format!("chunk: {e}"))? {
             LinearReadEvent::ReadRequest(need) => {
-                let n = need.min(input.len());
-                reader.insert(n).copy_from_slice(&input[..n]);
+                let mut n = 0;
+                if let Some(input) = parts.iter_mut().find(|p| !p.is_empty()) {
+                    n = need.min(input.len());
+                    reader.insert(n).copy_from_slice(&input[..n]);
+                    *input = &input[n..];
+                }
                 reader.notify_read(n);
-                input = &input[n..];
             }
             LinearReadEvent::Record { data, opcode } => {
                 // MCAP chunks hold only schemas, channels and messages; anything else is

@@ -220,8 +220,10 @@ pub struct RecordingSink {
     deferred_rx: Receiver<Deferred>,
     /// Deferred ticks the writer then dropped (its queue was full).
     deferred_dropped_ticks: AtomicU64,
-    /// The open episode writer's first error (reset when an episode opens).
+    /// The open episode writer's first error (reset when an episode opens), and whether there
+    /// is one (read by the control thread every tick without taking the lock).
     failure: Mutex<Option<String>>,
+    failed: AtomicBool,
     tick_tap: Mutex<Option<Sender<Tick>>>,
     frame_tap: Mutex<Option<Sender<RgbdFrame>>>,
 }
@@ -269,6 +271,7 @@ impl Default for RecordingSink {
             deferred_rx,
             deferred_dropped_ticks: AtomicU64::new(0),
             failure: Mutex::default(),
+            failed: AtomicBool::new(false),
             tick_tap: Mutex::default(),
             frame_tap: Mutex::default(),
         }
@@ -292,6 +295,7 @@ impl RecordingSink {
     pub fn open(&self, writer: EpisodeWriter, start_ns: u64) {
         let mut g = self.open.lock().expect("sink poisoned");
         *self.failure.lock().expect("sink poisoned") = None;
+        self.failed.store(false, Ordering::Release);
         *g = Some(Open { writer, start_ns });
     }
 
@@ -299,6 +303,9 @@ impl RecordingSink {
     /// its threads gone, or an item it refused (a frame of the wrong size or an unknown
     /// camera). The control thread ends the episode on it.
     pub fn failure(&self) -> Option<String> {
+        if !self.failed.load(Ordering::Acquire) {
+            return None;
+        }
         self.failure.lock().expect("sink poisoned").clone()
     }
 
@@ -312,6 +319,7 @@ impl RecordingSink {
                     .lock()
                     .expect("sink poisoned")
                     .get_or_insert_with(|| e.to_string());
+                self.failed.store(true, Ordering::Release);
                 None
             }
         }

@@ -32,36 +32,34 @@ fn write_stderr(bytes: &[u8]) {
     }
 }
 
+/// A message in a stack buffer: formatting integers into it allocates nothing.
+struct StackText {
+    buf: [u8; 160],
+    len: usize,
+}
+
+impl std::fmt::Write for StackText {
+    fn write_str(&mut self, s: &str) -> std::fmt::Result {
+        let n = s.len().min(self.buf.len() - self.len);
+        self.buf[self.len..self.len + n].copy_from_slice(&s.as_bytes()[..n]);
+        self.len += n;
+        Ok(())
+    }
+}
+
 fn oversized(size: usize) {
-    let mut buf = [0u8; 160];
-    let mut n = 0;
-    let mut put = |s: &[u8]| {
-        for &b in s {
-            if n < buf.len() {
-                buf[n] = b;
-                n += 1;
-            }
-        }
+    let mut text = StackText {
+        buf: [0; 160],
+        len: 0,
     };
-    let digits = |mut v: u64, put: &mut dyn FnMut(&[u8])| {
-        let mut d = [0u8; 20];
-        let mut i = d.len();
-        loop {
-            i -= 1;
-            d[i] = b'0' + (v % 10) as u8;
-            v /= 10;
-            if v == 0 {
-                break;
-            }
-        }
-        put(&d[i..]);
-    };
-    put(b"\nmutation harness: an allocation of ");
-    digits(size as u64, &mut put);
-    put(b" bytes (over 1 GiB) in case seed ");
-    digits(CASE_SEED.load(Ordering::Relaxed), &mut put);
-    put(b"\n");
-    write_stderr(&buf[..n]);
+    let _ = std::fmt::Write::write_fmt(
+        &mut text,
+        format_args!(
+            "\nmutation harness: an allocation of {size} bytes (over 1 GiB) in case seed {}\n",
+            CASE_SEED.load(Ordering::Relaxed)
+        ),
+    );
+    write_stderr(&text.buf[..text.len]);
 }
 
 // SAFETY: forwards to `System` unchanged, except that it refuses (returns null for) requests
