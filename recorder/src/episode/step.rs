@@ -264,19 +264,17 @@ impl Steps<'_> {
             };
             // An action recorded at this tick that lacks this arm or has the wrong number
             // of targets is malformed, not "no action".
-            let action = match &p.action {
-                Some(a) => {
-                    Some(
-                        action_for_arm(a, arm).map_err(|message| EpisodeError::Decode {
-                            path: self.reader.path().to_path_buf(),
-                            topic: topics::ACTION.to_string(),
-                            stamp_ns: t,
-                            message,
-                        })?,
-                    )
-                }
-                None => None,
-            };
+            let action = p
+                .action
+                .as_ref()
+                .map(|a| action_for_arm(a, arm))
+                .transpose()
+                .map_err(|message| EpisodeError::Decode {
+                    path: self.reader.path().to_path_buf(),
+                    topic: topics::ACTION.to_string(),
+                    stamp_ns: t,
+                    message,
+                })?;
             arms.push(ArmStep {
                 arm: arm.clone(),
                 follower,
