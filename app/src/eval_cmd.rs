@@ -10,6 +10,7 @@ use geomvla_model::policy::{Prediction, StepOptions};
 use geomvla_model::train::Sample;
 use geomvla_recorder::sim::Task;
 use geomvla_viewer::closed_loop::{EpisodeOutcome, RunOptions, run_sim};
+use geomvla_viewer::debug_frame::ActionError;
 use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::replay::{ReplayOptions, replay};
 use geomvla_viewer::rerun_log::{
@@ -326,11 +327,39 @@ fn other_instruction(instruction: &str) -> String {
         .to_string()
 }
 
+/// Per-episode mean errors summed with their step counts as weights.
+#[derive(Default)]
+struct StepWeighted {
+    sum: ActionError,
+    steps: usize,
+}
+
+impl StepWeighted {
+    fn add(&mut self, e: Option<&ActionError>) {
+        if let Some(e) = e {
+            let w = e.steps as f64;
+            self.sum.translation_m += e.translation_m * w;
+            self.sum.rotation_deg += e.rotation_deg * w;
+            self.sum.gripper += e.gripper * w;
+            self.steps += e.steps;
+        }
+    }
+
+    /// The step-weighted mean of one field (`null` without steps).
+    fn mean(&self, field: impl Fn(&ActionError) -> f64) -> Value {
+        if self.steps == 0 {
+            Value::Null
+        } else {
+            json!(field(&self.sum) / self.steps as f64)
+        }
+    }
+}
+
 fn eval_actions(a: &EvalDataArgs) -> Result<Value> {
     let policy = crate::policy_source::policy_or_builtin(a.policy.as_deref())?;
     let episodes = session_episodes(&a.data)?;
     let mut per_episode = Vec::new();
-    let (mut t, mut r, mut g, mut n) = (0.0, 0.0, 0.0, 0usize);
+    let (mut policy_sum, mut still_sum) = (StepWeighted::default(), StepWeighted::default());
     for path in &episodes {
         let source = EpisodeSource::open(path)?;
         let options = ReplayOptions {
@@ -342,21 +371,19 @@ fn eval_actions(a: &EvalDataArgs) -> Result<Value> {
         };
         let summary = replay(&source, Some(&policy), None, &options, |_, _| {})?;
         let e = summary.mean_error();
-        if let Some(e) = e {
-            t += e.translation_m * e.steps as f64;
-            r += e.rotation_deg * e.steps as f64;
-            g += e.gripper * e.steps as f64;
-            n += e.steps;
-        }
+        let still = summary.mean_holding_still_error();
+        policy_sum.add(e.as_ref());
+        still_sum.add(still.as_ref());
         eprintln!(
-            "{}: {}",
+            "{}: {} (holding still: {})",
             path.display(),
             e.map_or("no queries".into(), |e| format!(
                 "{:.1} mm, {:.1} deg, gripper {:.3}",
                 e.translation_m * 1e3,
                 e.rotation_deg,
                 e.gripper
-            ))
+            )),
+            still.map_or("-".into(), |e| format!("{:.1} mm", e.translation_m * 1e3))
         );
         per_episode.push(json!({
             "episode": path.display().to_string(),
@@ -364,23 +391,22 @@ fn eval_actions(a: &EvalDataArgs) -> Result<Value> {
             "translation_mm": e.map(|e| e.translation_m * 1e3),
             "rotation_deg": e.map(|e| e.rotation_deg),
             "gripper": e.map(|e| e.gripper),
+            "holding_still_translation_mm": still.map(|e| e.translation_m * 1e3),
         }));
     }
-    let mean = |s: f64| {
-        if n == 0 {
-            Value::Null
-        } else {
-            json!(s / n as f64)
-        }
-    };
     Ok(json!({
         "policy": policy.dir().display().to_string(),
         "trained": policy.trained(),
         "episodes": episodes.len(),
-        "translation_mm": mean(t * 1e3),
-        "rotation_deg": mean(r),
-        "gripper": mean(g),
-        "steps_compared": n,
+        "translation_mm": policy_sum.mean(|e| e.translation_m * 1e3),
+        "rotation_deg": policy_sum.mean(|e| e.rotation_deg),
+        "gripper": policy_sum.mean(|e| e.gripper),
+        "holding_still": {
+            "translation_mm": still_sum.mean(|e| e.translation_m * 1e3),
+            "rotation_deg": still_sum.mean(|e| e.rotation_deg),
+            "gripper": still_sum.mean(|e| e.gripper),
+        },
+        "steps_compared": policy_sum.steps,
         "per_episode": per_episode,
     }))
 }

@@ -3,9 +3,10 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::action::{ActionConfig, ActionMode, ActionNormalizer, BOUNDS_MARGIN_M};
+use crate::action::{ActionConfig, ActionMode, ActionNormalizer, BOUNDS_MARGIN_M, FlowPrediction};
 use crate::florence2::Florence2Config;
 use crate::joint::JointConfig;
+use crate::rope3d::RopeBand;
 use crate::rotation::RotationFormat;
 use crate::trajectory::TrajectoryConfig;
 
@@ -157,6 +158,9 @@ fn action(hidden: usize, horizon: usize, rotation: RotationFormat, arms: usize) 
         mode: ActionMode::Absolute,
         normalizer: default_bounds(),
         inference_steps: 10,
+        prediction: FlowPrediction::Velocity,
+        rope: RopeBand::default(),
+        proprio_normalised: false,
     }
 }
 
@@ -209,6 +213,9 @@ impl GeomVlaConfig {
                     mode: ActionMode::CurrentRelative,
                     normalizer: ActionNormalizer::new([-0.1; 3], [0.1; 3]),
                     inference_steps: 5,
+                    prediction: FlowPrediction::Data,
+                    rope: RopeBand::TABLETOP,
+                    proprio_normalised: true,
                 },
                 Florence2Config::tiny(),
             ),
@@ -226,6 +233,9 @@ impl GeomVlaConfig {
                     mode: ActionMode::Absolute,
                     normalizer: default_bounds(),
                     inference_steps: 3,
+                    prediction: FlowPrediction::Velocity,
+                    rope: RopeBand::default(),
+                    proprio_normalised: false,
                 },
                 Florence2Config::tiny(),
             ),

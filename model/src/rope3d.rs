@@ -3,18 +3,70 @@
 //! A head of width `C` is split into `dx = dy = ⌊C/3⌋` (rounded down to even) channels for the
 //! x and y coordinates and the rest, `dz`, for z. Within each axis block the adjacent channel
 //! pairs `(2i, 2i+1)` of the queries and keys (never the values) are rotated by
-//! `θ = p_axis · ω_i`, `ω_i = 10000^(-2i/d_axis)`, with positions in metres. When `dz` is odd its
+//! `θ = p_axis · ω_i`, `ω_i = 10000^(-2i/d_axis)` rad/m by default (a [`RopeBand`] sets
+//! another band), with positions in metres. When `dz` is odd its
 //! last channel is left unrotated. Because `R(θ_q)ᵀ R(θ_k) = R(θ_k - θ_q)`, the attention score
 //! of a query and a key depends only on the difference of their positions.
 
 use candle_core::{D, Device, Result, Tensor};
+use serde::{Deserialize, Serialize};
+
+/// The frequencies of the rotated pairs of one axis block: `ω_i = max_frequency ·
+/// base^(-2i/d_axis)` radians per metre.
+///
+/// 3D FlowMatch Actor's band ([`RopeBand::default`]: 1 rad/m down by a factor of 10⁴) turns a
+/// centimetre into a hundredth of a radian: attention scores barely change over a tabletop,
+/// and a small denoiser cannot learn where things are. A band from tens of rad/m (a wavelength
+/// of a few centimetres) down to about 1 rad/m (the workspace) resolves both.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RopeBand {
+    /// Frequency of the first pair of every axis block, radians per metre.
+    pub max_frequency: f64,
+    /// Ratio spanned by the pairs of an axis block of width `d_axis` over `d_axis / 2` pairs.
+    pub base: f64,
+}
+
+impl Default for RopeBand {
+    /// 3D FlowMatch Actor's: positions in metres, `ω_i = 10000^(-2i/d)`.
+    fn default() -> Self {
+        Self {
+            max_frequency: 1.0,
+            base: 10000.0,
+        }
+    }
+}
+
+impl RopeBand {
+    /// A tabletop band: 100 rad/m (6 cm wavelength) down by a factor of 100.
+    pub const TABLETOP: RopeBand = RopeBand {
+        max_frequency: 100.0,
+        base: 100.0,
+    };
+
+    /// Error text unless both values are finite and positive.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.max_frequency > 0.0
+            && self.base > 0.0
+            && self.max_frequency.is_finite()
+            && self.base.is_finite()
+        {
+            Ok(())
+        } else {
+            Err(format!(
+                "3D RoPE band needs a positive max_frequency and base, got {} and {}",
+                self.max_frequency, self.base
+            ))
+        }
+    }
+}
 
 /// Channel split of one attention head between the x, y and z coordinates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Rope3d {
     head_dim: usize,
     dx: usize,
     dz: usize,
+    band: RopeBand,
 }
 
 /// Precomputed `cos θ` / `sin θ` of shape `(B, 1, N, pairs, 1)` for `N` token positions.
@@ -27,6 +79,12 @@ pub struct RopeTables {
 impl Rope3d {
     /// The split for a head of `head_dim` channels (at least 6 so that every axis gets a pair).
     pub fn new(head_dim: usize) -> Result<Self> {
+        Self::with_band(head_dim, RopeBand::default())
+    }
+
+    /// The split for a head of `head_dim` channels with the frequencies of `band`.
+    pub fn with_band(head_dim: usize, band: RopeBand) -> Result<Self> {
+        band.validate().map_err(candle_core::Error::Msg)?;
         if head_dim < 6 {
             candle_core::bail!("3D RoPE needs a head dimension of at least 6, got {head_dim}");
         }
@@ -36,6 +94,7 @@ impl Rope3d {
             head_dim,
             dx,
             dz: head_dim - 2 * dx,
+            band,
         })
     }
 
@@ -54,7 +113,8 @@ impl Rope3d {
         let mut out = Vec::with_capacity(self.pairs());
         for d in self.axis_dims() {
             for i in 0..d / 2 {
-                out.push(10000f64.powf(-2.0 * i as f64 / d as f64) as f32);
+                let b = &self.band;
+                out.push((b.max_frequency * b.base.powf(-2.0 * i as f64 / d as f64)) as f32);
             }
         }
         out
@@ -241,6 +301,59 @@ mod tests {
         let grads = (y * 3.0)?.sum_all()?.backward()?;
         let g = grads.get(x.as_tensor()).expect("gradient reaches x");
         assert!(g.abs()?.sum_all()?.to_scalar::<f32>()? > 1e-3);
+        Ok(())
+    }
+
+    #[test]
+    fn a_band_sets_the_frequencies_and_the_tabletop_band_resolves_a_centimetre() -> Result<()> {
+        let dev = Device::Cpu;
+        let default = Rope3d::new(16)?;
+        let tabletop = Rope3d::with_band(16, RopeBand::TABLETOP)?;
+        // Head 16: x and y get 2 pairs, z 4.
+        let f = tabletop.frequencies();
+        let want = [
+            100.0,
+            10.0,
+            100.0,
+            10.0,
+            100.0,
+            31.622_776,
+            10.0,
+            3.162_277_6,
+        ];
+        for (g, w) in f.iter().zip(want) {
+            assert!((g - w).abs() < 1e-3 * w, "{f:?}");
+        }
+        assert_eq!(default.frequencies()[0], 1.0);
+        assert!(
+            Rope3d::with_band(
+                16,
+                RopeBand {
+                    max_frequency: 0.0,
+                    base: 10.0
+                }
+            )
+            .is_err()
+        );
+        // Moving a key by 1 cm along x changes the scores far more with the tabletop band.
+        let q = Tensor::arange(0f32, 16.0, &dev)?
+            .reshape((1, 1, 1, 16))?
+            .cos()?;
+        let k = Tensor::arange(0f32, 16.0, &dev)?
+            .reshape((1, 1, 1, 16))?
+            .sin()?;
+        let at = Tensor::new(&[[[0.3f32, 0.1, 0.2]]], &dev)?;
+        let moved = Tensor::new(&[[[0.31f32, 0.1, 0.2]]], &dev)?;
+        let change = |rope: &Rope3d| -> Result<f32> {
+            let a = scores(rope, &q, &k, &at, &at)?;
+            let b = scores(rope, &q, &k, &at, &moved)?;
+            (a - b)?.abs()?.max_all()?.to_scalar::<f32>()
+        };
+        let (small, large) = (change(&default)?, change(&tabletop)?);
+        assert!(
+            large > 50.0 * small,
+            "1 cm: {small} (default) vs {large} (tabletop)"
+        );
         Ok(())
     }
 }

@@ -4,12 +4,13 @@
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
 
-use candle_core::{DType, Device, Result, Tensor};
+use candle_core::{D, DType, Device, Result, Tensor};
 use candle_nn::{Optimizer, SGD, VarBuilder, VarMap};
 use geomvla_model::action::{
     ActionCodec, ActionConditioning, ActionConfig, ActionDenoiser, ActionMode, ActionNormalizer,
-    PROPRIO_DIM, bce_with_logits, proprio_features,
+    FlowPrediction, PROPRIO_DIM, bce_with_logits, proprio_features,
 };
+use geomvla_model::rope3d::RopeBand;
 use geomvla_model::rotation::RotationFormat;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
@@ -33,6 +34,9 @@ fn cfg(mode: ActionMode, rotation: RotationFormat, arms: usize) -> ActionConfig 
         mode,
         normalizer: ActionNormalizer::new([-0.5, -0.6, -0.3], [0.9, 0.5, 0.8]),
         inference_steps: 2,
+        prediction: FlowPrediction::Velocity,
+        rope: Default::default(),
+        proprio_normalised: false,
     }
 }
 
@@ -326,5 +330,64 @@ fn masked_scene_tokens_cannot_change_the_chunk() -> Result<()> {
     let left_out = Tensor::cat(&[s.actions, s.gripper_logit.unsqueeze(2)?], 2)?;
     let d = max_diff(&clean.narrow(0, 1, 1)?, &left_out)?;
     assert!(d < 1e-5, "masked vs left out: {d}");
+    Ok(())
+}
+
+#[test]
+fn a_data_prediction_is_the_chunk_the_velocity_points_at() -> Result<()> {
+    let dev = Device::Cpu;
+    let x = inputs(1, &dev)?;
+    for prediction in [FlowPrediction::Velocity, FlowPrediction::Data] {
+        let mut c = cfg(ActionMode::CurrentRelative, RotationFormat::SixD, 1);
+        c.prediction = prediction;
+        c.rope = RopeBand::TABLETOP;
+        c.proprio_normalised = true;
+        let net = ActionDenoiser::new(
+            &c,
+            16,
+            VarBuilder::from_varmap(&VarMap::new(), DType::F32, &dev),
+        )?;
+        let ctx = net.prepare(ActionConditioning {
+            scene: &x.scene,
+            scene_positions: &x.scene_pos,
+            scene_valid: None,
+            language: &x.lang,
+            proprio: &x.proprio,
+        })?;
+        let t = c.tokens();
+        let noisy =
+            (Tensor::arange(0f32, (2 * t * 9) as f32, &dev)?.reshape((2, t, 9))? * 0.4)?.sin()?;
+        let tau = Tensor::new(&[0.25f32, 0.6], &dev)?;
+        let out = net.velocity(&noisy, &tau, &ctx)?;
+        // estimate = x_τ + (1 − τ)·u for either head, per sample.
+        let remaining = Tensor::new(&[0.75f32, 0.4], &dev)?.reshape((2, 1, 1))?;
+        let implied = (&noisy + out.velocity()?.broadcast_mul(&remaining)?)?;
+        let err = (&implied - &out.estimate)?
+            .abs()?
+            .max_all()?
+            .to_scalar::<f32>()?;
+        assert!(err < 1e-5, "{prediction:?}: estimate off by {err}");
+        // The loss is the velocity error or the chunk error, summed over channels and
+        // averaged over tokens.
+        let target =
+            (Tensor::arange(0f32, (2 * t * 9) as f32, &dev)?.reshape((2, t, 9))? * 0.3)?.cos()?;
+        let noise = (&noisy - target.broadcast_mul(&tau.reshape((2, 1, 1))?)?)?
+            .broadcast_div(&remaining)?;
+        let grip = Tensor::zeros((2, t), DType::F32, &dev)?;
+        let loss = net.loss(&target, &grip, &noise, &tau, &ctx)?;
+        let want = match prediction {
+            FlowPrediction::Velocity => (out.velocity()? - (&target - &noise)?)?,
+            FlowPrediction::Data => (&out.estimate - &target)?,
+        }
+        .sqr()?
+        .sum(D::Minus1)?
+        .mean_all()?
+        .to_scalar::<f32>()?;
+        let got = loss.flow.to_scalar::<f32>()?;
+        assert!(
+            (got - want).abs() < 1e-4 * want.max(1.0),
+            "{prediction:?}: loss {got} vs {want}"
+        );
+    }
     Ok(())
 }

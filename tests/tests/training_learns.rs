@@ -1,6 +1,9 @@
-//! Stage two learns an episode: the `tiny` policy trained with the action loss on the samples
-//! of one recorded simulator episode lowers its action loss at least 10× and replays that
-//! episode within 10 mm of what the demonstrator did.
+//! Stage two learns an episode: the `tiny` policy with the `sim` preset's action denoiser
+//! (16-step chunks relative to the current pose), trained with the action loss on the samples
+//! of one recorded simulator episode, lowers its action loss at least 10× and replays that
+//! episode within 10 mm of what the demonstrator did, under half the error of holding still.
+//! (A policy that ignores its observation cannot: the chunk of a model that learned only the
+//! average motion is further from the demonstration than not moving at all.)
 
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
@@ -21,7 +24,7 @@ use geomvla_viewer::training_samples::{SampleOptions, TrackSource, episode_sampl
 mod train_common;
 
 /// Steps of the seeded run.
-const STEPS: usize = 400;
+const STEPS: usize = 800;
 
 fn mean_loss(trainer: &Trainer, samples: &[Sample]) -> f64 {
     samples
@@ -45,9 +48,10 @@ fn stage_two_on_one_episode_learns_its_actions() {
     let dir = tempfile::tempdir().unwrap();
     let episode = train_common::record_small_episode(dir.path(), 2);
 
-    // The `sim` preset's action mode: chunks relative to the current pose.
+    // The `sim` preset's action denoiser: 16-step chunks relative to the current pose.
     let mut cfg = GeomVlaConfig::preset("tiny").unwrap();
-    cfg.action.mode = ActionMode::CurrentRelative;
+    cfg.action = GeomVlaConfig::preset("sim").unwrap().action;
+    assert_eq!(cfg.action.mode, ActionMode::CurrentRelative);
     let opts = SampleOptions {
         views: cfg.views.clone(),
         arms: 1,
@@ -67,8 +71,8 @@ fn stage_two_on_one_episode_learns_its_actions() {
         steps: STEPS,
         batch_size: 4,
         grad_accum: 1,
-        lr: 3e-3,
-        warmup: 20,
+        lr: 2e-3,
+        warmup: 50,
         lr_floor: 0.05,
         weight_decay: 0.0,
         clip_norm: 1.0,
@@ -107,11 +111,15 @@ fn stage_two_on_one_episode_learns_its_actions() {
     };
     let summary = replay(&source, Some(&policy), None, &options, |_, _| {}).unwrap();
     let e = summary.mean_error().unwrap();
-    assert!(
-        e.translation_m < 0.010,
-        "replay error {:.1} mm, {:.1} deg, gripper {:.3} (loss {before:.3} → {after:.3})",
+    let still = summary.mean_holding_still_error().unwrap();
+    let said = format!(
+        "replay error {:.1} mm, {:.1} deg, gripper {:.3}; holding still {:.1} mm (loss {before:.3} → {after:.3})",
         e.translation_m * 1e3,
         e.rotation_deg,
-        e.gripper
+        e.gripper,
+        still.translation_m * 1e3
     );
+    eprintln!("{said}");
+    assert!(e.translation_m < 0.010, "{said}");
+    assert!(e.translation_m < 0.5 * still.translation_m, "{said}");
 }

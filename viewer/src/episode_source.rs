@@ -155,6 +155,21 @@ impl EpisodeSource {
     /// Per episode arm, the end-effector poses and gripper openness of steps `i+1 ..= i+h`
     /// (fewer at the end of the episode), in the world frame.
     pub fn recorded_future(&self, i: usize, horizon: usize) -> Vec<Vec<EePathStep>> {
+        self.recorded_path(i + 1, horizon)
+    }
+
+    /// Per episode arm, the end-effector pose and gripper openness at step `i`, held for
+    /// `horizon` steps: the chunk of a policy that does not move, the baseline a learned
+    /// chunk must beat.
+    pub fn holding_still(&self, i: usize, horizon: usize) -> Vec<Vec<EePathStep>> {
+        self.recorded_path(i, 1)
+            .into_iter()
+            .map(|now| now.first().map_or_else(Vec::new, |s| vec![*s; horizon]))
+            .collect()
+    }
+
+    /// Per episode arm, the recorded steps `from .. from + count` (fewer at the end).
+    fn recorded_path(&self, from: usize, count: usize) -> Vec<Vec<EePathStep>> {
         self.arm_index
             .iter()
             .enumerate()
@@ -163,8 +178,8 @@ impl EpisodeSource {
                 let name = &self.meta.arms[e];
                 self.steps
                     .iter()
-                    .skip(i + 1)
-                    .take(horizon)
+                    .skip(from)
+                    .take(count)
                     .filter_map(|step| {
                         let a = step.arms.iter().find(|a| &a.arm == name)?;
                         let q: [f64; 6] = std::array::from_fn(|j| a.follower.position[j]);

@@ -4,6 +4,7 @@
 
 use std::time::{Duration, Instant};
 
+use crate::action_error::action_error;
 use crate::debug_frame::{ActionError, StageTimings};
 use crate::episode_source::EpisodeSource;
 use crate::error::ViewerError;
@@ -47,6 +48,8 @@ pub struct QueryResult {
     pub frame: u64,
     /// Its error against the recorded future (none at the last step).
     pub error: Option<ActionError>,
+    /// The error, over the same steps, of holding the pose and gripper of the query's step.
+    pub holding_still: Option<ActionError>,
     /// Its stage timings.
     pub timings: StageTimings,
 }
@@ -71,21 +74,12 @@ pub struct ReplaySummary {
 impl ReplaySummary {
     /// Mean of the per-query errors that exist.
     pub fn mean_error(&self) -> Option<ActionError> {
-        let errs: Vec<&ActionError> = self
-            .queries
-            .iter()
-            .filter_map(|q| q.error.as_ref())
-            .collect();
-        if errs.is_empty() {
-            return None;
-        }
-        let n = errs.len() as f64;
-        Some(ActionError {
-            translation_m: errs.iter().map(|e| e.translation_m).sum::<f64>() / n,
-            rotation_deg: errs.iter().map(|e| e.rotation_deg).sum::<f64>() / n,
-            gripper: errs.iter().map(|e| e.gripper).sum::<f64>() / n,
-            steps: errs.iter().map(|e| e.steps).sum(),
-        })
+        mean_of(self.queries.iter().filter_map(|q| q.error.as_ref()))
+    }
+
+    /// Mean error of holding still at every query (the baseline of [`Self::mean_error`]).
+    pub fn mean_holding_still_error(&self) -> Option<ActionError> {
+        mean_of(self.queries.iter().filter_map(|q| q.holding_still.as_ref()))
     }
 
     /// Mean total query time, milliseconds.
@@ -121,9 +115,32 @@ impl ReplaySummary {
                     e.steps
                 );
             }
+            if let Some(e) = self.mean_holding_still_error() {
+                s += &format!(
+                    "holding still instead (the baseline to beat): {:.1} mm, {:.1} deg, gripper {:.3}\n",
+                    e.translation_m * 1e3,
+                    e.rotation_deg,
+                    e.gripper
+                );
+            }
         }
         s
     }
+}
+
+/// The mean of per-query errors (`None` for none).
+fn mean_of<'a>(errs: impl Iterator<Item = &'a ActionError>) -> Option<ActionError> {
+    let errs: Vec<&ActionError> = errs.collect();
+    if errs.is_empty() {
+        return None;
+    }
+    let n = errs.len() as f64;
+    Some(ActionError {
+        translation_m: errs.iter().map(|e| e.translation_m).sum::<f64>() / n,
+        rotation_deg: errs.iter().map(|e| e.rotation_deg).sum::<f64>() / n,
+        gripper: errs.iter().map(|e| e.gripper).sum::<f64>() / n,
+        steps: errs.iter().map(|e| e.steps).sum(),
+    })
 }
 
 /// Replays `source` into `logger` (if any), querying `policy` (if any).
@@ -170,9 +187,11 @@ pub fn replay(
                 .prediction
                 .as_ref()
                 .expect("annotate sets the prediction");
+            let still = source.holding_still(i, horizon);
             summary.queries.push(QueryResult {
                 frame: i as u64,
                 error: frame.action_error,
+                holding_still: action_error(&still, &frame.recorded_future),
                 timings: pf.timings,
             });
         }

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::mode::{ActionCodec, ActionMode, ActionNormalizer};
+use crate::rope3d::RopeBand;
 use crate::rotation::RotationFormat;
 
 /// Size and output format of the 3D action denoiser.
@@ -28,6 +29,34 @@ pub struct ActionConfig {
     pub normalizer: ActionNormalizer,
     /// Euler steps of the rectified flow at inference.
     pub inference_steps: usize,
+    /// What the network's translation and rotation heads predict (configurations written
+    /// before this field existed predicted the velocity).
+    #[serde(default)]
+    pub prediction: FlowPrediction,
+    /// Frequencies of the 3D RoPE of every attention in the denoiser (configurations written
+    /// before this field existed used 3D FlowMatch Actor's default).
+    #[serde(default)]
+    pub rope: RopeBand,
+    /// Whether the proprioception's positions enter the network in the action's normalised
+    /// units (`normalizer`) rather than in metres. In metres a few centimetres are a few
+    /// hundredths of an input, too small a change for a small network to learn from quickly.
+    #[serde(default)]
+    pub proprio_normalised: bool,
+}
+
+/// What a flow denoiser's heads output. Either way sampling integrates the same velocity
+/// field `dx/dτ = u(x_τ, τ)`; they differ in what the network has to represent.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FlowPrediction {
+    /// The velocity `u = x₁ − x₀` itself, trained with the velocity MSE (the paper's loss).
+    /// The heads must reproduce the unit-variance noise `x₀` to within the action's precision.
+    #[default]
+    Velocity,
+    /// The clean chunk `x̂₁`, trained with `‖x̂₁ − x₁‖²`; the velocity is
+    /// `(x̂₁ − x_τ) / (1 − τ)`. The network only has to know the action, not copy the noise
+    /// through, which is what lets a small denoiser learn in a CPU budget.
+    Data,
 }
 
 impl ActionConfig {
@@ -67,6 +96,7 @@ impl ActionConfig {
         if self.horizon == 0 || self.arms == 0 || self.layers == 0 {
             return Err("action horizon, arms and layers must be positive".into());
         }
+        self.rope.validate()?;
         self.normalizer.validate()
     }
 }

@@ -10,13 +10,16 @@ use candle_core::{D, DType, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 use nalgebra::Isometry3;
 
-use super::config::ActionConfig;
+use super::config::{ActionConfig, FlowPrediction};
 use super::mode::ActionMode;
 use crate::flow;
 use crate::layers::block3d::geometric_context;
 use crate::layers::{GeometricBlock, KeyValues, LayerNorm, Linear, Mlp, layer_norm, linear};
 use crate::rope3d::{Rope3d, RopeTables};
 use crate::rotation::RotationFormat;
+
+/// Floor of `1 − τ` when a data prediction is turned into a velocity.
+const MIN_REMAINING: f64 = 0.05;
 
 /// Width of one arm's proprioception vector: position (3), 6D rotation (6), gripper open (1).
 pub const PROPRIO_DIM: usize = 10;
@@ -77,6 +80,8 @@ pub struct VelocityOutput {
     pub rotation: Tensor,
     /// Gripper-open logits: `(B, T)`.
     pub gripper_logit: Tensor,
+    /// The clean chunk this evaluation points at, `x_τ + (1 − τ)·u`: `(B, T, 3 + r)`.
+    pub estimate: Tensor,
     /// Final action features `f_a`: `(B, T, hidden)`.
     pub features: Tensor,
     /// Metric base-frame positions the tokens were placed at: `(B, T, 3)`.
@@ -95,7 +100,8 @@ impl VelocityOutput {
 pub struct ActionLoss {
     /// `flow + bce`.
     pub total: Tensor,
-    /// `‖v_θ - v*‖²` summed over channels, averaged over tokens and batch.
+    /// `‖v_θ - v*‖²` (velocity prediction) or `‖x̂₁ - x₁‖²` (data prediction), summed over
+    /// channels, averaged over tokens and batch.
     pub flow: Tensor,
     /// Gripper-open BCE with logits.
     pub bce: Tensor,
@@ -177,7 +183,7 @@ impl ActionDenoiser {
             head_translation: linear(h, 3, vb.pp("head_translation"))?,
             head_rotation: linear(h, cfg.rotation.dim(), vb.pp("head_rotation"))?,
             head_gripper: linear(h, 1, vb.pp("head_gripper"))?,
-            rope: Rope3d::new(h / cfg.heads)?,
+            rope: Rope3d::with_band(h / cfg.heads, cfg.rope)?,
             denorm_scale: to_t(scale)?,
             denorm_offset: to_t(offset)?,
             cfg: cfg.clone(),
@@ -201,8 +207,22 @@ impl ActionDenoiser {
         }
         let scene = self.ctx_proj.forward(&self.ctx_norm.forward(c.scene)?)?;
         let lang = self.ctx_proj.forward(&self.ctx_norm.forward(c.language)?)?;
-        let proprio = self.proprio_token.forward(c.proprio)?;
         let current_positions = c.proprio.narrow(D::Minus1, 0, 3)?.contiguous()?;
+        let proprio_in = if self.cfg.proprio_normalised {
+            let normalised = current_positions
+                .broadcast_sub(&self.denorm_offset)?
+                .broadcast_div(&self.denorm_scale)?;
+            Tensor::cat(
+                &[
+                    &normalised,
+                    &c.proprio.narrow(D::Minus1, 3, PROPRIO_DIM - 3)?,
+                ],
+                D::Minus1,
+            )?
+        } else {
+            c.proprio.clone()
+        };
+        let proprio = self.proprio_token.forward(&proprio_in)?;
         let kv = geometric_context(
             &self.blocks,
             &self.rope,
@@ -212,7 +232,7 @@ impl ActionDenoiser {
         )?;
         let cond = self
             .proprio_cond
-            .forward(&c.proprio.reshape((b, arms * PROPRIO_DIM))?)?;
+            .forward(&proprio_in.reshape((b, arms * PROPRIO_DIM))?)?;
         Ok(ActionContext {
             kv,
             cond,
@@ -271,10 +291,32 @@ impl ActionDenoiser {
             h = blk.forward(&h, &tables, kv, &cond)?;
         }
         let features = self.out_norm.forward(&h)?;
+        let head = Tensor::cat(
+            &[
+                self.head_translation.forward(&features)?,
+                self.head_rotation.forward(&features)?,
+            ],
+            D::Minus1,
+        )?;
+        // (1 − τ) per sample, broadcast over tokens and channels; floored where the data
+        // prediction divides by it (sampling never reaches τ = 1).
+        let remaining = tau.affine(-1.0, 1.0)?.reshape((tau.dim(0)?, 1, 1))?;
+        let (velocity, estimate) = match self.cfg.prediction {
+            FlowPrediction::Velocity => {
+                let estimate = (x + head.broadcast_mul(&remaining)?)?;
+                (head, estimate)
+            }
+            FlowPrediction::Data => {
+                let v = (&head - x)?.broadcast_div(&remaining.clamp(MIN_REMAINING, 1.0)?)?;
+                (v, head)
+            }
+        };
+        let r = self.cfg.rotation.dim();
         Ok(VelocityOutput {
-            translation: self.head_translation.forward(&features)?,
-            rotation: self.head_rotation.forward(&features)?,
+            translation: velocity.narrow(D::Minus1, 0, 3)?,
+            rotation: velocity.narrow(D::Minus1, 3, r)?,
             gripper_logit: self.head_gripper.forward(&features)?.squeeze(D::Minus1)?,
+            estimate,
             features,
             positions,
         })
@@ -292,8 +334,11 @@ impl ActionDenoiser {
     ) -> Result<ActionLoss> {
         let x = flow::interpolate(noise, target, tau)?;
         let out = self.velocity(&x, tau, ctx)?;
-        let u = flow::target_velocity(noise, target)?;
-        let flow = (out.velocity()? - u)?.sqr()?.sum(D::Minus1)?.mean_all()?;
+        let error = match self.cfg.prediction {
+            FlowPrediction::Velocity => (out.velocity()? - flow::target_velocity(noise, target)?)?,
+            FlowPrediction::Data => (&out.estimate - target)?,
+        };
+        let flow = error.sqr()?.sum(D::Minus1)?.mean_all()?;
         let bce = bce_with_logits(&out.gripper_logit, &gripper_open.to_dtype(DType::F32)?)?;
         Ok(ActionLoss {
             total: (&flow + &bce)?,

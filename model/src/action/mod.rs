@@ -5,7 +5,7 @@ pub mod config;
 pub mod denoiser;
 pub mod mode;
 
-pub use config::ActionConfig;
+pub use config::{ActionConfig, FlowPrediction};
 pub use denoiser::{
     ActionConditioning, ActionContext, ActionDenoiser, ActionLoss, ActionSample, PROPRIO_DIM,
     VelocityOutput, bce_with_logits, proprio_features,

@@ -423,7 +423,7 @@ impl GeomVla {
                     scene_positions: &scene_positions,
                     scene_valid: Some(&scene_valid),
                     language: &language,
-                    action: &self.one_step_action(&noise, sample.first, &actx)?,
+                    action: &self.one_step_action(sample.first, &actx)?,
                     proprio: &proprio,
                 })?;
                 let noise = normal(&mut rng, &[1, acfg.tokens(), JOINTS_PER_ARM], dev)?;
@@ -513,12 +513,10 @@ impl GeomVla {
     /// themselves say nothing about where the arm goes).
     pub(super) fn one_step_action(
         &self,
-        noise: &Tensor,
         first: VelocityOutput,
         actx: &ActionContext,
     ) -> Result<VelocityOutput, PolicyError> {
-        let estimate = (noise + first.velocity()?)?;
-        let positions = self.action.token_positions(&estimate, actx)?;
+        let positions = self.action.token_positions(&first.estimate, actx)?;
         Ok(VelocityOutput { positions, ..first })
     }
 

@@ -116,7 +116,7 @@ impl GeomVla {
             let first = self
                 .action
                 .velocity(&noise, &Tensor::zeros(1, DType::F32, dev)?, &actx)?;
-            let first = self.one_step_action(&noise, first, &actx)?;
+            let first = self.one_step_action(first, &actx)?;
             let jctx = joint.prepare(JointConditioning {
                 scene: &c.scene_mot,
                 scene_positions: &c.scene_positions,
