@@ -94,3 +94,54 @@ fn action_loss_trains_every_stage_of_the_policy() {
         "{e}"
     );
 }
+
+/// A frozen VLM's tokens, kept by the feature cache, give the loss and the denoisers'
+/// gradients of encoding again; the cache keeps one entry per observation and tells a changed
+/// image or instruction apart.
+#[test]
+fn a_frozen_vlm_with_its_feature_cache_gives_the_same_loss_and_gradients() {
+    let cfg = GeomVlaConfig::preset("tiny").unwrap();
+    let vm = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    let plain = GeomVla::new(&cfg, vb).unwrap().with_frozen_vlm(true);
+    let cached = plain.clone().with_feature_cache();
+    let obs = tiny_observation();
+    let ee = obs.proprio[0].ee_pose_base;
+    let h = cfg.action.horizon;
+    let target = ActionTarget {
+        poses: vec![
+            (1..=h)
+                .map(|k| Translation3::new(0.01 * k as f64, 0.0, 0.0) * ee)
+                .collect(),
+        ],
+        gripper_open: vec![vec![1.0; h]],
+        joints: Vec::new(),
+    };
+    let mut other_image = obs.clone();
+    other_image.views[1].rgb[7] ^= 1;
+    let mut other_text = obs.clone();
+    other_text.instruction.push('!');
+    let weights: Vec<Tensor> = vm
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(k, _)| k.starts_with("action."))
+        .map(|(_, v)| v.as_tensor().clone())
+        .collect();
+    for o in [&obs, &obs, &other_image, &other_text] {
+        for seed in [1, 2] {
+            let want = plain.action_loss(o, &target, seed).unwrap().total;
+            let got = cached.action_loss(o, &target, seed).unwrap().total;
+            assert_eq!(
+                got.to_scalar::<f32>().unwrap(),
+                want.to_scalar::<f32>().unwrap()
+            );
+            let (gw, gg) = (want.backward().unwrap(), got.backward().unwrap());
+            for w in &weights {
+                assert_eq!(grad_norm(&gw, w), grad_norm(&gg, w));
+            }
+        }
+    }
+    assert_eq!(cached.feature_cache_len(), 3);
+}

@@ -7,6 +7,7 @@
 //! tokens; the 3D action denoiser Euler-samples the action chunk. The trajectories shown to the
 //! user are fully denoised separately (`display_ms`).
 
+mod feature_cache;
 mod params;
 mod pixel_cache;
 mod prediction;
@@ -14,6 +15,7 @@ mod stage;
 mod text;
 mod training;
 
+pub use feature_cache::FeatureCache;
 pub use pixel_cache::PixelCache;
 
 use std::sync::Arc;
@@ -140,6 +142,7 @@ pub struct GeomVla {
     tokenizer: TextTokenizer,
     frozen_vlm: bool,
     pixel_cache: Option<Arc<PixelCache>>,
+    feature_cache: Option<Arc<FeatureCache>>,
 }
 
 /// Seeded standard-normal tensor (f32) drawn from `rng` in row-major order.
@@ -181,6 +184,7 @@ fn points_tensor(points: &[[f32; 3]], device: &Device) -> candle_core::Result<Te
 }
 
 /// What Florence-2 gives one observation.
+#[derive(Clone, Debug)]
 pub(super) struct VlmFeatures {
     /// Patch tokens `(V', P, D)` of the encoded views, the front view first.
     pub(super) patches: Tensor,
@@ -251,6 +255,7 @@ impl GeomVla {
             joint,
             frozen_vlm: false,
             pixel_cache: None,
+            feature_cache: None,
         })
     }
 
@@ -259,6 +264,19 @@ impl GeomVla {
     pub fn with_frozen_vlm(mut self, frozen: bool) -> Self {
         self.frozen_vlm = frozen;
         self
+    }
+
+    /// With a frozen VLM ([`GeomVla::with_frozen_vlm`]), keeps Florence-2's tokens of every
+    /// observation for the next time it is seen (training): a step then runs the denoisers
+    /// only. Without a frozen VLM the cache is not used (the tokens change every step).
+    pub fn with_feature_cache(mut self) -> Self {
+        self.feature_cache = Some(Arc::new(FeatureCache::default()));
+        self
+    }
+
+    /// Observations held by the feature cache (0 without one).
+    pub fn feature_cache_len(&self) -> usize {
+        self.feature_cache.as_ref().map_or(0, |c| c.len())
     }
 
     /// Keeps every camera image's resized Florence-2 pixels for the next time the same image is
@@ -530,6 +548,14 @@ impl GeomVla {
         obs: &Observation,
         views: &[usize],
     ) -> Result<VlmFeatures, PolicyError> {
+        match (&self.feature_cache, self.frozen_vlm) {
+            (Some(cache), true) => cache.get_or_encode(obs, views, || self.run_vlm(obs, views)),
+            _ => self.run_vlm(obs, views),
+        }
+    }
+
+    /// [`GeomVla::encode_vlm`] without the feature cache.
+    fn run_vlm(&self, obs: &Observation, views: &[usize]) -> Result<VlmFeatures, PolicyError> {
         let dev = &self.device;
         let fcfg = self.florence.config();
         let (s, grid, d) = (fcfg.image_size(), fcfg.patch_grid(), fcfg.hidden_size());

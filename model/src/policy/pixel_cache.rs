@@ -20,7 +20,7 @@ pub struct PixelCache {
 }
 
 /// FNV-style hash over 8-byte words (fast enough to be negligible beside the resize).
-fn content_hash(bytes: &[u8]) -> u64 {
+pub(super) fn content_hash(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325 ^ bytes.len() as u64;
     let words = bytes.chunks_exact(8);
     let tail = words.remainder();

@@ -350,7 +350,8 @@ impl Trainer {
             VarBuilder::from_varmap(&varmap, candle_core::DType::F32, device),
         )?
         .with_frozen_vlm(options.freeze_vlm)
-        .with_pixel_cache();
+        .with_pixel_cache()
+        .with_feature_cache();
         {
             let data = varmap.data().lock().expect("varmap lock");
             for (name, var) in data.iter() {
