@@ -349,9 +349,14 @@ impl Trainer {
             &cfg,
             VarBuilder::from_varmap(&varmap, candle_core::DType::F32, device),
         )?
-        .with_frozen_vlm(options.freeze_vlm)
-        .with_pixel_cache()
-        .with_feature_cache();
+        .with_frozen_vlm(options.freeze_vlm);
+        // A frozen VLM's tokens are kept whole, so its resized pixels are needed only once;
+        // a trained one re-encodes every step from the kept pixels.
+        let model = if options.freeze_vlm {
+            model.with_feature_cache()
+        } else {
+            model.with_pixel_cache()
+        };
         {
             let data = varmap.data().lock().expect("varmap lock");
             for (name, var) in data.iter() {
