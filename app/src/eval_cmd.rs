@@ -142,9 +142,14 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
                 o.steps,
                 o.progress.map_or(String::new(), |p| format!(
                     " (tool moved up to {:.1} cm from its start, came within {:.1} cm of an \
-                     object, held one for {} steps)",
+                     object, {}, held one for {} steps)",
                     p.farthest_from_start_m * 100.0,
                     p.closest_approach_m * 100.0,
+                    p.first_close_m
+                        .map_or("never closed the gripper".to_string(), |d| format!(
+                            "first closed the gripper {:.1} cm from one",
+                            d * 100.0
+                        )),
                     p.steps_holding
                 ))
             );
@@ -166,6 +171,11 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
         "success_rate": ok as f64 / outcomes.len().max(1) as f64,
         "mean_closest_approach_m": mean_of(outcomes.iter().filter_map(|o| o.progress.map(|p| p.closest_approach_m))),
         "mean_farthest_from_start_m": mean_of(outcomes.iter().filter_map(|o| o.progress.map(|p| p.farthest_from_start_m))),
+        "mean_first_close_m": mean_of(outcomes.iter().filter_map(|o| o.progress.and_then(|p| p.first_close_m))),
+        "episodes_closing_the_gripper": outcomes
+            .iter()
+            .filter(|o| o.progress.is_some_and(|p| p.first_close_m.is_some()))
+            .count(),
         "episodes_holding_an_object": outcomes
             .iter()
             .filter(|o| o.progress.is_some_and(|p| p.steps_holding > 0))
@@ -181,6 +191,7 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
             "closest_approach_m": o.progress.map(|p| p.closest_approach_m),
             "farthest_from_start_m": o.progress.map(|p| p.farthest_from_start_m),
             "steps_holding_an_object": o.progress.map(|p| p.steps_holding),
+            "first_close_m": o.progress.and_then(|p| p.first_close_m),
             "aborted": o.aborted,
         })).collect::<Vec<_>>(),
     }))

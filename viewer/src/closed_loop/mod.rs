@@ -92,11 +92,16 @@ pub struct SimProgress {
     start: [f64; 3],
     /// Control steps during which the follower held an object.
     pub steps_holding: usize,
+    /// How far the tool centre was from the centre of the nearest graspable object when the
+    /// policy first commanded the gripper closed (open probability under one half), metres;
+    /// `None` if it never did. A policy that closes far from every object has not found one.
+    pub first_close_m: Option<f64>,
 }
 
 impl SimProgress {
-    /// Updates with the world after one control step (arm 0 is the follower).
-    fn observe(progress: &mut Option<SimProgress>, world: &SimWorld) {
+    /// Updates with the world after one control step (arm 0 is the follower) whose command
+    /// closed the gripper (`closing`) or not.
+    fn observe(progress: &mut Option<SimProgress>, world: &SimWorld, closing: bool) {
         let tool = world.ee_pose(0).translation.vector;
         let closest = world
             .objects
@@ -110,7 +115,11 @@ impl SimProgress {
             farthest_from_start_m: 0.0,
             start: [tool.x, tool.y, tool.z],
             steps_holding: 0,
+            first_close_m: None,
         });
+        if closing && p.first_close_m.is_none() {
+            p.first_close_m = Some(closest);
+        }
         p.closest_approach_m = p.closest_approach_m.min(closest);
         let moved = (tool - nalgebra::Vector3::from(p.start)).norm();
         p.farthest_from_start_m = p.farthest_from_start_m.max(moved);
@@ -331,7 +340,7 @@ pub fn run_episode(
             last_command = target;
             r.robot.step();
             if let Some(w) = r.robot.world() {
-                SimProgress::observe(&mut out.progress, w);
+                SimProgress::observe(&mut out.progress, w, step.gripper_open < 0.5);
             }
             state = r.robot.read().map_err(robot_err)?;
             out.steps += 1;
@@ -519,15 +528,16 @@ mod tests {
             .map(|o| (o.pose.translation.vector - tool).norm())
             .fold(f64::INFINITY, f64::min);
         let mut p = None;
-        SimProgress::observe(&mut p, &world);
+        SimProgress::observe(&mut p, &world, false);
         let first = p.unwrap();
         assert!((first.closest_approach_m - nearest).abs() < 1e-12);
         assert_eq!(first.steps_holding, 0);
+        assert_eq!(first.first_close_m, None);
         // A block under the tool and held: the approach drops to zero, holding counts.
         world.objects[0].pose.translation.vector = tool;
         world.objects[0].held = true;
-        SimProgress::observe(&mut p, &world);
-        SimProgress::observe(&mut p, &world);
+        SimProgress::observe(&mut p, &world, false);
+        SimProgress::observe(&mut p, &world, false);
         let p = p.unwrap();
         assert!(p.closest_approach_m < 1e-12);
         assert_eq!(p.steps_holding, 2);
@@ -538,7 +548,7 @@ mod tests {
             Task::StackBlocks.layout(0),
         );
         let mut p = None;
-        SimProgress::observe(&mut p, &world);
+        SimProgress::observe(&mut p, &world, false);
         let mut q = world.joint_state(0).position;
         q[0] += 0.2;
         for _ in 0..100 {
@@ -546,9 +556,36 @@ mod tests {
             world.step();
         }
         let moved = (world.ee_pose(0).translation.vector - tool).norm();
-        SimProgress::observe(&mut p, &world);
+        SimProgress::observe(&mut p, &world, false);
         let far = p.unwrap().farthest_from_start_m;
         assert!(moved > 0.02, "the tool moved {moved} m");
         assert!((far - moved).abs() < 1e-12, "{far} vs {moved}");
+    }
+
+    #[test]
+    fn progress_keeps_the_distance_of_the_first_close_command() {
+        let station = StationConfig::builtin_sim().unwrap();
+        let mut world = SimWorld::new(station, Task::StackBlocks.layout(0));
+        let nearest = |w: &SimWorld| {
+            let tool = w.ee_pose(0).translation.vector;
+            w.objects
+                .iter()
+                .filter(|o| o.graspable)
+                .map(|o| (o.pose.translation.vector - tool).norm())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let mut p = None;
+        SimProgress::observe(&mut p, &world, false);
+        let at_first_close = nearest(&world);
+        SimProgress::observe(&mut p, &world, true);
+        assert_eq!(p.unwrap().first_close_m, Some(at_first_close));
+        // Later closes, nearer or not, do not replace the first.
+        let tool = world.ee_pose(0).translation.vector;
+        world.objects[0].pose.translation.vector = tool;
+        SimProgress::observe(&mut p, &world, true);
+        let p = p.unwrap();
+        assert!(at_first_close > 0.05, "{at_first_close}");
+        assert_eq!(p.first_close_m, Some(at_first_close));
+        assert!(p.closest_approach_m < 1e-12);
     }
 }
