@@ -95,6 +95,11 @@ pub struct TrainArgs {
     /// Final learning rate as a fraction of `--lr`.
     #[arg(long, default_value_t = 0.1)]
     pub lr_floor: f64,
+    /// Stage two: Gaussian noise (metres, per axis) on each sample's proprioceptive
+    /// end-effector position, drawn afresh every step; the chunk's target poses stay as
+    /// recorded, so the policy learns to steer back to the demonstration
+    #[arg(long, default_value_t = 0.0)]
+    pub proprio_noise: f64,
     #[arg(long, default_value_t = 0.01)]
     pub weight_decay: f64,
     /// Global gradient-norm bound (0: off).
@@ -385,6 +390,7 @@ pub fn run(args: TrainArgs) -> Result<String> {
             seed: args.seed,
             checkpoint_every: args.checkpoint_every,
             freeze_vlm,
+            proprio_noise_m: args.proprio_noise,
         };
         let weights = weights.load(&cfg)?;
         let trainer = Trainer::new(cfg, &weights, options, pretrained_vlm, &device)?;

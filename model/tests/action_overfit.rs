@@ -66,6 +66,7 @@ fn overfitting_one_chunk_learns_every_step() {
         seed: 0,
         checkpoint_every: 0,
         freeze_vlm: true,
+        proprio_noise_m: 0.0,
     };
     let mut trainer = Trainer::new(cfg, &init, options, false, &Device::Cpu).unwrap();
     let samples = [sample];

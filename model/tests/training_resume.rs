@@ -71,6 +71,8 @@ fn options(stage: Stage, steps: usize) -> TrainOptions {
         seed: 11,
         checkpoint_every: 0,
         freeze_vlm: false,
+        // Noise on the proprioception is a function of (seed, step, slot) too.
+        proprio_noise_m: 0.005,
     }
 }
 

@@ -19,9 +19,10 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
-use rand::SeedableRng;
 use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -30,6 +31,7 @@ use super::sample::Sample;
 use super::schedule::LrSchedule;
 use crate::checkpoint::{self, CONFIG_FILE, CheckpointConfig, CheckpointError, WEIGHTS_FILE};
 use crate::config::GeomVlaConfig;
+use crate::observation::Observation;
 use crate::policy::{GeomVla, PolicyError};
 
 /// AdamW moments of a training checkpoint.
@@ -98,6 +100,12 @@ pub struct TrainOptions {
     pub checkpoint_every: usize,
     /// Keep Florence-2 fixed (the paper does with its pretrained weights).
     pub freeze_vlm: bool,
+    /// Standard deviation (metres, per axis) of Gaussian noise added to each stage-two
+    /// sample's proprioceptive end-effector position, drawn afresh every step; the
+    /// demonstrated chunk keeps its recorded poses, so the policy learns to steer back to
+    /// them from a pose a little off the demonstration. 0 (the default): none.
+    #[serde(default)]
+    pub proprio_noise_m: f64,
 }
 
 impl TrainOptions {
@@ -121,6 +129,12 @@ impl TrainOptions {
             return Err(TrainError::Options(
                 "steps, batch size and gradient accumulation must be positive".into(),
             ));
+        }
+        if !(self.proprio_noise_m.is_finite() && self.proprio_noise_m >= 0.0) {
+            return Err(TrainError::Options(format!(
+                "proprioception noise {} m must be zero or positive",
+                self.proprio_noise_m
+            )));
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return Err(TrainError::Options(format!(
@@ -266,6 +280,20 @@ pub fn batch_indices(seed: u64, step: usize, per_step: usize, n: usize) -> Vec<u
         }
         let (_, perm) = cached.as_ref().expect("permutation just built");
         out.push(perm[g % n]);
+    }
+    out
+}
+
+/// `obs` with Gaussian noise of `sigma_m` metres per axis on every arm's end-effector
+/// position, drawn from `ChaCha8Rng(seed)` (a stream apart from the flow's).
+fn proprio_noise(obs: &Observation, sigma_m: f64, seed: u64) -> Observation {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5052_4f50_5249_4f00);
+    let mut out = obs.clone();
+    for arm in &mut out.proprio {
+        let t = &mut arm.ee_pose_base.translation.vector;
+        for i in 0..3 {
+            t[i] += sigma_m * rng.sample::<f64, _>(StandardNormal);
+        }
     }
     out
 }
@@ -485,9 +513,16 @@ impl Trainer {
                 Ok((l, [v, 0.0, 0.0]))
             }
             Stage::Policy => {
+                let noisy;
+                let obs = if self.options.proprio_noise_m > 0.0 {
+                    noisy = proprio_noise(&s.observation, self.options.proprio_noise_m, seed);
+                    &noisy
+                } else {
+                    &s.observation
+                };
                 let l = self
                     .model
-                    .action_loss(&s.observation, &s.action, seed)
+                    .action_loss(obs, &s.action, seed)
                     .map_err(refused)?;
                 let flow = l.flow.to_scalar::<f32>()? as f64;
                 let bce = l.bce.to_scalar::<f32>()? as f64;
@@ -766,6 +801,50 @@ fn ms(since: Instant) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::observation::ArmProprio;
+    use nalgebra::{Isometry3, Vector3};
+
+    #[test]
+    fn proprio_noise_moves_only_the_positions_by_sigma_and_depends_on_the_seed() {
+        let pose = Isometry3::new(Vector3::new(0.3, -0.1, 0.2), Vector3::new(0.1, 0.2, 0.3));
+        let obs = Observation {
+            views: Vec::new(),
+            proprio: vec![ArmProprio {
+                ee_pose_base: pose,
+                gripper_open: 0.7,
+            }],
+            instruction: "stack".into(),
+        };
+        let sigma = 0.01;
+        let n = 4000;
+        let mut sum = Vector3::zeros();
+        let mut sq = Vector3::zeros();
+        for seed in 0..n {
+            let noisy = proprio_noise(&obs, sigma, seed);
+            let p = &noisy.proprio[0];
+            assert_eq!(p.ee_pose_base.rotation, pose.rotation);
+            assert_eq!(p.gripper_open, 0.7);
+            assert_eq!(noisy.instruction, "stack");
+            let d = p.ee_pose_base.translation.vector - pose.translation.vector;
+            sum += d;
+            sq += d.component_mul(&d);
+        }
+        let mean = sum / n as f64;
+        let std = (sq / n as f64 - mean.component_mul(&mean)).map(f64::sqrt);
+        for i in 0..3 {
+            assert!(mean[i].abs() < 0.001, "axis {i} mean {}", mean[i]);
+            assert!(
+                (std[i] / sigma - 1.0).abs() < 0.05,
+                "axis {i} std {}",
+                std[i]
+            );
+        }
+        let a = proprio_noise(&obs, sigma, 7).proprio[0].ee_pose_base;
+        let b = proprio_noise(&obs, sigma, 7).proprio[0].ee_pose_base;
+        let c = proprio_noise(&obs, sigma, 8).proprio[0].ee_pose_base;
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+    }
 
     #[test]
     fn batches_cover_every_sample_once_per_epoch_and_depend_only_on_the_seed() {
