@@ -169,9 +169,9 @@ impl GeomVlaConfig {
     ///
     /// `sim` is the simulated station's policy, sized to train on a 2-core CPU within an hour
     /// while keeping the paper's geometry (20×20 anchors, H = 15): the front and wrist views,
-    /// the tiny Florence-2 (192 px, width 32), a 48-wide trajectory denoiser and a 64-wide,
-    /// 4-block action denoiser predicting 16 control steps (0.32 s at 50 Hz) relative to the
-    /// current pose.
+    /// the tiny Florence-2's widths at 384 px ([`Florence2Config::sim`], 12×12 patches per
+    /// view), a 48-wide trajectory denoiser and a 64-wide, 4-block action denoiser predicting
+    /// 16 control steps (0.32 s at 50 Hz) relative to the current pose.
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
         let views = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
         let (views, trajectory, action, florence2) = match name {
@@ -217,7 +217,7 @@ impl GeomVlaConfig {
                     rope: RopeBand::TABLETOP,
                     proprio_normalised: true,
                 },
-                Florence2Config::tiny(),
+                Florence2Config::sim(),
             ),
             "tiny" => (
                 views(&["front", "wrist"]),

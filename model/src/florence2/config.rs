@@ -150,6 +150,26 @@ impl Florence2Config {
         }
     }
 
+    /// The simulated station's Florence-2: [`Florence2Config::tiny`]'s widths at 384 px, so the
+    /// last stage is a 12×12 patch grid (a 640×480 view's patches are 53×40 px, about one 4 cm
+    /// block on the table) instead of 6×6, with room for its 145 image tokens and an
+    /// instruction in the encoder's positions.
+    pub fn sim() -> Self {
+        let tiny = Self::tiny();
+        Self {
+            image_size: 384,
+            vision: DavitConfig {
+                max_pos_embeddings: 12,
+                ..tiny.vision
+            },
+            text: BartEncoderConfig {
+                max_position_embeddings: 256,
+                ..tiny.text
+            },
+            ..tiny
+        }
+    }
+
     /// Side of each stage's token grid, from the convolution arithmetic.
     pub fn stage_grids(&self) -> Vec<usize> {
         let v = &self.vision;
@@ -258,6 +278,10 @@ mod tests {
         let tiny = Florence2Config::tiny();
         assert_eq!(tiny.patch_grid(), 6);
         tiny.validate().unwrap();
+        let sim = Florence2Config::sim();
+        assert_eq!(sim.patch_grid(), 12);
+        assert_eq!(sim.num_image_tokens(), 145);
+        sim.validate().unwrap();
     }
 
     #[test]
