@@ -7,8 +7,8 @@
 use candle_core::{D, DType, Device, Result, Tensor};
 use candle_nn::{Optimizer, SGD, VarBuilder, VarMap};
 use geomvla_model::action::{
-    ActionCodec, ActionConditioning, ActionConfig, ActionDenoiser, ActionMode, ActionNormalizer,
-    FlowPrediction, PROPRIO_DIM, bce_with_logits, proprio_features,
+    ActionCodec, ActionConditioning, ActionConfig, ActionContext, ActionDenoiser, ActionMode,
+    ActionNormalizer, FlowPrediction, PROPRIO_DIM, bce_with_logits, proprio_features,
 };
 use geomvla_model::rope3d::RopeBand;
 use geomvla_model::rotation::RotationFormat;
@@ -157,6 +157,27 @@ fn inputs(arms: usize, dev: &Device) -> Result<Inputs> {
     })
 }
 
+/// A new denoiser of `c` and its context for `x`, no scene mask.
+fn fresh_and_prepared(
+    c: &ActionConfig,
+    x: &Inputs,
+    dev: &Device,
+) -> Result<(ActionDenoiser, ActionContext)> {
+    let net = ActionDenoiser::new(
+        c,
+        16,
+        VarBuilder::from_varmap(&VarMap::new(), DType::F32, dev),
+    )?;
+    let ctx = net.prepare(ActionConditioning {
+        scene: &x.scene,
+        scene_positions: &x.scene_pos,
+        scene_valid: None,
+        language: &x.lang,
+        proprio: &x.proprio,
+    })?;
+    Ok((net, ctx))
+}
+
 #[test]
 fn every_parameter_gets_a_gradient_from_the_action_loss() -> Result<()> {
     let dev = Device::Cpu;
@@ -219,18 +240,7 @@ fn action_tokens_sit_at_their_metric_positions() -> Result<()> {
         ActionMode::Chained,
     ] {
         let c = cfg(mode, RotationFormat::Euler, 1);
-        let net = ActionDenoiser::new(
-            &c,
-            16,
-            VarBuilder::from_varmap(&VarMap::new(), DType::F32, &dev),
-        )?;
-        let ctx = net.prepare(ActionConditioning {
-            scene: &x.scene,
-            scene_positions: &x.scene_pos,
-            scene_valid: None,
-            language: &x.lang,
-            proprio: &x.proprio,
-        })?;
+        let (net, ctx) = fresh_and_prepared(&c, &x, &dev)?;
         let codec = c.codec();
         let mut flat = Vec::new();
         let mut expected = Vec::new();
@@ -342,18 +352,7 @@ fn a_data_prediction_is_the_chunk_the_velocity_points_at() -> Result<()> {
         c.prediction = prediction;
         c.rope = RopeBand::TABLETOP;
         c.proprio_normalised = true;
-        let net = ActionDenoiser::new(
-            &c,
-            16,
-            VarBuilder::from_varmap(&VarMap::new(), DType::F32, &dev),
-        )?;
-        let ctx = net.prepare(ActionConditioning {
-            scene: &x.scene,
-            scene_positions: &x.scene_pos,
-            scene_valid: None,
-            language: &x.lang,
-            proprio: &x.proprio,
-        })?;
+        let (net, ctx) = fresh_and_prepared(&c, &x, &dev)?;
         let t = c.tokens();
         let noisy =
             (Tensor::arange(0f32, (2 * t * 9) as f32, &dev)?.reshape((2, t, 9))? * 0.4)?.sin()?;
