@@ -59,6 +59,8 @@ pub fn run(
         countdown: None,
         reset_time: None,
         cameras: vec![],
+        expert_noise: 0.0,
+        expert_noise_time: 0.5,
         fast: true,
     })?;
     let entry = report

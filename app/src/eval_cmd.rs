@@ -16,7 +16,7 @@ use geomvla_viewer::replay::{ReplayOptions, replay};
 use geomvla_viewer::rerun_log::{
     DEFAULT_QUEUE, FrameLogOptions, Logger, SinkSpec, blueprint, open_sink,
 };
-use geomvla_viewer::training_samples::{TrackSource, session_episodes};
+use geomvla_viewer::training_samples::{ActionSource, TrackSource, session_episodes};
 use serde_json::{Value, json};
 
 use crate::train_cmd::samples_for;
@@ -285,7 +285,14 @@ fn eval_traj(a: &EvalDataArgs) -> Result<Value> {
             cfg.ablation.name()
         );
     }
-    let samples = samples_for(cfg, &a.data, a.frame_stride, TrackSource::Simulator, 2)?;
+    let samples = samples_for(
+        cfg,
+        &a.data,
+        a.frame_stride,
+        TrackSource::Simulator,
+        ActionSource::Follower,
+        2,
+    )?;
     let mut matched = TrajErrors::default();
     let mut mismatched = TrajErrors::default();
     let mut swapped_to = Vec::new();

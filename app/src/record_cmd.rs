@@ -9,7 +9,7 @@ use geomvla_recorder::dynamixel::{DynamixelArm, RigConfig};
 use geomvla_recorder::episode::WriterOptions;
 use geomvla_recorder::leader::gamepad::GamepadSource;
 use geomvla_recorder::leader::keyboard::KeyboardSource;
-use geomvla_recorder::leader::{ArmLeader, CartesianLeader, Leader, ScriptedLeader};
+use geomvla_recorder::leader::{ArmLeader, CartesianLeader, Disturbance, Leader, ScriptedLeader};
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::record::{RecordOptions, Recorder, RecorderStatus, SessionReport};
 use geomvla_recorder::sim::Task;
@@ -84,6 +84,15 @@ pub struct RecordArgs {
     /// simulated time, cameras in lockstep). The default is real-time 50 Hz pacing.
     #[arg(long)]
     pub fast: bool,
+    /// Scripted leader only: push the follower off the expert's path by a smooth random offset
+    /// of this standard deviation on every arm joint (radians; DART-style recovery data). The
+    /// episode's leader topic keeps the expert's own targets; train on them with
+    /// `geomvla train --actions leader`.
+    #[arg(long, default_value_t = 0.0)]
+    pub expert_noise: f64,
+    /// Correlation time of `--expert-noise` (s).
+    #[arg(long, default_value_t = 0.5)]
+    pub expert_noise_time: f64,
 }
 
 fn secs(s: f64, what: &str) -> Result<u64> {
@@ -115,6 +124,15 @@ pub fn recorder(
     let scripted = args.leader == LeaderKind::Scripted;
     if scripted && args.robot != RobotKind::Sim {
         bail!("--leader scripted needs --robot sim (the expert plans in the simulated world)");
+    }
+    if args.expert_noise != 0.0 && !scripted {
+        bail!("--expert-noise is only for --leader scripted (it disturbs the scripted expert)");
+    }
+    if !(args.expert_noise.is_finite() && args.expert_noise >= 0.0) {
+        bail!(
+            "--expert-noise must be a non-negative number of radians, got {}",
+            args.expert_noise
+        );
     }
     if args.fast && !scripted {
         bail!("--fast is only for --robot sim --leader scripted (teleop runs in real time)");
@@ -158,10 +176,17 @@ pub fn recorder(
     };
     let mut keyboard_events = true;
     let leader: Box<dyn Leader> = match args.leader {
-        LeaderKind::Scripted => Box::new(ScriptedLeader::new(
-            sim_task.expect("checked: sim robot"),
-            gripper,
-        )),
+        LeaderKind::Scripted => {
+            let leader = ScriptedLeader::new(sim_task.expect("checked: sim robot"), gripper);
+            Box::new(if args.expert_noise > 0.0 {
+                leader.with_disturbance(
+                    Disturbance::new(args.expert_noise, args.expert_noise_time, args.seed)
+                        .map_err(|e| anyhow::anyhow!("--expert-noise: {e}"))?,
+                )
+            } else {
+                leader
+            })
+        }
         LeaderKind::Aloha => {
             let leader: Box<dyn Arm> = Box::new(DynamixelArm::connect(&need_rig()?.leader)?);
             Box::new(ArmLeader::new(leader)?)

@@ -18,7 +18,7 @@ use geomvla_model::train::{
     Sample, Stage, StatsUpdate, StepReport, TRAINING_FILE, TrainOptions, Trainer, apply_stats,
 };
 use geomvla_viewer::training_samples::{
-    SampleOptions, TrackSource, load_samples, session_episodes,
+    ActionSource, SampleOptions, TrackSource, load_samples, session_episodes,
 };
 
 /// `--stage`.
@@ -48,6 +48,25 @@ pub enum TracksArg {
     Sim,
     /// SpatialTrackerV2 `.npz` pseudo-labels under `--tracks-dir`.
     Spatialtracker,
+}
+
+/// `--actions`: which joints the demonstrated action chunk is read from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ActionsArg {
+    /// The follower's measured joints at the next steps (what it did).
+    Follower,
+    /// The leader's joints from this step on, through the teleop mapping (what the follower
+    /// was told; the ALOHA/ACT convention, and the expert's own path with `--expert-noise`).
+    Leader,
+}
+
+impl From<ActionsArg> for ActionSource {
+    fn from(a: ActionsArg) -> Self {
+        match a {
+            ActionsArg::Follower => ActionSource::Follower,
+            ActionsArg::Leader => ActionSource::Leader,
+        }
+    }
 }
 
 /// `geomvla train` arguments.
@@ -117,6 +136,9 @@ pub struct TrainArgs {
     /// One sample every N front-camera frames.
     #[arg(long, default_value_t = 3)]
     pub frame_stride: usize,
+    /// Where the demonstrated action chunks come from (give the same with `--resume`).
+    #[arg(long, value_enum, default_value = "follower")]
+    pub actions: ActionsArg,
     /// Track source of stage one.
     #[arg(long, value_enum, default_value = "sim")]
     pub tracks: TracksArg,
@@ -172,6 +194,7 @@ pub fn sample_options(
     cfg: &GeomVlaConfig,
     frame_stride: usize,
     tracks: TrackSource,
+    actions: ActionSource,
 ) -> SampleOptions {
     SampleOptions {
         views: cfg.views.clone(),
@@ -182,6 +205,7 @@ pub fn sample_options(
         track_stride: TRACK_STRIDE,
         frame_stride,
         tracks,
+        actions,
     }
 }
 
@@ -194,13 +218,14 @@ pub fn samples_for(
     dirs: &[PathBuf],
     frame_stride: usize,
     tracks: TrackSource,
+    actions: ActionSource,
     threads: usize,
 ) -> Result<Vec<Sample>> {
     if dirs.is_empty() {
         bail!("no training data: give --data SESSION_DIR (a folder of episode_*.mcap files)");
     }
     let episodes = session_episodes(dirs)?;
-    let opts = sample_options(cfg, frame_stride, tracks);
+    let opts = sample_options(cfg, frame_stride, tracks, actions);
     let samples = load_samples(&episodes, &opts, threads)?;
     release_freed_memory();
     Ok(samples)
@@ -370,7 +395,14 @@ pub fn run(args: TrainArgs) -> Result<String> {
             VlmArg::Auto => stage == Stage::Trajectory && pretrained_vlm,
         };
         let tracks = track_source(&args, stage)?;
-        let samples = samples_for(&cfg, &args.data, args.frame_stride, tracks, args.threads)?;
+        let samples = samples_for(
+            &cfg,
+            &args.data,
+            args.frame_stride,
+            tracks,
+            args.actions.into(),
+            args.threads,
+        )?;
         let which = match (stage, &args.init) {
             (Stage::Policy, Some(_)) => StatsUpdate::ActionOnly,
             _ => StatsUpdate::All,
@@ -425,7 +457,14 @@ pub fn run(args: TrainArgs) -> Result<String> {
     };
     let cfg = trainer.config().clone();
     let tracks = track_source(&args, trainer.options().stage)?;
-    let samples = samples_for(&cfg, &data, args.frame_stride, tracks, args.threads)?;
+    let samples = samples_for(
+        &cfg,
+        &data,
+        args.frame_stride,
+        tracks,
+        args.actions.into(),
+        args.threads,
+    )?;
     finish(trainer, samples, provenance, args, out, started)
 }
 

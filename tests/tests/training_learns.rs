@@ -19,7 +19,7 @@ use geomvla_model::train::{Sample, Stage, StatsUpdate, TrainOptions, Trainer, ap
 use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::replay::{ReplayOptions, replay};
-use geomvla_viewer::training_samples::{SampleOptions, TrackSource, episode_samples};
+use geomvla_viewer::training_samples::{ActionSource, SampleOptions, TrackSource, episode_samples};
 
 mod train_common;
 
@@ -61,6 +61,7 @@ fn stage_two_on_one_episode_learns_its_actions() {
         track_stride: 3,
         frame_stride: 1,
         tracks: TrackSource::None,
+        actions: ActionSource::Follower,
     };
     let samples = episode_samples(&episode, &opts).unwrap();
     assert!(samples.len() > 40, "{} samples", samples.len());

@@ -20,9 +20,11 @@ use geomvla_recorder::episode::messages::body_poses_from_msg;
 use geomvla_recorder::episode::schema::{geomvla, stamp_ns};
 use geomvla_recorder::episode::{EpisodeReader, Step, topics};
 use geomvla_recorder::frame::BODY_NONE;
+use geomvla_recorder::leader::{Disturbance, ScriptedLeader};
 use geomvla_recorder::sim::world::TABLE_BODY_ID;
 use geomvla_recorder::sim::{BodyPose, Task};
 use geomvla_recorder::station::CameraMount;
+use geomvla_recorder::teleop::leader_to_follower;
 use geomvla_viewer::training_samples::npz_tracks::{label_path, read_labels, tracker_tracks};
 use geomvla_viewer::training_samples::sim_tracks::body_tracks;
 use geomvla_viewer::training_samples::*;
@@ -54,6 +56,7 @@ fn options(tracks: TrackSource) -> SampleOptions {
         track_stride: TRACK_STRIDE,
         frame_stride: FRAME_STRIDE,
         tracks,
+        actions: ActionSource::Follower,
     }
 }
 
@@ -71,20 +74,26 @@ struct Recorded {
     bodies: BTreeMap<u64, Vec<BodyPose>>,
 }
 
+/// Per distinct front frame, the first step showing it.
+fn front_steps(steps: &[Step]) -> Vec<usize> {
+    let mut front = Vec::new();
+    let mut last = None;
+    for (i, s) in steps.iter().enumerate() {
+        let f = s.frames.iter().find(|f| f.frame.camera == "front").unwrap();
+        if last != Some(f.frame.stamp_ns) {
+            front.push(i);
+            last = Some(f.frame.stamp_ns);
+        }
+    }
+    front
+}
+
 fn recorded() -> &'static Recorded {
     static RECORDED: OnceLock<Recorded> = OnceLock::new();
     RECORDED.get_or_init(|| {
         let reader = EpisodeReader::open(episode()).unwrap();
         let steps: Vec<Step> = reader.steps().collect::<Result<_, _>>().unwrap();
-        let mut front = Vec::new();
-        let mut last = None;
-        for (i, s) in steps.iter().enumerate() {
-            let f = s.frames.iter().find(|f| f.frame.camera == "front").unwrap();
-            if last != Some(f.frame.stamp_ns) {
-                front.push(i);
-                last = Some(f.frame.stamp_ns);
-            }
-        }
+        let front = front_steps(&steps);
         let mut bodies = BTreeMap::new();
         for m in reader.messages() {
             let m = m.unwrap();
@@ -256,6 +265,100 @@ fn action_targets_are_the_follower_kinematics_of_the_next_steps() {
     assert!(
         targets[0] > 0 && targets[1] > 0 && fractional > 0,
         "closed / open targets {targets:?}, {fractional} from a partly open gripper"
+    );
+}
+
+/// Tool position of follower joints `q` on the small station's arm.
+fn tool_position(q: &[f64; 7]) -> Vector3<f64> {
+    let arm = &small_station().arms[0];
+    let q6: [f64; 6] = std::array::from_fn(|j| q[j]);
+    (arm.t_base_arm * arm.follower.ee_pose(&q6))
+        .translation
+        .vector
+}
+
+/// Mean distance between the follower's tool and where the leader told it to be, over the
+/// front frames of `steps`.
+fn mean_leader_gap(steps: &[Step]) -> f64 {
+    let gripper = small_station().arms[0].gripper;
+    let front = front_steps(steps);
+    let gaps: Vec<f64> = front
+        .iter()
+        .map(|&i| {
+            let a = &steps[i].arms[0];
+            let commanded = leader_to_follower(&a.leader.as_ref().unwrap().position, &gripper);
+            (tool_position(&a.follower.position) - tool_position(&commanded)).norm()
+        })
+        .collect();
+    gaps.iter().sum::<f64>() / gaps.len() as f64
+}
+
+#[test]
+fn leader_action_targets_are_the_disturbed_experts_commands() {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("training_samples_disturbed");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let station = small_station();
+    let arm = &station.arms[0];
+    let leader = ScriptedLeader::new(Task::StackBlocks, arm.gripper)
+        .with_disturbance(Disturbance::new(0.03, 0.5, 11).unwrap());
+    let path = record_leader_episode(&dir, 4.0, leader);
+    let steps: Vec<Step> = EpisodeReader::open(&path)
+        .unwrap()
+        .steps()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    let front = front_steps(&steps);
+    let opts = SampleOptions {
+        actions: ActionSource::Leader,
+        ..options(TrackSource::None)
+    };
+    let samples = episode_samples(&path, &opts).unwrap();
+    assert_eq!(samples.len(), front.len().div_ceil(FRAME_STRIDE));
+    let last = steps.len() - 1;
+    for sample in &samples {
+        let i = front[sample.origin.frame];
+        // Proprioception stays the follower's.
+        let proprio = &sample.observation.proprio[0];
+        let measured = tool_position(&steps[i].arms[0].follower.position);
+        assert!((proprio.ee_pose_base.translation.vector - measured).norm() < 1e-12);
+        // Chunk step k is the leader's command at step i + k - 1, through the teleop mapping.
+        for k in 1..=ACTION_HORIZON {
+            let leader = steps[(i + k - 1).min(last)].arms[0]
+                .leader
+                .as_ref()
+                .unwrap();
+            let q = leader_to_follower(&leader.position, &arm.gripper);
+            let q6: [f64; 6] = std::array::from_fn(|j| q[j]);
+            let pose = arm.t_base_arm * arm.follower.ee_pose(&q6);
+            let got = &sample.action.poses[0][k - 1];
+            assert!(
+                (got.translation.vector - pose.translation.vector).norm() < 1e-12
+                    && got.rotation.angle_to(&pose.rotation) < 1e-9,
+                "frame {} step {k}",
+                sample.origin.frame
+            );
+            assert_eq!(sample.action.joints[0][k - 1], q);
+            let open = arm.gripper.follower_normalize(q[6]).clamp(0.0, 1.0);
+            assert_eq!(
+                sample.action.gripper_open[0][k - 1],
+                if open >= 0.5 { 1.0 } else { 0.0 }
+            );
+        }
+    }
+    // The disturbance pushes the follower off the expert's path: its gap to the leader is
+    // well above the tracking lag of the undisturbed expert.
+    let (disturbed, clean) = (mean_leader_gap(&steps), mean_leader_gap(&recorded().steps));
+    eprintln!(
+        "mean leader-follower tool gap: {:.1} mm disturbed (0.03 rad), {:.1} mm clean",
+        disturbed * 1e3,
+        clean * 1e3
+    );
+    assert!(
+        disturbed > 2.0 * clean && disturbed > 0.005,
+        "mean leader-follower gap {:.1} mm disturbed, {:.1} mm clean",
+        disturbed * 1e3,
+        clean * 1e3
     );
 }
 

@@ -80,6 +80,8 @@ impl CollectScreen {
                 countdown: None,
                 reset_time: None,
                 cameras: Vec::new(),
+                expert_noise: 0.0,
+                expert_noise_time: 0.5,
                 fast: false,
             },
             rig_path: String::new(),

@@ -1,16 +1,21 @@
-//! The scripted expert of a simulated task as a leader (a virtual leader arm).
+//! The scripted expert of a simulated task as a leader (a virtual leader arm), optionally
+//! with a [`Disturbance`] pushing the follower off the expert's path.
 
+use super::disturbance::Disturbance;
 use super::{Leader, LeaderError, LeaderInput, LeaderOutput};
 use crate::arm::{ARM_JOINTS, JOINTS, JointState};
 use crate::sim::{ScriptedExpert, Task};
 use crate::station::GripperCalibration;
 
 /// Drives the simulated follower with [`ScriptedExpert`] while recording; holds the last
-/// command otherwise (countdown and reset periods).
+/// command otherwise (countdown and reset periods). With a disturbance, the follower's target
+/// is the expert's plus the disturbance's offset while the expert acts, and the leader state
+/// (what the episode records as the leader) stays the expert's own target.
 pub struct ScriptedLeader {
     task: Task,
     gripper: GripperCalibration,
     expert: Option<ScriptedExpert>,
+    disturbance: Option<Disturbance>,
     last: Option<[f64; JOINTS]>,
     done: bool,
 }
@@ -22,9 +27,16 @@ impl ScriptedLeader {
             task,
             gripper,
             expert: None,
+            disturbance: None,
             last: None,
             done: false,
         }
+    }
+
+    /// The same leader, disturbing the follower with `disturbance` (see [`Disturbance`]).
+    pub fn with_disturbance(mut self, disturbance: Disturbance) -> Self {
+        self.disturbance = Some(disturbance);
+        self
     }
 
     /// Why the expert gave up, if it did.
@@ -52,27 +64,40 @@ impl Leader for ScriptedLeader {
             message: "the scripted expert needs the simulated station (--robot sim)".into(),
         })?;
         self.expert = Some(ScriptedExpert::new(self.task, world, 0));
+        if let Some(d) = &mut self.disturbance {
+            d.start_episode();
+        }
         self.last = None;
         self.done = false;
         Ok(())
     }
     fn read(&mut self, input: &LeaderInput) -> Result<LeaderOutput, LeaderError> {
         let hold = self.last.unwrap_or_else(|| self.hold(input.command));
+        let mut expert_target = hold;
         let mut target = hold;
         if input.recording
             && !self.done
             && let (Some(expert), Some(world)) = (self.expert.as_mut(), input.world)
         {
             match expert.next_action(world) {
-                Some(a) => target = a,
+                Some(a) => {
+                    expert_target = a;
+                    target = a;
+                    if let Some(d) = &mut self.disturbance {
+                        let offset = d.step(input.dt, expert.in_transit());
+                        for (t, o) in target[..ARM_JOINTS].iter_mut().zip(offset) {
+                            *t += o;
+                        }
+                    }
+                }
                 None => self.done = true,
             }
         }
-        self.last = Some(target);
+        self.last = Some(expert_target);
         Ok(LeaderOutput {
             target,
             state: Some(JointState {
-                position: target,
+                position: expert_target,
                 ..Default::default()
             }),
             done: self.done,

@@ -81,6 +81,8 @@ pub struct ScriptedExpert {
     q: [f64; ARM_JOINTS],
     failure: Option<String>,
     ik: IkOptions,
+    /// How the segment of the last action moved the tool.
+    last_path: Option<Path>,
 }
 
 /// Top-down tool orientation: fingers point down, they close along (−sin ψ, cos ψ, 0).
@@ -138,6 +140,7 @@ impl ScriptedExpert {
                 joint_bounds: Some(([-PI, -PI, -PI, -1.5, -PI, -PI], [PI, PI, PI, 1.5, PI, PI])),
                 ..IkOptions::default()
             },
+            last_path: None,
         }
     }
 
@@ -149,6 +152,13 @@ impl ScriptedExpert {
     /// Why the expert gave up, if it did.
     pub fn failure(&self) -> Option<&str> {
         self.failure.as_deref()
+    }
+
+    /// Whether the last action was part of a joint-space transit (between objects and
+    /// places), as opposed to a precise Cartesian move near an object (approach, grasp,
+    /// place, release).
+    pub fn in_transit(&self) -> bool {
+        self.last_path == Some(Path::Joint)
     }
 
     fn plan(task: Task, world: &SimWorld) -> Vec<Stage> {
@@ -246,6 +256,7 @@ impl ScriptedExpert {
             }
         }
         seg.elapsed += dt;
+        self.last_path = Some(seg.path);
         let s = (seg.elapsed / seg.duration).min(1.0);
         // Minimum-jerk timing.
         let a = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);

@@ -37,9 +37,21 @@ pub fn scripted_recorder(
     lifecycle: LifecycleConfig,
     pacing: Pacing,
 ) -> Recorder {
+    let leader = ScriptedLeader::new(task, station.arms[0].gripper);
+    leader_recorder(station, task, out, lifecycle, pacing, leader)
+}
+
+/// A recorder of `leader`, the scripted `task` expert on `station` (for example disturbed).
+pub fn leader_recorder(
+    station: StationConfig,
+    task: Task,
+    out: &Path,
+    lifecycle: LifecycleConfig,
+    pacing: Pacing,
+    leader: ScriptedLeader,
+) -> Recorder {
     let gripper = station.arms[0].gripper;
     let robot = SimRobot::new(station.clone(), task, 3);
-    let leader = ScriptedLeader::new(task, gripper);
     let control = ControlLoop::new(
         Box::new(robot),
         Box::new(leader),

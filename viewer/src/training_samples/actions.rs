@@ -1,27 +1,62 @@
-//! Proprioception and the demonstrated action chunk from the measured follower joints: the
-//! end-effector pose by forward kinematics in the station base frame, the gripper openness,
-//! and the joint angles themselves (the joint-angle denoiser's targets).
+//! Proprioception from the measured follower joints and the demonstrated action chunk from
+//! the follower's or the leader's joints ([`ActionSource`]): the end-effector pose by forward
+//! kinematics in the station base frame, the gripper openness, and the joint angles themselves
+//! (the joint-angle denoiser's targets).
 
 use geomvla_model::observation::ArmProprio;
 use geomvla_model::policy::ActionTarget;
+use geomvla_recorder::episode::ArmStep;
+use geomvla_recorder::station::ArmConfig;
+use geomvla_recorder::teleop::leader_to_follower;
 
+use super::ActionSource;
 use crate::episode_source::EpisodeSource;
 use crate::observation::arm_proprio;
 
 /// One arm at one step: its proprioception and measured joint angles (waist … gripper).
 type ArmState = (ArmProprio, [f64; 7]);
 
-/// Per arm and step, the follower's proprioception and joint angles; a step where an arm's
-/// joint state is missing holds the last one before it.
+/// Per arm and step, the follower's proprioception and the action source's states; a step
+/// where an arm's joint state is missing holds the last one before it.
 pub(super) struct ArmSeries {
-    /// `[arm][step]`; `None` before the arm's first joint state.
+    /// `[arm][step]` of the follower; `None` before the arm's first joint state.
     states: Vec<Vec<Option<ArmState>>>,
+    /// `[arm][step]` the chunk reads: the follower's (`states` again) or the leader's.
+    commands: Vec<Vec<Option<ArmState>>>,
+    /// Chunk step `k` (1-based) reads step `i + k - lead`.
+    lead: usize,
+}
+
+/// One arm's states over the episode, read by `joints` (`None` where the step has none),
+/// each holding the last one before it.
+fn series(
+    source: &EpisodeSource,
+    name: &str,
+    cfg: &ArmConfig,
+    joints: impl Fn(&ArmStep) -> Option<[f64; 7]>,
+) -> Vec<Option<ArmState>> {
+    let mut last: Option<ArmState> = None;
+    (0..source.len())
+        .map(|i| {
+            if let Some(q) = source
+                .step(i)
+                .arms
+                .iter()
+                .find(|a| a.arm == name)
+                .and_then(&joints)
+            {
+                last = Some((arm_proprio(cfg, &q), q));
+            }
+            last.clone()
+        })
+        .collect()
 }
 
 impl ArmSeries {
-    /// The first `arms` episode arms of `source`, step by step. An arm missing from the station
-    /// is an error message naming it.
-    pub fn new(source: &EpisodeSource, arms: usize) -> Result<Self, String> {
+    /// The first `arms` episode arms of `source`, step by step, the chunk read from `actions`.
+    /// An arm missing from the station, or an episode without leader states for
+    /// [`ActionSource::Leader`], is an error message naming it.
+    pub fn new(source: &EpisodeSource, arms: usize, actions: ActionSource) -> Result<Self, String> {
         let meta = source.meta();
         let station = source.station();
         if meta.arms.len() < arms {
@@ -31,27 +66,43 @@ impl ArmSeries {
                 meta.arms.join(", ")
             ));
         }
-        let states = meta.arms[..arms]
-            .iter()
-            .map(|name| {
-                let cfg = station
-                    .arms
-                    .iter()
-                    .find(|c| &c.name == name)
-                    .ok_or_else(|| format!("arm `{name}` is not in the station config"))?;
-                let mut last: Option<ArmState> = None;
-                Ok((0..source.len())
-                    .map(|i| {
-                        if let Some(a) = source.step(i).arms.iter().find(|a| &a.arm == name) {
-                            let q = a.follower.position;
-                            last = Some((arm_proprio(cfg, &q), q));
-                        }
-                        last.clone()
-                    })
-                    .collect())
-            })
-            .collect::<Result<Vec<Vec<_>>, String>>()?;
-        Ok(Self { states })
+        let mut states = Vec::with_capacity(arms);
+        let mut commands = Vec::with_capacity(arms);
+        for name in &meta.arms[..arms] {
+            let cfg = station
+                .arms
+                .iter()
+                .find(|c| &c.name == name)
+                .ok_or_else(|| format!("arm `{name}` is not in the station config"))?;
+            let follower = series(source, name, cfg, |a| Some(a.follower.position));
+            commands.push(match actions {
+                ActionSource::Follower => follower.clone(),
+                ActionSource::Leader => {
+                    let leader = series(source, name, cfg, |a| {
+                        a.leader
+                            .as_ref()
+                            .map(|l| leader_to_follower(&l.position, &cfg.gripper))
+                    });
+                    if leader.iter().all(Option::is_none) {
+                        return Err(format!(
+                            "the action chunk is to come from the leader, but arm `{name}` has \
+                             no leader joint states"
+                        ));
+                    }
+                    leader
+                }
+            });
+            states.push(follower);
+        }
+        let lead = match actions {
+            ActionSource::Follower => 0,
+            ActionSource::Leader => 1,
+        };
+        Ok(Self {
+            states,
+            commands,
+            lead,
+        })
     }
 
     /// Every arm's proprioception at step `i`; an arm without a joint state at or before `i`
@@ -68,18 +119,21 @@ impl ArmSeries {
             .collect()
     }
 
-    /// The chunk after step `i`: per arm, the poses of steps `i+1 ..= i+horizon`, the
-    /// gripper binarised (1 open when its openness is at least ½, else 0) and the measured
-    /// joint angles. Past the episode's last step the arm holds its last state. Call after
-    /// [`Self::proprio`] succeeded for `i`.
+    /// The chunk after step `i`: per arm, the poses of steps `i+1 ..= i+horizon` of the
+    /// follower (or `i ..= i+horizon−1` of the leader, whose command at `i` is the follower's
+    /// next move), the gripper binarised (1 open when its openness is at least ½, else 0) and
+    /// the joint angles. Past the episode's last step the arm holds its last state; a leader
+    /// step before the first leader state takes the first one. Call after [`Self::proprio`]
+    /// succeeded for `i`.
     pub fn target(&self, i: usize, horizon: usize) -> ActionTarget {
-        let mut poses = Vec::with_capacity(self.states.len());
-        let mut gripper_open = Vec::with_capacity(self.states.len());
-        let mut joints = Vec::with_capacity(self.states.len());
-        for s in &self.states {
+        let mut poses = Vec::with_capacity(self.commands.len());
+        let mut gripper_open = Vec::with_capacity(self.commands.len());
+        let mut joints = Vec::with_capacity(self.commands.len());
+        for s in &self.commands {
             let last = s.len().saturating_sub(1);
+            let first = s.iter().find_map(Option::as_ref);
             let chunk: Vec<&ArmState> = (1..=horizon)
-                .filter_map(|k| s.get((i + k).min(last))?.as_ref())
+                .filter_map(|k| s.get((i + k - self.lead).min(last))?.as_ref().or(first))
                 .collect();
             poses.push(chunk.iter().map(|(p, _)| p.ee_pose_base).collect());
             gripper_open.push(

@@ -24,8 +24,9 @@ use crate::scene::step_cameras;
 ///   (depth in metres, intrinsics, `t_base_cam` from `/tf`), each arm's follower end-effector
 ///   pose (forward kinematics of the measured joints, station base frame) and gripper
 ///   openness, the episode's instruction.
-/// - Action: the follower's poses at steps `i+1 ..= i+H_a` (holding the last step past the
-///   end), grippers binarised (see `ArmSeries::target`).
+/// - Action: per `opts.actions`, the follower's poses at steps `i+1 ..= i+H_a` or the
+///   leader's at `i ..= i+H_a−1` (holding the last step past the end), grippers binarised
+///   (see `ArmSeries::target`).
 /// - Tracks: per `opts.tracks` ([`sim_tracks`], [`npz_tracks`]).
 ///
 /// A view without valid depth at a frame is kept as it is (the policy leaves it out of that
@@ -45,7 +46,7 @@ pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>,
             have.join(", ")
         )));
     }
-    let arms = ArmSeries::new(&source, opts.arms).map_err(err)?;
+    let arms = ArmSeries::new(&source, opts.arms, opts.actions).map_err(err)?;
     let front = &opts.views[0];
     let frames = camera_frames((0..source.len()).map(|i| source.step(i)), front);
     if frames.is_empty() {

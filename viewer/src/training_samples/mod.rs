@@ -14,6 +14,7 @@
 //!     track_stride: 3,
 //!     frame_stride: 1,
 //!     tracks: TrackSource::Simulator,
+//!     actions: ActionSource::Follower,
 //! };
 //! let episodes = session_episodes(&["/data/sessions/today".into()])?;
 //! let samples = load_samples(&episodes, &opts, 4)?;
@@ -50,6 +51,20 @@ pub enum TrackSource {
     },
 }
 
+/// Which joints the demonstrated action chunk is read from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ActionSource {
+    /// What the follower did: its measured joints at the next `H_a` steps.
+    #[default]
+    Follower,
+    /// What the follower was told: the leader's joints (through the teleop mapping) at this
+    /// and the next `H_a − 1` steps, the ALOHA/ACT convention. A policy trained on these
+    /// commands the follower as the demonstrator did, so its tracking lag is the
+    /// demonstration's, and with a disturbed scripted expert (`--expert-noise`) the chunk
+    /// leads back to the expert's path.
+    Leader,
+}
+
 /// How episodes become samples.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SampleOptions {
@@ -70,6 +85,8 @@ pub struct SampleOptions {
     pub frame_stride: usize,
     /// Where tracks come from.
     pub tracks: TrackSource,
+    /// Where the action chunk comes from.
+    pub actions: ActionSource,
 }
 
 impl SampleOptions {
