@@ -5,7 +5,7 @@
 //! PNGs and a summary — headless, no viewer needed.
 
 use crate::images::write_frame_pngs;
-use crate::record_cmd::{LeaderKind, RecordArgs, RobotKind, record, report_text};
+use crate::record_cmd::{RecordArgs, record, report_text};
 use crate::replay_cmd::replay_to;
 use anyhow::{Context, Result};
 use geomvla_app::policy_source::{BUILTIN_POLICY, builtin_policy};
@@ -46,22 +46,10 @@ pub fn run(
             .with_context(|| format!("clearing the previous demo session {}", session.display()))?;
     }
     let report = record(RecordArgs {
-        robot: RobotKind::Sim,
-        leader: LeaderKind::Scripted,
-        task: task.name().into(),
-        instruction: None,
-        episodes: 1,
-        out: session.clone(),
         seed,
-        rig: None,
         station: station.map(Path::to_path_buf),
-        episode_time: 60.0,
-        countdown: None,
-        reset_time: None,
-        cameras: vec![],
-        expert_noise: 0.0,
-        expert_noise_time: 0.5,
         fast: true,
+        ..RecordArgs::scripted(task.name(), session.clone())
     })?;
     let entry = report
         .episodes

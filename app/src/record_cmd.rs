@@ -95,6 +95,31 @@ pub struct RecordArgs {
     pub expert_noise_time: f64,
 }
 
+impl RecordArgs {
+    /// One episode of the scripted `task` expert on the built-in simulated station, layout seed
+    /// 0, in real time, into `out`: the command line's defaults (set fields to change them).
+    pub fn scripted(task: &str, out: PathBuf) -> Self {
+        Self {
+            robot: RobotKind::Sim,
+            leader: LeaderKind::Scripted,
+            task: task.into(),
+            instruction: None,
+            episodes: 1,
+            out,
+            seed: 0,
+            rig: None,
+            station: None,
+            episode_time: 60.0,
+            countdown: None,
+            reset_time: None,
+            cameras: Vec::new(),
+            fast: false,
+            expert_noise: 0.0,
+            expert_noise_time: 0.5,
+        }
+    }
+}
+
 fn secs(s: f64, what: &str) -> Result<u64> {
     if !(s.is_finite() && s >= 0.0) {
         bail!("--{what} must be a non-negative number of seconds, got {s}");

@@ -133,6 +133,10 @@ pub struct TrainArgs {
     /// What happens to Florence-2.
     #[arg(long, value_enum, default_value = "auto")]
     pub vlm: VlmArg,
+    /// With Florence-2 trained: keep DaViT's first K stages fixed, their output computed once
+    /// per image, and train the later stages, the projector and the encoder.
+    #[arg(long, default_value_t = 0, value_name = "K")]
+    pub vlm_frozen_stages: usize,
     /// One sample every N front-camera frames.
     #[arg(long, default_value_t = 3)]
     pub frame_stride: usize,
@@ -423,6 +427,7 @@ pub fn run(args: TrainArgs) -> Result<String> {
             checkpoint_every: args.checkpoint_every,
             freeze_vlm,
             proprio_noise_m: args.proprio_noise,
+            frozen_vision_stages: args.vlm_frozen_stages,
         };
         let weights = weights.load(&cfg)?;
         let trainer = Trainer::new(cfg, &weights, options, pretrained_vlm, &device)?;
@@ -507,6 +512,14 @@ fn finish(
         "Florence-2 holds RANDOM weights (no pretrained Florence-2 here): it is trained from scratch"
     };
     writeln!(out, "{vlm}")?;
+    if !o.freeze_vlm && o.frozen_vision_stages > 0 {
+        writeln!(
+            out,
+            "DaViT stages 0..{} fixed (their output kept per image); the later stages, \
+             projector and encoder train",
+            o.frozen_vision_stages
+        )?;
+    }
     writeln!(out, "{workers} worker thread(s) per step")?;
     eprint!("{out}");
     install_sigint();

@@ -67,6 +67,7 @@ fn overfitting_one_chunk_learns_every_step() {
         checkpoint_every: 0,
         freeze_vlm: true,
         proprio_noise_m: 0.0,
+        frozen_vision_stages: 0,
     };
     let mut trainer = Trainer::new(cfg, &init, options, false, &Device::Cpu).unwrap();
     let samples = [sample];

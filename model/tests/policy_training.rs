@@ -145,3 +145,82 @@ fn a_frozen_vlm_with_its_feature_cache_gives_the_same_loss_and_gradients() {
     }
     assert_eq!(cached.feature_cache_len(), 3);
 }
+
+/// With DaViT's first stages fixed, their kept output gives the loss and gradients of the whole
+/// VLM path; no gradient reaches the fixed stages, the later ones and the encoder still get
+/// theirs; the stem cache keeps one entry per camera image.
+#[test]
+fn fixed_first_vision_stages_keep_the_loss_and_cut_only_their_gradients() {
+    let cfg = GeomVlaConfig::preset("tiny").unwrap();
+    let vm = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    let plain = GeomVla::new(&cfg, vb).unwrap();
+    let fixed = plain.clone().with_frozen_vision_stages(2);
+    let obs = tiny_observation();
+    let ee = obs.proprio[0].ee_pose_base;
+    let h = cfg.action.horizon;
+    let target = ActionTarget {
+        poses: vec![
+            (1..=h)
+                .map(|k| Translation3::new(0.0, 0.01 * k as f64, 0.0) * ee)
+                .collect(),
+        ],
+        gripper_open: vec![vec![0.0; h]],
+        joints: Vec::new(),
+    };
+    let vars: Vec<(String, Tensor)> = vm
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+        .collect();
+    let stage_of = |name: &str| {
+        ["convs", "blocks"].iter().find_map(|part| {
+            let rest = name.strip_prefix(&format!("florence2.vision_tower.{part}."))?;
+            rest.split('.').next()?.parse::<usize>().ok()
+        })
+    };
+    for seed in [3, 4] {
+        let want = plain.action_loss(&obs, &target, seed).unwrap().total;
+        let got = fixed.action_loss(&obs, &target, seed).unwrap().total;
+        let (w, g) = (
+            want.to_scalar::<f32>().unwrap(),
+            got.to_scalar::<f32>().unwrap(),
+        );
+        assert!((w - g).abs() <= 1e-5 * w.abs(), "loss {g} against {w}");
+        let (gw, gg) = (want.backward().unwrap(), got.backward().unwrap());
+        let (mut cut, mut kept) = (0, 0);
+        for (name, t) in &vars {
+            match stage_of(name) {
+                Some(s) if s < 2 => {
+                    assert!(grad_norm(&gw, t) > 0.0, "{name} trains in the plain path");
+                    assert_eq!(grad_norm(&gg, t), 0.0, "{name} is fixed");
+                    cut += 1;
+                }
+                _ if name.starts_with("florence2.") => {
+                    let (a, b) = (grad_norm(&gw, t), grad_norm(&gg, t));
+                    assert!(
+                        (a - b).abs() <= 1e-4 * a.abs().max(1e-6),
+                        "{name}: {b} against {a}"
+                    );
+                    kept += usize::from(stage_of(name).is_some() && b > 0.0);
+                }
+                _ => {}
+            }
+        }
+        assert!(
+            cut > 0 && kept > 0,
+            "{cut} fixed, {kept} later-stage tensors with gradients"
+        );
+    }
+    assert_eq!(fixed.stem_cache_len(), obs.views.len());
+    // More stages than DaViT has are refused, naming both counts.
+    let e = plain
+        .clone()
+        .with_frozen_vision_stages(9)
+        .action_loss(&obs, &target, 0)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("4 stages") && e.contains('9'), "{e}");
+}

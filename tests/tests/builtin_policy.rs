@@ -50,20 +50,9 @@ fn the_built_in_policy_is_trained_and_beats_an_untrained_one_on_unseen_layouts()
     let dir = tempfile::tempdir().unwrap();
     let station = geomvla_recorder::station::StationConfig::builtin_sim().unwrap();
     let report = geomvla_app::record_cmd::record(geomvla_app::record_cmd::RecordArgs {
-        robot: geomvla_app::record_cmd::RobotKind::Sim,
-        leader: geomvla_app::record_cmd::LeaderKind::Scripted,
-        task: "stack_blocks".into(),
-        instruction: None,
-        episodes: 1,
-        out: dir.path().join("session"),
         seed: 1000,
-        rig: None,
-        station: None,
-        episode_time: 60.0,
-        countdown: None,
-        reset_time: None,
-        cameras: vec![],
         fast: true,
+        ..geomvla_app::record_cmd::RecordArgs::scripted("stack_blocks", dir.path().join("session"))
     })
     .unwrap();
     let episode = dir.path().join("session").join(&report.episodes[0].file);

@@ -183,20 +183,11 @@ fn debug_screen_with_a_tiny_model() {
 fn a_recorded_episode_opens_with_its_prediction_error_and_goes_to_rerun() {
     let dir = tempfile::tempdir().unwrap();
     let report = geomvla_app::record_cmd::record(geomvla_app::record_cmd::RecordArgs {
-        robot: geomvla_app::record_cmd::RobotKind::Sim,
-        leader: geomvla_app::record_cmd::LeaderKind::Scripted,
-        task: "stack_blocks".into(),
-        instruction: None,
-        episodes: 1,
-        out: dir.path().join("session"),
         seed: 2,
-        rig: None,
         station: Some(write_small_station(dir.path())),
         episode_time: 0.4,
-        countdown: None,
-        reset_time: None,
-        cameras: vec![],
         fast: true,
+        ..geomvla_app::record_cmd::RecordArgs::scripted("stack_blocks", dir.path().join("session"))
     })
     .unwrap();
     let episode = dir.path().join("session").join(&report.episodes[0].file);

@@ -67,22 +67,8 @@ impl CollectScreen {
             .collect();
         let mut screen = Self {
             args: RecordArgs {
-                robot: RobotKind::Sim,
-                leader: LeaderKind::Scripted,
-                task: Task::StackBlocks.name().into(),
-                instruction: None,
                 episodes: 3,
-                out: PathBuf::from("geomvla-session"),
-                seed: 0,
-                rig: None,
-                station: None,
-                episode_time: 60.0,
-                countdown: None,
-                reset_time: None,
-                cameras: Vec::new(),
-                expert_noise: 0.0,
-                expert_noise_time: 0.5,
-                fast: false,
+                ..RecordArgs::scripted(Task::StackBlocks.name(), PathBuf::from("geomvla-session"))
             },
             rig_path: String::new(),
             station_path: String::new(),

@@ -306,12 +306,31 @@ impl Davit {
         Ok(Self { convs, blocks })
     }
 
-    /// `(B, 3, S, S)` normalised pixels → `(B, G, G, C_last)` final-stage features.
-    pub fn forward(&self, pixel_values: &Tensor) -> Result<Tensor> {
-        let mut x = pixel_values.permute((0, 2, 3, 1))?.contiguous()?;
-        for (conv, pairs) in self.convs.iter().zip(&self.blocks) {
-            x = conv.forward(&x)?;
-            for (spatial, channel) in pairs {
+    /// Stages.
+    pub fn stages(&self) -> usize {
+        self.convs.len()
+    }
+
+    /// `(B, 3, S, S)` normalised pixels → the channel-last `(B, H, W, C)` input of stage `k`
+    /// (the output of stages `0..k`; `k = 0`: the pixels themselves).
+    pub fn forward_until(&self, pixel_values: &Tensor, k: usize) -> Result<Tensor> {
+        let x = pixel_values.permute((0, 2, 3, 1))?.contiguous()?;
+        self.run_stages(x, 0..k)
+    }
+
+    /// The input of stage `k` ([`Self::forward_until`]) → `(B, G, G, C_last)` final-stage
+    /// features: stages `k..`.
+    pub fn forward_from(&self, x: &Tensor, k: usize) -> Result<Tensor> {
+        self.run_stages(x.clone(), k..self.stages())
+    }
+
+    fn run_stages(&self, mut x: Tensor, stages: std::ops::Range<usize>) -> Result<Tensor> {
+        if stages.end > self.stages() {
+            candle_core::bail!("DaViT has {} stages, not {}", self.stages(), stages.end);
+        }
+        for stage in stages {
+            x = self.convs[stage].forward(&x)?;
+            for (spatial, channel) in &self.blocks[stage] {
                 x = channel.forward(&spatial.forward(&x)?)?;
             }
         }

@@ -82,12 +82,29 @@ impl Florence2Encoder {
 
     /// `(B, 3, S, S)` normalised pixels → `(B, G, G, C)` DaViT features (before projection).
     pub fn vision_features(&self, pixel_values: &Tensor) -> Result<Tensor> {
+        self.vision
+            .forward_from(&self.vision_stem(pixel_values, 0)?, 0)
+    }
+
+    /// DaViT stages.
+    pub fn vision_stages(&self) -> usize {
+        self.vision.stages()
+    }
+
+    /// `(B, 3, S, S)` normalised pixels → the channel-last input of DaViT stage `k` (the
+    /// output of its first `k` stages), to be finished by [`Self::encode_image_from`].
+    pub fn vision_stem(&self, pixel_values: &Tensor, k: usize) -> Result<Tensor> {
         let (_, c, h, w) = pixel_values.dims4()?;
         let s = self.cfg.image_size;
         if c != 3 || h != s || w != s {
             candle_core::bail!("expected pixel values (B, 3, {s}, {s}), got (_, {c}, {h}, {w})");
         }
-        self.vision.forward(pixel_values)
+        self.vision.forward_until(pixel_values, k)
+    }
+
+    /// [`Self::encode_image`] from the input of DaViT stage `k` ([`Self::vision_stem`]).
+    pub fn encode_image_from(&self, stem: &Tensor, k: usize) -> Result<Tensor> {
+        self.projector.forward(&self.vision.forward_from(stem, k)?)
     }
 
     /// `(B, 3, S, S)` normalised pixels → `(B, 1+P, D)`: pooled token first, then P patch

@@ -12,11 +12,13 @@ mod params;
 mod pixel_cache;
 mod prediction;
 mod stage;
+mod stem_cache;
 mod text;
 mod training;
 
 pub use feature_cache::FeatureCache;
 pub use pixel_cache::PixelCache;
+pub use stem_cache::StemCache;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -44,7 +46,7 @@ use crate::florence2::{Florence2Encoder, preprocess_image};
 use crate::joint::{JOINT_SCALE, JOINTS_PER_ARM, JointConditioning, JointDenoiser};
 use crate::lifting::{LiftedGrid, lift_grid};
 use crate::motion::MotionFusion;
-use crate::observation::Observation;
+use crate::observation::{CameraView, Observation};
 use crate::trajectory::TrajectoryDenoiser;
 use stage::MotionStage;
 
@@ -141,6 +143,10 @@ pub struct GeomVla {
     joint: Option<JointDenoiser>,
     tokenizer: TextTokenizer,
     frozen_vlm: bool,
+    /// With a trained VLM, DaViT stages `0..frozen_vision_stages` are fixed and their output
+    /// kept per image by `stem_cache`.
+    frozen_vision_stages: usize,
+    stem_cache: Option<Arc<StemCache>>,
     pixel_cache: Option<Arc<PixelCache>>,
     feature_cache: Option<Arc<FeatureCache>>,
 }
@@ -254,6 +260,8 @@ impl GeomVla {
             action,
             joint,
             frozen_vlm: false,
+            frozen_vision_stages: 0,
+            stem_cache: None,
             pixel_cache: None,
             feature_cache: None,
         })
@@ -266,12 +274,28 @@ impl GeomVla {
         self
     }
 
+    /// Keeps DaViT's first `stages` stages fixed while the rest of Florence-2 trains: their
+    /// output is computed once per camera image and kept (like [`GeomVla::with_pixel_cache`],
+    /// for training), and no gradient reaches them. 0: none fixed. A frozen VLM
+    /// ([`GeomVla::with_frozen_vlm`]) overrides it. More stages than DaViT has is an error at
+    /// the first step.
+    pub fn with_frozen_vision_stages(mut self, stages: usize) -> Self {
+        self.frozen_vision_stages = stages;
+        self.stem_cache = (stages > 0).then(|| Arc::new(StemCache::default()));
+        self
+    }
+
     /// With a frozen VLM ([`GeomVla::with_frozen_vlm`]), keeps Florence-2's tokens of every
     /// observation for the next time it is seen (training): a step then runs the denoisers
     /// only. Without a frozen VLM the cache is not used (the tokens change every step).
     pub fn with_feature_cache(mut self) -> Self {
         self.feature_cache = Some(Arc::new(FeatureCache::default()));
         self
+    }
+
+    /// Camera images held by the stem cache (0 without one).
+    pub fn stem_cache_len(&self) -> usize {
+        self.stem_cache.as_ref().map_or(0, |c| c.len())
     }
 
     /// Observations held by the feature cache (0 without one).
@@ -564,18 +588,34 @@ impl GeomVla {
                 "encode_vlm: views {views:?} must start with the front view 0"
             ))));
         }
-        let pixels = views
-            .iter()
-            .map(|&i| {
-                let v = &obs.views[i];
-                match &self.pixel_cache {
-                    Some(cache) => cache.pixels(v, s, dev),
-                    None => preprocess_image(&v.rgb, v.width, v.height, s, dev),
-                }
-            })
-            .collect::<candle_core::Result<Vec<_>>>()?;
+        let pixels = |v: &CameraView| match &self.pixel_cache {
+            Some(cache) => cache.pixels(v, s, dev),
+            None => preprocess_image(&v.rgb, v.width, v.height, s, dev),
+        };
+        let image = match (&self.stem_cache, self.frozen_vlm) {
+            (Some(cache), false) => {
+                let k = self.frozen_vision_stages;
+                let stems = views
+                    .iter()
+                    .map(|&i| {
+                        let v = &obs.views[i];
+                        cache.get_or_compute(v, || {
+                            self.florence.vision_stem(&pixels(v)?.unsqueeze(0)?, k)
+                        })
+                    })
+                    .collect::<candle_core::Result<Vec<_>>>()?;
+                self.florence
+                    .encode_image_from(&Tensor::cat(&stems, 0)?, k)?
+            }
+            _ => {
+                let pixels = views
+                    .iter()
+                    .map(|&i| pixels(&obs.views[i]))
+                    .collect::<candle_core::Result<Vec<_>>>()?;
+                self.florence.encode_image(&Tensor::stack(&pixels, 0)?)?
+            }
+        };
         let views = views.len();
-        let image = self.florence.encode_image(&Tensor::stack(&pixels, 0)?)?;
         let n_img = image.dim(1)?;
         let max_text = fcfg.text.max_position_embeddings.saturating_sub(n_img);
         let ids = self

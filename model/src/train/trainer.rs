@@ -62,8 +62,16 @@ impl Stage {
     }
 
     /// Whether variable `name` is trained in this stage.
-    fn trains(&self, name: &str, freeze_vlm: bool) -> bool {
+    fn trains(&self, name: &str, freeze_vlm: bool, frozen_vision_stages: usize) -> bool {
         if freeze_vlm && name.starts_with("florence2.") {
+            return false;
+        }
+        let fixed_stage = ["convs", "blocks"].iter().any(|part| {
+            name.strip_prefix(&format!("florence2.vision_tower.{part}."))
+                .and_then(|rest| rest.split('.').next()?.parse::<usize>().ok())
+                .is_some_and(|stage| stage < frozen_vision_stages)
+        });
+        if fixed_stage {
             return false;
         }
         match self {
@@ -106,6 +114,11 @@ pub struct TrainOptions {
     /// them from a pose a little off the demonstration. 0 (the default): none.
     #[serde(default)]
     pub proprio_noise_m: f64,
+    /// With the VLM trained, DaViT's first this many stages stay fixed and their output is
+    /// computed once per image (`GeomVla::with_frozen_vision_stages`); the later stages,
+    /// projector and encoder train. 0 (the default): all of Florence-2 trains.
+    #[serde(default)]
+    pub frozen_vision_stages: usize,
 }
 
 impl TrainOptions {
@@ -372,6 +385,13 @@ impl Trainer {
         device: &Device,
     ) -> Result<Self, TrainError> {
         options.validate()?;
+        let stages = cfg.florence2.vision.depths.len();
+        if options.frozen_vision_stages > stages {
+            return Err(TrainError::Options(format!(
+                "{} frozen vision stages: Florence-2's DaViT has {stages}",
+                options.frozen_vision_stages
+            )));
+        }
         let varmap = VarMap::new();
         let model = GeomVla::new(
             &cfg,
@@ -379,9 +399,12 @@ impl Trainer {
         )?
         .with_frozen_vlm(options.freeze_vlm);
         // A frozen VLM's tokens are kept whole, so its resized pixels are needed only once;
-        // a trained one re-encodes every step from the kept pixels.
+        // with fixed first DaViT stages their output is kept instead; a VLM trained whole
+        // re-encodes every step from the kept pixels.
         let model = if options.freeze_vlm {
             model.with_feature_cache()
+        } else if options.frozen_vision_stages > 0 {
+            model.with_frozen_vision_stages(options.frozen_vision_stages)
         } else {
             model.with_pixel_cache()
         };
@@ -732,7 +755,11 @@ fn trainable(varmap: &VarMap, options: &TrainOptions) -> Vec<(String, Var)> {
         .lock()
         .expect("varmap lock")
         .iter()
-        .filter(|(k, _)| options.stage.trains(k, options.freeze_vlm))
+        .filter(|(k, _)| {
+            options
+                .stage
+                .trains(k, options.freeze_vlm, options.frozen_vision_stages)
+        })
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
     v.sort_by(|a, b| a.0.cmp(&b.0));
@@ -803,6 +830,34 @@ mod tests {
     use super::*;
     use crate::observation::ArmProprio;
     use nalgebra::{Isometry3, Vector3};
+
+    #[test]
+    fn fixed_vision_stages_leave_only_the_later_ones_and_the_rest_trained() {
+        let p = Stage::Policy;
+        for (name, fixed) in [
+            ("florence2.vision_tower.convs.0.proj.weight", true),
+            (
+                "florence2.vision_tower.blocks.1.0.spatial_block.ffn.fc1.weight",
+                true,
+            ),
+            ("florence2.vision_tower.convs.2.proj.weight", false),
+            (
+                "florence2.vision_tower.blocks.12.0.spatial_block.ffn.fc1.weight",
+                false,
+            ),
+            ("florence2.image_projection", false),
+            (
+                "florence2.language_model.model.encoder.layers.0.fc1.weight",
+                false,
+            ),
+            ("action.head.weight", false),
+        ] {
+            assert_eq!(p.trains(name, false, 2), !fixed, "{name}");
+            assert!(p.trains(name, false, 0), "{name}");
+        }
+        assert!(!p.trains("florence2.image_projection", true, 0));
+        assert!(!Stage::Trajectory.trains("action.head.weight", false, 2));
+    }
 
     #[test]
     fn proprio_noise_moves_only_the_positions_by_sigma_and_depends_on_the_seed() {
