@@ -317,6 +317,16 @@ fn new_run(args: &TrainArgs, stage: Stage) -> Result<(GeomVlaConfig, InitWeights
                     meta.model.preset
                 );
             }
+            if ablation.uses_trajectory() && !meta.model.ablation.uses_trajectory() {
+                bail!(
+                    "{}: --init is a `{}` checkpoint, which has no trajectory denoiser for \
+                     --ablation {}; give --ablation {} to continue it",
+                    dir.join(checkpoint::CONFIG_FILE).display(),
+                    meta.model.ablation.name(),
+                    ablation.name(),
+                    meta.model.ablation.name()
+                );
+            }
             let mut cfg = meta.model.with_ablation(ablation);
             let new_joint = args.joint_angles && cfg.joint.is_none();
             if new_joint {

@@ -1,6 +1,7 @@
 //! `geomvla train` refuses bad input with an error naming the file, and leaves nothing that
 //! looks like a finished checkpoint: an empty session directory, episodes without a view the
-//! preset needs, `--init` from another preset, a corrupt SpatialTrackerV2 `.npz`.
+//! preset needs, `--init` from another preset or from a w/o-motion checkpoint for the full
+//! model, a corrupt SpatialTrackerV2 `.npz`.
 
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
@@ -90,6 +91,30 @@ fn bad_training_input_is_named_and_writes_no_checkpoint() {
     ]);
     assert!(
         e.contains("config.json") && e.contains("`tiny`") && e.contains("`sim`"),
+        "{e}"
+    );
+    no_checkpoint(&out);
+
+    // --init from a w/o-motion checkpoint (no trajectory denoiser) for the full model.
+    let wo = tmp.path().join("tiny_wo");
+    let cfg = geomvla_model::config::GeomVlaConfig::preset("tiny")
+        .unwrap()
+        .with_ablation(geomvla_model::config::Ablation::WithoutMotion);
+    geomvla_model::checkpoint::init_random_config(&cfg, 0, &wo).unwrap();
+    let e = train(&[
+        "--stage",
+        "policy",
+        "--init",
+        wo.to_str().unwrap(),
+        "--data",
+        s,
+        "--out",
+        o,
+    ]);
+    assert!(
+        e.contains("config.json")
+            && e.contains("no trajectory denoiser")
+            && e.contains("--ablation without_motion"),
         "{e}"
     );
     no_checkpoint(&out);
