@@ -19,7 +19,7 @@ use geomvla_viewer::rerun_log::{
 use geomvla_viewer::training_samples::{ActionSource, TrackSource, session_episodes};
 use serde_json::{Value, json};
 
-use crate::train_cmd::samples_for;
+use crate::train_data::samples_for;
 
 /// A target point counts as moving when it ends this far from its anchor, metres.
 pub const MOVING_THRESHOLD_M: f64 = 0.01;

@@ -8,3 +8,4 @@ pub mod policy_source;
 pub mod record_cmd;
 pub mod sim_cmd;
 pub mod train_cmd;
+pub mod train_data;
