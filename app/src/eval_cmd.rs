@@ -33,6 +33,10 @@ pub enum EvalCommand {
     Traj(EvalDataArgs),
     /// Replay action errors (mm, degrees, gripper) on held-out episodes.
     Actions(EvalDataArgs),
+    /// Does the policy look? Each held-out episode's views swapped in for another's at the
+    /// same sample index: how far the chunk's endpoint moves, against how far the
+    /// demonstrations differ.
+    Views(EvalDataArgs),
 }
 
 /// `geomvla eval sim`.
@@ -62,7 +66,7 @@ pub struct EvalSimArgs {
     pub rerun: Option<SinkSpec>,
 }
 
-/// `geomvla eval traj` / `eval actions`.
+/// `geomvla eval traj` / `eval actions` / `eval views`.
 #[derive(Args, Debug)]
 pub struct EvalDataArgs {
     /// Checkpoint directory (default: the built-in trained `sim` policy).
@@ -71,7 +75,7 @@ pub struct EvalDataArgs {
     /// Held-out session directories (or episode files).
     #[arg(long = "data", value_name = "DIR", required = true)]
     pub data: Vec<PathBuf>,
-    /// `traj`: one sample every N front-camera frames.
+    /// `traj`, `views`: one sample every N front-camera frames.
     #[arg(long, default_value_t = 9)]
     pub frame_stride: usize,
     /// Seed of the flow noise.
@@ -89,6 +93,7 @@ pub fn run(command: EvalCommand) -> Result<String> {
         EvalCommand::Sim(a) => eval_sim(&a)?,
         EvalCommand::Traj(a) => eval_traj(&a)?,
         EvalCommand::Actions(a) => eval_actions(&a)?,
+        EvalCommand::Views(a) => crate::eval_views::eval_views(&a)?,
     };
     Ok(serde_json::to_string_pretty(&v)? + "\n")
 }

@@ -2,6 +2,7 @@
 //! cross-crate tests): the recorder set-up, training and evaluation, and the eframe app.
 
 pub mod eval_cmd;
+pub mod eval_views;
 pub mod gui;
 pub mod images;
 pub mod policy_source;

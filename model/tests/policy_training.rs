@@ -25,6 +25,28 @@ fn grad_norm(grads: &candle_core::backprop::GradStore, t: &Tensor) -> f32 {
     })
 }
 
+/// A chunk of `h` steps from `ee`, step `k` moved by `k·step` metres, the gripper open where
+/// `open(k)` (0-based).
+fn straight_chunk(
+    ee: Isometry3<f64>,
+    h: usize,
+    step: [f64; 3],
+    open: impl Fn(usize) -> bool,
+) -> ActionTarget {
+    ActionTarget {
+        poses: vec![
+            (1..=h)
+                .map(|k| {
+                    let k = k as f64;
+                    Translation3::new(step[0] * k, step[1] * k, step[2] * k) * ee
+                })
+                .collect(),
+        ],
+        gripper_open: vec![(0..h).map(|k| if open(k) { 1.0 } else { 0.0 }).collect()],
+        joints: Vec::new(),
+    }
+}
+
 #[test]
 fn action_loss_trains_every_stage_of_the_policy() {
     let cfg = GeomVlaConfig::preset("tiny").unwrap();
@@ -33,15 +55,7 @@ fn action_loss_trains_every_stage_of_the_policy() {
     let obs = tiny_observation();
     let ee = obs.proprio[0].ee_pose_base;
     let h = cfg.action.horizon;
-    let target = ActionTarget {
-        poses: vec![
-            (1..=h)
-                .map(|k| Translation3::new(0.01 * k as f64, 0.0, -0.01 * k as f64) * ee)
-                .collect::<Vec<Isometry3<f64>>>(),
-        ],
-        gripper_open: vec![(0..h).map(|k| if k < h / 2 { 1.0 } else { 0.0 }).collect()],
-        joints: Vec::new(),
-    };
+    let target = straight_chunk(ee, h, [0.01, 0.0, -0.01], |k| k < h / 2);
     let vars = |prefix: &str| -> Vec<(String, Tensor)> {
         vm.data()
             .lock()
@@ -108,15 +122,7 @@ fn a_frozen_vlm_with_its_feature_cache_gives_the_same_loss_and_gradients() {
     let obs = tiny_observation();
     let ee = obs.proprio[0].ee_pose_base;
     let h = cfg.action.horizon;
-    let target = ActionTarget {
-        poses: vec![
-            (1..=h)
-                .map(|k| Translation3::new(0.01 * k as f64, 0.0, 0.0) * ee)
-                .collect(),
-        ],
-        gripper_open: vec![vec![1.0; h]],
-        joints: Vec::new(),
-    };
+    let target = straight_chunk(ee, h, [0.01, 0.0, 0.0], |_| true);
     let mut other_image = obs.clone();
     other_image.views[1].rgb[7] ^= 1;
     let mut other_text = obs.clone();
@@ -159,15 +165,7 @@ fn fixed_first_vision_stages_keep_the_loss_and_cut_only_their_gradients() {
     let obs = tiny_observation();
     let ee = obs.proprio[0].ee_pose_base;
     let h = cfg.action.horizon;
-    let target = ActionTarget {
-        poses: vec![
-            (1..=h)
-                .map(|k| Translation3::new(0.0, 0.01 * k as f64, 0.0) * ee)
-                .collect(),
-        ],
-        gripper_open: vec![vec![0.0; h]],
-        joints: Vec::new(),
-    };
+    let target = straight_chunk(ee, h, [0.0, 0.01, 0.0], |_| false);
     let vars: Vec<(String, Tensor)> = vm
         .data()
         .lock()
