@@ -157,6 +157,17 @@ fn inputs(arms: usize, dev: &Device) -> Result<Inputs> {
     })
 }
 
+/// The context of `net` for `x`, no scene mask.
+fn prepared(net: &ActionDenoiser, x: &Inputs) -> Result<ActionContext> {
+    net.prepare(ActionConditioning {
+        scene: &x.scene,
+        scene_positions: &x.scene_pos,
+        scene_valid: None,
+        language: &x.lang,
+        proprio: &x.proprio,
+    })
+}
+
 /// A new denoiser of `c` and its context for `x`, no scene mask.
 fn fresh_and_prepared(
     c: &ActionConfig,
@@ -168,13 +179,7 @@ fn fresh_and_prepared(
         16,
         VarBuilder::from_varmap(&VarMap::new(), DType::F32, dev),
     )?;
-    let ctx = net.prepare(ActionConditioning {
-        scene: &x.scene,
-        scene_positions: &x.scene_pos,
-        scene_valid: None,
-        language: &x.lang,
-        proprio: &x.proprio,
-    })?;
+    let ctx = prepared(&net, x)?;
     Ok((net, ctx))
 }
 
@@ -186,13 +191,7 @@ fn every_parameter_gets_a_gradient_from_the_action_loss() -> Result<()> {
         let vm = VarMap::new();
         let net = ActionDenoiser::new(&c, 16, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
         let x = inputs(2, &dev)?;
-        let ctx = net.prepare(ActionConditioning {
-            scene: &x.scene,
-            scene_positions: &x.scene_pos,
-            scene_valid: None,
-            language: &x.lang,
-            proprio: &x.proprio,
-        })?;
+        let ctx = prepared(&net, &x)?;
         let t = c.tokens();
         let target =
             (Tensor::arange(0f32, (2 * t * 9) as f32, &dev)?.reshape((2, t, 9))? * 0.3)?.sin()?;
@@ -206,13 +205,7 @@ fn every_parameter_gets_a_gradient_from_the_action_loss() -> Result<()> {
         let loss = net.loss(&target, &grip, &noise, &tau, &ctx)?;
         let mut sgd = SGD::new(vm.all_vars(), 0.05)?;
         sgd.backward_step(&loss.total)?;
-        let ctx = net.prepare(ActionConditioning {
-            scene: &x.scene,
-            scene_positions: &x.scene_pos,
-            scene_valid: None,
-            language: &x.lang,
-            proprio: &x.proprio,
-        })?;
+        let ctx = prepared(&net, &x)?;
         let loss = net.loss(&target, &grip, &noise, &tau, &ctx)?;
         let total = loss.total.to_scalar::<f32>()?;
         assert!(total.is_finite() && total > 0.0);
@@ -328,13 +321,7 @@ fn masked_scene_tokens_cannot_change_the_chunk() -> Result<()> {
         lang: x.lang.narrow(0, 1, 1)?.contiguous()?,
         proprio: x.proprio.narrow(0, 1, 1)?.contiguous()?,
     };
-    let ctx = net.prepare(ActionConditioning {
-        scene: &x1.scene,
-        scene_positions: &x1.scene_pos,
-        scene_valid: None,
-        language: &x1.lang,
-        proprio: &x1.proprio,
-    })?;
+    let ctx = prepared(&net, &x1)?;
     let noise = (Tensor::arange(0f32, 54.0, &dev)?.reshape((2, 3, 9))? * 0.37)?.sin()?;
     let s = net.sample(&noise.narrow(0, 1, 1)?.contiguous()?, &ctx, 3)?;
     let left_out = Tensor::cat(&[s.actions, s.gripper_logit.unsqueeze(2)?], 2)?;
