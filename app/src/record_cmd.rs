@@ -153,12 +153,6 @@ pub fn recorder(
     if args.expert_noise != 0.0 && !scripted {
         bail!("--expert-noise is only for --leader scripted (it disturbs the scripted expert)");
     }
-    if !(args.expert_noise.is_finite() && args.expert_noise >= 0.0) {
-        bail!(
-            "--expert-noise must be a non-negative number of radians, got {}",
-            args.expert_noise
-        );
-    }
     if args.fast && !scripted {
         bail!("--fast is only for --robot sim --leader scripted (teleop runs in real time)");
     }
@@ -203,7 +197,8 @@ pub fn recorder(
     let leader: Box<dyn Leader> = match args.leader {
         LeaderKind::Scripted => {
             let leader = ScriptedLeader::new(sim_task.expect("checked: sim robot"), gripper);
-            Box::new(if args.expert_noise > 0.0 {
+            // Any value but 0 builds the disturbance, which refuses a negative or non-finite one.
+            Box::new(if args.expert_noise != 0.0 {
                 leader.with_disturbance(
                     Disturbance::new(args.expert_noise, args.expert_noise_time, args.seed)
                         .map_err(|e| anyhow::anyhow!("--expert-noise: {e}"))?,
