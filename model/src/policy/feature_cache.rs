@@ -3,10 +3,8 @@
 //! the instruction, so a training step need not run the vision tower and the encoder again:
 //! what is left is the denoisers.
 
-use std::collections::HashMap;
-use std::sync::Mutex;
-
 use super::VlmFeatures;
+use super::content_cache::ContentCache;
 use super::pixel_cache::content_hash;
 use crate::observation::Observation;
 
@@ -17,7 +15,7 @@ type Key = (Vec<(usize, u32, u32, u64)>, u64);
 /// Frozen-VLM features by observation content.
 #[derive(Debug, Default)]
 pub struct FeatureCache {
-    features: Mutex<HashMap<Key, VlmFeatures>>,
+    features: ContentCache<Key, VlmFeatures>,
 }
 
 /// The key of encoding `views` of `obs`.
@@ -40,29 +38,16 @@ impl FeatureCache {
         views: &[usize],
         encode: impl FnOnce() -> Result<VlmFeatures, E>,
     ) -> Result<VlmFeatures, E> {
-        let key = key(obs, views);
-        if let Some(hit) = self.lock().get(&key) {
-            return Ok(hit.clone());
-        }
-        let features = encode()?;
-        self.lock().insert(key, features.clone());
-        Ok(features)
+        self.features.get_or_compute(key(obs, views), encode)
     }
 
     /// Observations held.
     pub fn len(&self) -> usize {
-        self.lock().len()
+        self.features.len()
     }
 
     /// Whether none is held.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
-    }
-
-    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<Key, VlmFeatures>> {
-        // A panic while holding the lock leaves the map as it was: use it.
-        self.features
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 }

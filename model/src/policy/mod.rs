@@ -7,6 +7,7 @@
 //! tokens; the 3D action denoiser Euler-samples the action chunk. The trajectories shown to the
 //! user are fully denoised separately (`display_ms`).
 
+mod content_cache;
 mod feature_cache;
 mod params;
 mod pixel_cache;

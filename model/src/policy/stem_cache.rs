@@ -4,11 +4,9 @@
 //! most of the vision tower's cost, then run once per image. Images are keyed by their size
 //! and a 64-bit hash of their bytes.
 
-use std::collections::HashMap;
-use std::sync::Mutex;
-
 use candle_core::{Result, Tensor};
 
+use super::content_cache::ContentCache;
 use super::pixel_cache::content_hash;
 use crate::observation::CameraView;
 
@@ -18,7 +16,7 @@ type Key = (u32, u32, u64);
 /// Detached stage outputs `(1, H, W, C)` by image content.
 #[derive(Debug, Default)]
 pub struct StemCache {
-    stems: Mutex<HashMap<Key, Tensor>>,
+    stems: ContentCache<Key, Tensor>,
 }
 
 impl StemCache {
@@ -29,28 +27,16 @@ impl StemCache {
         compute: impl FnOnce() -> Result<Tensor>,
     ) -> Result<Tensor> {
         let key = (view.width, view.height, content_hash(&view.rgb));
-        if let Some(hit) = self.lock().get(&key) {
-            return Ok(hit.clone());
-        }
-        let stem = compute()?.detach();
-        self.lock().insert(key, stem.clone());
-        Ok(stem)
+        self.stems.get_or_compute(key, || Ok(compute()?.detach()))
     }
 
     /// Images held.
     pub fn len(&self) -> usize {
-        self.lock().len()
+        self.stems.len()
     }
 
     /// Whether none is held.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
-    }
-
-    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<Key, Tensor>> {
-        // A panic while holding the lock leaves the map as it was: use it.
-        self.stems
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 }
