@@ -198,7 +198,10 @@ fn run(cli: Cli) -> Result<()> {
         Command::Record(args) => print!("{}", record_cmd::run(args)?),
         Command::Replay(args) => print!("{}", replay_cmd::run(args)?),
         Command::Run(args) => print!("{}", run_cmd::run(args)?),
-        Command::Train(args) => print!("{}", train_cmd::run(args)?),
+        Command::Train(args) => {
+            train_cmd::share_cores(&args);
+            print!("{}", train_cmd::run(args)?)
+        }
         Command::Export { command } => print!("{}", export_cmd::run(command)?),
         Command::Eval { command } => print!("{}", eval_cmd::run(command)?),
         Command::Inspect { path, recover } => {
