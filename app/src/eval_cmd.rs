@@ -55,9 +55,14 @@ pub struct EvalSimArgs {
     /// Give up an episode after this many control steps.
     #[arg(long, default_value_t = 900)]
     pub max_steps: usize,
-    /// Steps of each action chunk executed before the next query (default: all).
+    /// Steps of each action chunk executed before the next query (default: all; one with
+    /// `--temporal-ensemble`).
     #[arg(long)]
     pub execute: Option<usize>,
+    /// Temporal ensembling (ACT): query every `--execute` steps and command the weighted
+    /// mean of the overlapping chunks' predictions, the `i`-th oldest weighted `exp(−M·i)`.
+    #[arg(long, value_name = "M", value_parser = ensemble_decay)]
+    pub temporal_ensemble: Option<f64>,
     /// Station TOML (default: the built-in simulated station).
     #[arg(long)]
     pub station: Option<PathBuf>,
@@ -85,6 +90,14 @@ pub struct EvalDataArgs {
     /// instruction of another simulated task).
     #[arg(long)]
     pub mismatched: Option<String>,
+}
+
+/// `--temporal-ensemble M`: a finite decay, at least 0.
+pub fn ensemble_decay(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(m) if m.is_finite() && m >= 0.0 => Ok(m),
+        _ => Err(format!("the decay must be a finite number ≥ 0, got `{s}`")),
+    }
 }
 
 /// Runs an eval command; returns the JSON to print.
@@ -131,6 +144,7 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
         seed: a.seed,
         max_steps: a.max_steps,
         execute: a.execute,
+        ensemble: a.temporal_ensemble,
         cloud_stride: geomvla_viewer::scene::DEFAULT_CLOUD_STRIDE,
     };
     let outcomes = run_sim(
@@ -171,6 +185,7 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
         "seeds": [a.seed, a.seed + a.episodes as u64 - 1],
         "max_steps": a.max_steps,
         "execute": a.execute,
+        "temporal_ensemble": a.temporal_ensemble,
         "successes": ok,
         "episodes": outcomes.len(),
         "success_rate": ok as f64 / outcomes.len().max(1) as f64,

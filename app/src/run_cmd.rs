@@ -51,9 +51,14 @@ pub struct RunArgs {
     /// Give up an episode after this many control steps.
     #[arg(long, default_value_t = 1500)]
     pub max_steps: usize,
-    /// Steps of each action chunk executed before the next query (default: all).
+    /// Steps of each action chunk executed before the next query (default: all; one with
+    /// `--temporal-ensemble`).
     #[arg(long)]
     pub execute: Option<usize>,
+    /// Temporal ensembling (ACT): query every `--execute` steps and command the weighted
+    /// mean of the overlapping chunks' predictions, the `i`-th oldest weighted `exp(−M·i)`.
+    #[arg(long, value_name = "M", value_parser = geomvla_app::eval_cmd::ensemble_decay)]
+    pub temporal_ensemble: Option<f64>,
     /// Rerun sink: spawn, connect[=URL], save=FILE.rrd (or FILE.rrd), serve.
     #[arg(long, default_value = "spawn")]
     pub rerun: SinkSpec,
@@ -96,6 +101,7 @@ pub fn run(args: RunArgs) -> Result<String> {
         seed: args.seed,
         max_steps: args.max_steps,
         execute: args.execute,
+        ensemble: args.temporal_ensemble,
         cloud_stride: args.cloud_stride,
     };
     let report = |o: &EpisodeOutcome| {

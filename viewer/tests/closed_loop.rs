@@ -151,10 +151,6 @@ impl Robot for Probe {
 }
 
 fn run_probe(probe: &mut Probe, steps: usize, execute: usize) -> EpisodeOutcome {
-    let dir = tempfile::tempdir().unwrap();
-    let policy = PolicyRunner::load(tiny_checkpoint(dir.path())).unwrap();
-    let station = small_station();
-    let mut frames = SimFrames::default();
     let options = RunOptions {
         episodes: 1,
         seed: 4,
@@ -162,6 +158,14 @@ fn run_probe(probe: &mut Probe, steps: usize, execute: usize) -> EpisodeOutcome 
         execute: Some(execute),
         ..RunOptions::default()
     };
+    run_probe_with(probe, &options)
+}
+
+fn run_probe_with(probe: &mut Probe, options: &RunOptions) -> EpisodeOutcome {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = PolicyRunner::load(tiny_checkpoint(dir.path())).unwrap();
+    let station = small_station();
+    let mut frames = SimFrames::default();
     let mut r = LoopRobot {
         robot: probe,
         frames: &mut frames,
@@ -173,7 +177,7 @@ fn run_probe(probe: &mut Probe, steps: usize, execute: usize) -> EpisodeOutcome 
         &mut r,
         &policy,
         None,
-        &options,
+        options,
         Task::StackBlocks.instruction(),
         4,
         &mut 0,
@@ -235,6 +239,63 @@ fn every_command_of_the_closed_loop_stays_within_the_followers_limits_and_step()
     }
     // The world was told exactly that (its own, wider limits left it as it was).
     assert_eq!(probe.inner.world().unwrap().arms[0].target, prev);
+}
+
+/// Temporal ensembling queries the policy at every step. With a decay so large that newer
+/// chunks weigh nothing it follows the oldest chunk: its commands over the first chunk are
+/// those of executing that chunk whole. With no decay it averages in the newer chunks.
+#[test]
+fn temporal_ensembling_queries_every_step_and_weights_the_oldest_chunk_first() {
+    let station = small_station();
+    let run = |execute: Option<usize>, ensemble: Option<f64>, steps: usize| {
+        let inner = SimRobot::new(station.clone(), Task::StackBlocks, 4);
+        let limits = inner.limits();
+        let mut probe = Probe {
+            inner,
+            limits,
+            commands: Vec::new(),
+            nan_reads_after: None,
+        };
+        let options = RunOptions {
+            episodes: 1,
+            seed: 4,
+            max_steps: steps,
+            execute,
+            ensemble,
+            ..RunOptions::default()
+        };
+        let o = run_probe_with(&mut probe, &options);
+        assert_eq!((o.steps, o.aborted.as_deref()), (steps, None));
+        (o, probe.commands)
+    };
+    // One whole chunk, executed open loop.
+    let (whole, open_loop) = run(None, None, 64);
+    let h = whole.steps / whole.queries;
+    assert!(h >= 2 && whole.queries >= 2, "{whole:?}");
+    let (oldest, followed) = run(None, Some(60.0), h);
+    assert_eq!(oldest.queries, h, "one query per step");
+    let (mean, averaged) = run(None, Some(0.0), h);
+    assert_eq!(mean.queries, h);
+    let gap = |a: &[f64; JOINTS], b: &[f64; JOINTS]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    };
+    for k in 0..h {
+        assert!(gap(&followed[k], &open_loop[k]) < 1e-9, "step {k}");
+    }
+    assert!(
+        gap(&averaged[0], &open_loop[0]) < 1e-9,
+        "step 0 has one prediction"
+    );
+    let moved = (1..h)
+        .map(|k| gap(&averaged[k], &open_loop[k]))
+        .fold(0.0, f64::max);
+    assert!(
+        moved > 1e-6,
+        "the newer chunks were not averaged in ({moved})"
+    );
 }
 
 /// A follower that starts reading NaN after the first command: the IK seeded from it answers

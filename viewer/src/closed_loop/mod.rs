@@ -4,6 +4,7 @@
 //! loop runs at the control rate, `N` ends an episode, `S`/`F` mark it and `Q`/Esc is the
 //! emergency stop: the follower holds its position and the run ends.
 
+pub mod ensemble;
 pub mod frames;
 
 use std::sync::Arc;
@@ -22,6 +23,7 @@ use crate::policy_runner::PolicyRunner;
 use crate::rerun_log::Logger;
 use crate::robot_pose::pose_arm;
 use crate::scene::{DEFAULT_CLOUD_STRIDE, lift_cloud};
+pub use ensemble::TemporalEnsemble;
 pub use frames::{FrameSource, LiveFrames, SimFrames, camera_pose};
 
 /// Settings of a closed-loop run.
@@ -33,8 +35,12 @@ pub struct RunOptions {
     pub seed: u64,
     /// End an episode after this many control steps.
     pub max_steps: usize,
-    /// Steps of each chunk to execute before the next query (`None` = the whole chunk).
+    /// Steps of each chunk to execute before the next query (`None` = the whole chunk, or
+    /// one step with `ensemble`).
     pub execute: Option<usize>,
+    /// Temporal ensembling with this decay `m` (see [`TemporalEnsemble`]): each step's
+    /// command is the weighted mean of every overlapping chunk's prediction for it.
+    pub ensemble: Option<f64>,
     /// Pixel stride of the lifted cloud that is logged.
     pub cloud_stride: usize,
 }
@@ -46,6 +52,7 @@ impl Default for RunOptions {
             seed: 0,
             max_steps: 1500,
             execute: None,
+            ensemble: None,
             cloud_stride: DEFAULT_CLOUD_STRIDE,
         }
     }
@@ -258,6 +265,7 @@ pub fn run_episode(
     let mut last_command = state.position;
     let mut query_ms = 0.0;
     let time = |n: u64| n as f64 / hz;
+    let mut ensemble = options.ensemble.map(TemporalEnsemble::new);
     'episode: while out.steps < options.max_steps && success(&*r.robot) != Some(true) {
         poll(&mut r.events, &mut keys);
         if keys.stop || keys.next {
@@ -304,15 +312,22 @@ pub fn run_episode(
         let chunk = policy_frame.actions.first().cloned().unwrap_or_default();
         let execute = options
             .execute
-            .unwrap_or(chunk.len())
+            .unwrap_or(if ensemble.is_some() { 1 } else { chunk.len() })
             .clamp(1, chunk.len().max(1));
+        if let Some(e) = ensemble.as_mut() {
+            e.push(out.steps, chunk.clone());
+        }
         frame.prediction = Some(policy_frame);
         if let Some(l) = logger {
             l.submit(frame);
         }
         // The query's time is not the control loop's lateness: a fresh ticker per chunk.
         let mut ticker = Ticker::new(Clock::new(), hz, r.pacing);
-        for step in chunk.iter().take(execute) {
+        for predicted in chunk.iter().take(execute) {
+            let step = &match ensemble.as_mut() {
+                Some(e) => e.action(out.steps).unwrap_or(*predicted),
+                None => *predicted,
+            };
             ticker.wait();
             poll(&mut r.events, &mut keys);
             if keys.stop {
