@@ -6,6 +6,7 @@ mod inspect_cmd;
 mod model_cmd;
 mod replay_cmd;
 mod run_cmd;
+mod runtime_dir;
 mod snapshot_cmd;
 use geomvla_app::{eval_cmd, gui, images, record_cmd, sim_cmd, train_cmd};
 
@@ -148,6 +149,7 @@ enum SimCommand {
 }
 
 fn main() -> std::process::ExitCode {
+    runtime_dir::ensure();
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
