@@ -76,6 +76,12 @@ fn record_next_rerecord_stop_leaves_the_kept_episodes() {
     step_until(&mut h, TIMEOUT, "the session to end", |s| !s.running());
     let s = h.state();
     assert!(s.error.is_none(), "{:?}", s.error);
+    // The plots run on the session's clock (seconds from its first tick), not the epoch.
+    let (first, last) = s.plot_span().unwrap();
+    assert!(
+        first >= 0.0 && last > first && last < 300.0,
+        "{first} … {last} s"
+    );
     assert_eq!(
         s.episodes.iter().map(|e| e.episode).collect::<Vec<_>>(),
         [0, 1],

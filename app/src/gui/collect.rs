@@ -45,7 +45,10 @@ pub struct CollectScreen {
     pub finished: Option<String>,
     /// The last error.
     pub error: Option<String>,
+    /// Joint history: seconds since the session's first tick, joint angles.
     history: VecDeque<(f64, [f64; 7])>,
+    /// Stamp of the session's first tick (the plots' time origin), nanoseconds.
+    history_origin_ns: Option<u64>,
     last_tick: Option<Tick>,
     panels: Vec<CameraPanel>,
     camera: OrbitCamera,
@@ -80,6 +83,7 @@ impl CollectScreen {
             finished: None,
             error: None,
             history: VecDeque::new(),
+            history_origin_ns: None,
             last_tick: None,
             panels: Vec::new(),
             camera: OrbitCamera::station_default(),
@@ -105,6 +109,7 @@ impl CollectScreen {
         self.episodes.clear();
         self.log.clear();
         self.history.clear();
+        self.history_origin_ns = None;
         let path = |s: &str| (!s.trim().is_empty()).then(|| PathBuf::from(s.trim()));
         self.args.rig = path(&self.rig_path);
         self.args.station = path(&self.station_path);
@@ -173,8 +178,9 @@ impl CollectScreen {
         let mut moved = false;
         for t in s.ticks.try_iter() {
             if let Some(a) = t.arms.first() {
-                self.history
-                    .push_back((t.stamp_ns as f64 * 1e-9, a.follower.position));
+                let origin = *self.history_origin_ns.get_or_insert(t.stamp_ns);
+                let since = t.stamp_ns.saturating_sub(origin) as f64 * 1e-9;
+                self.history.push_back((since, a.follower.position));
             }
             self.last_tick = Some(t);
             moved = true;
@@ -502,27 +508,46 @@ impl CollectScreen {
             });
     }
 
+    /// The plots' time span, seconds since the session's first tick; `None` before any.
+    pub fn plot_span(&self) -> Option<(f64, f64)> {
+        Some((self.history.front()?.0, self.history.back()?.0))
+    }
+
     fn plots_ui(&self, ui: &mut egui::Ui) {
         use egui_plot::{Legend, Line, Plot, PlotPoints};
+        let time = "time since the session started (s)";
+        let gripper = self.station.arms.first().map(|a| a.gripper);
         ui.horizontal(|ui| {
             let width = (ui.available_width() / 2.0 - 8.0).max(100.0);
             Plot::new("collect_joints")
                 .legend(Legend::default())
+                .x_axis_label(time)
+                .y_axis_label("rad")
                 .width(width)
                 .height(120.0)
                 .show(ui, |plot| {
                     for (j, name) in JOINT_NAMES.iter().enumerate().take(ARM_JOINTS) {
                         let pts: PlotPoints =
                             self.history.iter().map(|(t, q)| [*t, q[j]]).collect();
-                        plot.line(Line::new(*name, pts));
+                        plot.line(Line::new(format!("{name} (rad)"), pts));
                     }
                 });
             Plot::new("collect_gripper")
+                .legend(Legend::default())
+                .x_axis_label(time)
                 .width(width)
                 .height(120.0)
                 .show(ui, |plot| {
                     let pts: PlotPoints = self.history.iter().map(|(t, q)| [*t, q[6]]).collect();
-                    plot.line(Line::new(JOINT_NAMES[6], pts));
+                    plot.line(Line::new("gripper motor (rad)", pts));
+                    if let Some(g) = gripper {
+                        let pts: PlotPoints = self
+                            .history
+                            .iter()
+                            .map(|(t, q)| [*t, g.follower_normalize(q[6])])
+                            .collect();
+                        plot.line(Line::new("gripper openness (0 closed, 1 open)", pts));
+                    }
                 });
         });
     }
