@@ -397,9 +397,12 @@ impl RecordingSink {
                 std::thread::sleep(Duration::from_micros(200));
             }
         }
-        let r = f(&mut o.writer);
+        // The error is kept before the lock is released: otherwise the control thread could
+        // write next, find the writer this call closed and keep its "already closed" as the
+        // episode's first failure instead of the cause (seen once under load, disk full).
+        let r = self.settle(Some(f(&mut o.writer)));
         drop(g);
-        self.settle(Some(r))
+        r
     }
 
     /// Queues a tick: `None` without an open episode or on a writer error (see
