@@ -5,6 +5,8 @@
 //!
 //! Real webcams: [`v4l2::V4l2Camera`] (V4L2/UVC colour, MJPEG or YUYV, no depth).
 
+pub mod depth;
+pub mod registration;
 pub mod sim;
 pub mod v4l2;
 

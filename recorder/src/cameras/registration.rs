@@ -1,0 +1,296 @@
+//! Registration of a depth image to its colour camera: every valid depth pixel is lifted with
+//! the depth camera's intrinsics, moved into the colour camera by `T_color_depth` and
+//! projected there. Each depth pixel covers the colour pixels inside its projected footprint
+//! (its four corners at its depth), so a surface keeps no gaps when the colour camera sees it
+//! larger; where several depth pixels land on one colour pixel the nearest wins (a z-buffer),
+//! so a background never shows through a foreground object. Colour pixels no depth pixel
+//! covers — the part of the scene only the colour camera sees — stay invalid.
+
+use nalgebra::{Isometry3, Point3};
+
+use crate::camera::CameraIntrinsics;
+use crate::frame::DEPTH_INVALID;
+
+/// The fixed geometry between a depth camera and the colour camera it is registered to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthRegistration {
+    /// The depth sensor's intrinsics (its own image size).
+    pub depth: CameraIntrinsics,
+    /// The colour camera's intrinsics: the registered image's size.
+    pub color: CameraIntrinsics,
+    /// Pose of the depth camera in the colour camera's optical frame.
+    pub t_color_depth: Isometry3<f64>,
+}
+
+impl DepthRegistration {
+    /// The depth image `depth_mm` (the depth camera's size, millimetres of z in the depth
+    /// frame, [`DEPTH_INVALID`] for none) as seen by the colour camera: millimetres of z in
+    /// the colour frame, one per colour pixel, [`DEPTH_INVALID`] where nothing was seen.
+    pub fn register(&self, depth_mm: &[u16]) -> Result<Vec<u16>, String> {
+        let (dw, dh) = (self.depth.width as usize, self.depth.height as usize);
+        if depth_mm.len() != dw * dh {
+            return Err(format!(
+                "depth image has {} pixels; the depth camera is {dw}×{dh}",
+                depth_mm.len()
+            ));
+        }
+        let (cw, ch) = (self.color.width as i64, self.color.height as i64);
+        let mut out = vec![u16::MAX; self.color.pixel_count()];
+        let k = &self.depth;
+        for v in 0..dh {
+            for u in 0..dw {
+                let d = depth_mm[v * dw + u];
+                if d == DEPTH_INVALID {
+                    continue;
+                }
+                let z = f64::from(d) / 1000.0;
+                // The pixel's corners at its depth, in the colour camera.
+                let mut lo = [f64::INFINITY; 2];
+                let mut hi = [f64::NEG_INFINITY; 2];
+                let mut z_color = 0.0;
+                let mut behind = false;
+                for (du, dv) in [(-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5)] {
+                    let p: Point3<f64> =
+                        self.t_color_depth * k.unproject(u as f64 + du, v as f64 + dv, z);
+                    match self.color.project(&p) {
+                        Some(q) => {
+                            lo = [lo[0].min(q.x), lo[1].min(q.y)];
+                            hi = [hi[0].max(q.x), hi[1].max(q.y)];
+                            z_color += p.z / 4.0;
+                        }
+                        None => behind = true,
+                    }
+                }
+                if behind {
+                    continue;
+                }
+                let mm = (z_color * 1000.0).round();
+                if !(1.0..f64::from(u16::MAX)).contains(&mm) {
+                    continue;
+                }
+                let mm = mm as u16;
+                // Colour pixels whose centres lie in the footprint [lo, hi).
+                let (u0, u1) = ((lo[0] - 0.5).ceil() as i64, (hi[0] - 0.5).ceil() as i64);
+                let (v0, v1) = ((lo[1] - 0.5).ceil() as i64, (hi[1] - 0.5).ceil() as i64);
+                for cv in v0.max(0)..v1.min(ch) {
+                    let row = cv as usize * cw as usize;
+                    for cu in u0.max(0)..u1.min(cw) {
+                        let px = &mut out[row + cu as usize];
+                        *px = (*px).min(mm);
+                    }
+                }
+            }
+        }
+        for px in &mut out {
+            if *px == u16::MAX {
+                *px = DEPTH_INVALID;
+            }
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+    const PLANE_Z: f64 = 1.0;
+    const BOX_MIN: [f64; 3] = [-0.10, -0.08, 0.60];
+    const BOX_MAX: [f64; 3] = [0.06, 0.10, 0.70];
+
+    fn intrinsics(width: u32, height: u32, f: f64) -> CameraIntrinsics {
+        CameraIntrinsics {
+            fx: f,
+            fy: f,
+            cx: (width as f64 - 1.0) / 2.0,
+            cy: (height as f64 - 1.0) / 2.0,
+            width,
+            height,
+            depth_min: 0.1,
+            depth_max: 4.0,
+        }
+    }
+
+    /// The scene in the colour frame: a wall at z = 1 m and a box in front of it. The ray
+    /// parameter of the first hit of `origin + t·dir`.
+    fn cast(origin: &Point3<f64>, dir: &Vector3<f64>) -> Option<(f64, bool)> {
+        let mut best: Option<(f64, bool)> = None;
+        if dir.z.abs() > 1e-12 {
+            let t = (PLANE_Z - origin.z) / dir.z;
+            if t > 0.0 {
+                best = Some((t, false));
+            }
+        }
+        // Slab test against the box.
+        let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+        for a in 0..3 {
+            if dir[a].abs() < 1e-12 {
+                if origin[a] < BOX_MIN[a] || origin[a] > BOX_MAX[a] {
+                    return best;
+                }
+                continue;
+            }
+            let (ta, tb) = (
+                (BOX_MIN[a] - origin[a]) / dir[a],
+                (BOX_MAX[a] - origin[a]) / dir[a],
+            );
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+        if t0 <= t1 && best.is_none_or(|(t, _)| t0 < t) {
+            best = Some((t0, true));
+        }
+        best
+    }
+
+    /// What `k` at pose `t_color_cam` sees: z (m) in its own frame per pixel, and whether
+    /// the box was hit.
+    fn render(k: &CameraIntrinsics, t_color_cam: &Isometry3<f64>) -> Vec<Option<(f64, bool)>> {
+        let origin = Point3::from(t_color_cam.translation.vector);
+        let mut out = Vec::with_capacity(k.pixel_count());
+        for v in 0..k.height {
+            for u in 0..k.width {
+                let ray = k.unproject(u as f64, v as f64, 1.0).coords;
+                let dir = t_color_cam.rotation * ray;
+                out.push(cast(&origin, &dir));
+            }
+        }
+        out
+    }
+
+    /// The registration under test, the depth image and what each depth pixel saw.
+    fn setup(depth: CameraIntrinsics) -> (DepthRegistration, Vec<u16>, Vec<Option<(f64, bool)>>) {
+        let color = intrinsics(640, 480, 600.0);
+        // The depth sensor 5 cm to the colour camera's right, turned 1° about y and 0.5°
+        // about x (a stereo module beside its RGB sensor).
+        let t_color_depth = Isometry3::from_parts(
+            Translation3::new(0.05, 0.003, -0.002),
+            UnitQuaternion::from_euler_angles(0.5f64.to_radians(), 1f64.to_radians(), 0.0),
+        );
+        let view = render(&depth, &t_color_depth);
+        let depth_mm = view
+            .iter()
+            .map(|h| h.map_or(DEPTH_INVALID, |(t, _)| (t * 1000.0).round() as u16))
+            .collect();
+        (
+            DepthRegistration {
+                depth,
+                color,
+                t_color_depth,
+            },
+            depth_mm,
+            view,
+        )
+    }
+
+    /// Checks `registered` against the colour camera's own view: every pixel the depth camera
+    /// also sees (not in the box's shadow from the depth sensor, nor within `margin` pixels of
+    /// an edge) has its depth within `tol_mm`; pixels only the colour camera sees hold nothing
+    /// made up (the box's depth never bleeds onto the wall beside it). Returns the pixels
+    /// compared and those both cameras see that were left without depth.
+    fn check(
+        reg: &DepthRegistration,
+        depth_view: &[Option<(f64, bool)>],
+        registered: &[u16],
+        margin: usize,
+        tol_mm: f64,
+    ) -> (usize, usize) {
+        let color = &reg.color;
+        let truth = render(color, &Isometry3::identity());
+        let depth_origin = Point3::from(reg.t_color_depth.translation.vector);
+        let (w, h) = (color.width as usize, color.height as usize);
+        let (mut compared, mut holes) = (0, 0);
+        for v in margin..h - margin {
+            for u in margin..w - margin {
+                let i = v * w + u;
+                let Some((z, on_box)) = truth[i] else {
+                    continue;
+                };
+                let near_edge = (v - margin..=v + margin)
+                    .flat_map(|vv| (u - margin..=u + margin).map(move |uu| vv * w + uu))
+                    .any(|j| truth[j].map(|t| t.1) != Some(on_box));
+                if near_edge {
+                    continue;
+                }
+                let p = color.unproject(u as f64, v as f64, z);
+                // Visible from the depth sensor: its ray to p hits p first.
+                let to = p - depth_origin;
+                // Inside the depth image, away from the depth sensor's own silhouette edges
+                // (where its pixel saw the other surface).
+                let (dw, dh) = (reg.depth.width as i64, reg.depth.height as i64);
+                let m = margin as i64;
+                let same_in_depth = reg
+                    .depth
+                    .project(&reg.t_color_depth.inverse_transform_point(&p))
+                    .is_some_and(|q| {
+                        let (qu, qv) = (q.x.round() as i64, q.y.round() as i64);
+                        (qv - m..=qv + m).all(|y| {
+                            (qu - m..=qu + m).all(|x| {
+                                (0..dw).contains(&x)
+                                    && (0..dh).contains(&y)
+                                    && depth_view[(y * dw + x) as usize].map(|t| t.1)
+                                        == Some(on_box)
+                            })
+                        })
+                    });
+                let seen = same_in_depth
+                    && cast(&depth_origin, &to.normalize())
+                        .is_some_and(|(t, _)| (t - to.norm()).abs() < 1e-6);
+                let got = registered[i];
+                if !seen {
+                    assert!(
+                        got == DEPTH_INVALID || (f64::from(got) - z * 1000.0).abs() <= tol_mm,
+                        "({u}, {v}) hidden from the depth sensor got {got} mm (wall {z:.4} m)"
+                    );
+                    continue;
+                }
+                if got == DEPTH_INVALID {
+                    holes += 1;
+                    continue;
+                }
+                let err_mm = (f64::from(got) - z * 1000.0).abs();
+                assert!(
+                    err_mm <= tol_mm,
+                    "({u}, {v}) {} registered {got} mm, true {:.1} mm",
+                    if on_box { "box" } else { "wall" },
+                    z * 1000.0
+                );
+                compared += 1;
+            }
+        }
+        (compared, holes)
+    }
+
+    #[test]
+    fn a_wall_and_a_box_register_to_the_colour_view_within_a_millimetre() {
+        let (reg, depth_mm, view) = setup(intrinsics(640, 480, 600.0));
+        let registered = reg.register(&depth_mm).unwrap();
+        let (compared, holes) = check(&reg, &view, &registered, 1, 1.0);
+        assert!(compared > 250_000, "{compared} pixels compared");
+        assert_eq!(holes, 0, "pixels both cameras see left without depth");
+        // The box's shadow from the depth sensor (the wall strip beside it) is left invalid.
+        let invalid = registered.iter().filter(|&&d| d == DEPTH_INVALID).count();
+        assert!(invalid > 1000, "{invalid} invalid pixels: no shadow?");
+    }
+
+    #[test]
+    fn a_lower_resolution_depth_camera_still_leaves_no_holes() {
+        // 424×240 depth (a D4xx mode) registered to 640×480 colour: each depth pixel covers
+        // several colour pixels.
+        let mut depth = intrinsics(424, 240, 300.0);
+        depth.cx = 211.5;
+        let (reg, depth_mm, view) = setup(depth);
+        let registered = reg.register(&depth_mm).unwrap();
+        let (compared, holes) = check(&reg, &view, &registered, 2, 3.0);
+        assert!(compared > 200_000, "{compared}");
+        assert_eq!(holes, 0);
+    }
+
+    #[test]
+    fn a_depth_image_of_the_wrong_size_is_refused() {
+        let (reg, _, _) = setup(intrinsics(640, 480, 600.0));
+        let e = reg.register(&[0; 10]).unwrap_err();
+        assert!(e.contains("10 pixels") && e.contains("640×480"), "{e}");
+    }
+}
