@@ -112,6 +112,9 @@ mod tests {
         }
     }
 
+    /// What each pixel of a view saw: z (m) and whether it was the box; `None`: nothing.
+    type View = Vec<Option<(f64, bool)>>;
+
     /// The scene in the colour frame: a wall at z = 1 m and a box in front of it. The ray
     /// parameter of the first hit of `origin + t·dir`.
     fn cast(origin: &Point3<f64>, dir: &Vector3<f64>) -> Option<(f64, bool)> {
@@ -146,7 +149,7 @@ mod tests {
 
     /// What `k` at pose `t_color_cam` sees: z (m) in its own frame per pixel, and whether
     /// the box was hit.
-    fn render(k: &CameraIntrinsics, t_color_cam: &Isometry3<f64>) -> Vec<Option<(f64, bool)>> {
+    fn render(k: &CameraIntrinsics, t_color_cam: &Isometry3<f64>) -> View {
         let origin = Point3::from(t_color_cam.translation.vector);
         let mut out = Vec::with_capacity(k.pixel_count());
         for v in 0..k.height {
@@ -160,7 +163,7 @@ mod tests {
     }
 
     /// The registration under test, the depth image and what each depth pixel saw.
-    fn setup(depth: CameraIntrinsics) -> (DepthRegistration, Vec<u16>, Vec<Option<(f64, bool)>>) {
+    fn setup(depth: CameraIntrinsics) -> (DepthRegistration, Vec<u16>, View) {
         let color = intrinsics(640, 480, 600.0);
         // The depth sensor 5 cm to the colour camera's right, turned 1° about y and 0.5°
         // about x (a stereo module beside its RGB sensor).
