@@ -3,13 +3,17 @@
 //! that captures frames and hands them to the episode writer without ever blocking the
 //! control loop.
 //!
-//! Real webcams: [`v4l2::V4l2Camera`] (V4L2/UVC colour, MJPEG or YUYV, no depth).
+//! Real cameras: [`v4l2::V4l2Camera`] (a V4L2/UVC node: colour, MJPEG or YUYV, or depth,
+//! `Z16`/`Y16`), and [`rgbd::RgbdPair`], a colour and a depth node paired by capture time
+//! with the depth registered to the colour camera.
 
 pub mod depth;
 pub mod registration;
+pub mod rgbd;
 pub mod sim;
 pub mod v4l2;
 
+pub use rgbd::RgbdPair;
 pub use sim::{SimCamera, SnapshotBoard, WorldSnapshot};
 pub use v4l2::V4l2Camera;
 
@@ -42,6 +46,11 @@ pub trait Camera: Send {
     /// Called after a captured frame was handed on (simulated lockstep cameras acknowledge it
     /// to the control loop).
     fn frame_done(&mut self) {}
+    /// Frames dropped for want of a partner (a colour frame without depth near it in time,
+    /// or depth no colour frame took); 0 for a single stream.
+    fn unpaired(&self) -> u64 {
+        0
+    }
 }
 
 /// What a camera thread did.
@@ -54,6 +63,8 @@ pub struct CameraStats {
     pub recorded: u64,
     /// Frames the writer dropped (queue full).
     pub dropped: u64,
+    /// Frames dropped before that for want of a partner stream (see [`Camera::unpaired`]).
+    pub unpaired: u64,
     /// The error that ended the thread, if any.
     pub error: Option<String>,
 }
@@ -91,6 +102,7 @@ pub fn spawn(
                     }
                 }
             }
+            stats.unpaired = camera.unpaired();
             stats
         })
 }

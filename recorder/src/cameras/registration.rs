@@ -1,8 +1,8 @@
 //! Registration of a depth image to its colour camera: every valid depth pixel is lifted with
 //! the depth camera's intrinsics, moved into the colour camera by `T_color_depth` and
 //! projected there. Each depth pixel covers the colour pixels inside its projected footprint
-//! (its four corners at its depth), so a surface keeps no gaps when the colour camera sees it
-//! larger; where several depth pixels land on one colour pixel the nearest wins (a z-buffer),
+//! (its four corners, shared with its neighbours on the same surface), so a surface keeps no
+//! gaps when the colour camera sees it larger or from another angle; where several depth pixels land on one colour pixel the nearest wins (a z-buffer),
 //! so a background never shows through a foreground object. Colour pixels no depth pixel
 //! covers — the part of the scene only the colour camera sees — stay invalid.
 
@@ -43,15 +43,36 @@ impl DepthRegistration {
                 if d == DEPTH_INVALID {
                     continue;
                 }
-                let z = f64::from(d) / 1000.0;
-                // The pixel's corners at its depth, in the colour camera.
+                // The pixel's corners, each at the mean depth of the pixels sharing it that lie
+                // on the same surface (within 2 %, at least 2 mm): neighbours then share their
+                // corners exactly, and a surface tiles the colour image without seams.
+                let tol = (d / 50).max(2);
+                let corner = |cu: usize, cv: usize| {
+                    let (mut sum, mut n) = (0u32, 0u32);
+                    for (x, y) in [(cu, cv), (cu + 1, cv), (cu, cv + 1), (cu + 1, cv + 1)] {
+                        // Corner (cu, cv) touches pixels cu − 1 … cu and cv − 1 … cv.
+                        let (Some(x), Some(y)) = (x.checked_sub(1), y.checked_sub(1)) else {
+                            continue;
+                        };
+                        if x >= dw || y >= dh {
+                            continue;
+                        }
+                        let e = depth_mm[y * dw + x];
+                        if e != DEPTH_INVALID && e.abs_diff(d) <= tol {
+                            sum += u32::from(e);
+                            n += 1;
+                        }
+                    }
+                    f64::from(sum) / f64::from(n.max(1)) / 1000.0
+                };
                 let mut lo = [f64::INFINITY; 2];
                 let mut hi = [f64::NEG_INFINITY; 2];
                 let mut z_color = 0.0;
                 let mut behind = false;
-                for (du, dv) in [(-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5)] {
-                    let p: Point3<f64> =
-                        self.t_color_depth * k.unproject(u as f64 + du, v as f64 + dv, z);
+                for (a, b) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let z = corner(u + a, v + b);
+                    let (cu, cv) = (u as f64 - 0.5 + a as f64, v as f64 - 0.5 + b as f64);
+                    let p: Point3<f64> = self.t_color_depth * k.unproject(cu, cv, z);
                     match self.color.project(&p) {
                         Some(q) => {
                             lo = [lo[0].min(q.x), lo[1].min(q.y)];
@@ -69,9 +90,12 @@ impl DepthRegistration {
                     continue;
                 }
                 let mm = mm as u16;
-                // Colour pixels whose centres lie in the footprint [lo, hi).
-                let (u0, u1) = ((lo[0] - 0.5).ceil() as i64, (hi[0] - 0.5).ceil() as i64);
-                let (v0, v1) = ((lo[1] - 0.5).ceil() as i64, (hi[1] - 0.5).ceil() as i64);
+                // Colour pixels whose centres (integer coordinates) lie in the footprint [lo, hi),
+                // widened by a millionth of a pixel so that neighbouring footprints, which
+                // share edges up to rounding, leave no gap between them.
+                const SEAM: f64 = 1e-6;
+                let (u0, u1) = ((lo[0] - SEAM).ceil() as i64, (hi[0] + SEAM).ceil() as i64);
+                let (v0, v1) = ((lo[1] - SEAM).ceil() as i64, (hi[1] + SEAM).ceil() as i64);
                 for cv in v0.max(0)..v1.min(ch) {
                     let row = cv as usize * cw as usize;
                     for cu in u0.max(0)..u1.min(cw) {
@@ -288,6 +312,25 @@ mod tests {
         let (compared, holes) = check(&reg, &view, &registered, 2, 3.0);
         assert!(compared > 200_000, "{compared}");
         assert_eq!(holes, 0);
+    }
+
+    #[test]
+    fn a_depth_image_registered_to_its_own_camera_comes_back_unchanged() {
+        let k = intrinsics(640, 480, 600.0);
+        let depth_mm: Vec<u16> = render(&k, &Isometry3::identity())
+            .iter()
+            .map(|h| h.map_or(DEPTH_INVALID, |(t, _)| (t * 1000.0).round() as u16))
+            .collect();
+        let reg = DepthRegistration {
+            depth: k,
+            color: k,
+            t_color_depth: Isometry3::identity(),
+        };
+        let registered = reg.register(&depth_mm).unwrap();
+        let differ = (0..depth_mm.len())
+            .filter(|&i| registered[i] != depth_mm[i])
+            .count();
+        assert_eq!(differ, 0, "pixels moved or changed");
     }
 
     #[test]

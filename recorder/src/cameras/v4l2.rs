@@ -1,7 +1,9 @@
-//! Colour webcams through Video4Linux2 (UVC), with libc ioctls and memory-mapped buffers — no
-//! bindgen, no libclang. Formats: MJPEG (decoded with `image`) or YUYV 4:2:2. Webcams have no
-//! depth: every depth pixel is [`DEPTH_INVALID`]. Frames are stamped with the driver's capture
-//! time (the buffer's CLOCK_MONOTONIC timestamp mapped onto the recorder's [`Clock`]).
+//! Cameras through Video4Linux2 (UVC), with libc ioctls and memory-mapped buffers — no
+//! bindgen, no libclang. A colour node streams MJPEG (decoded with `image`) or YUYV 4:2:2, and
+//! its frames' depth is [`DEPTH_INVALID`]; a depth node ([`V4l2Camera::open_depth`]) streams
+//! `Z16` or `Y16` counts, decoded to millimetres with the configured unit, and its frames have
+//! no colour ([`super::rgbd::RgbdPair`] pairs the two). Frames are stamped with the driver's
+//! capture time (the buffer's CLOCK_MONOTONIC timestamp mapped onto the recorder's [`Clock`]).
 //!
 //! Struct layouts and ioctl numbers are the kernel's `videodev2.h` ABI on 64-bit Linux; the
 //! unit tests pin the struct sizes. Not yet exercised against a physical camera here (the
@@ -10,6 +12,7 @@
 use std::ffi::CString;
 use std::os::raw::{c_ulong, c_void};
 
+use super::depth::{PIX_Y16, PIX_Z16, decode_depth16};
 use super::{Camera, CameraError};
 use crate::camera::CameraIntrinsics;
 use crate::episode::CameraSpec;
@@ -160,12 +163,39 @@ const STREAMON: c_ulong = ioc(WRITE, 18, std::mem::size_of::<i32>());
 const STREAMOFF: c_ulong = ioc(WRITE, 19, std::mem::size_of::<i32>());
 const S_PARM: c_ulong = ioc(READ | WRITE, 22, std::mem::size_of::<StreamParm>());
 
-/// A V4L2 colour camera streaming into memory-mapped buffers.
+/// What a V4L2 node streams.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Node {
+    /// Colour: MJPEG, else YUYV.
+    Color,
+    /// Depth: `Z16`, else `Y16`, `unit_m` metres per count.
+    Depth { unit_m: f64 },
+}
+
+impl Node {
+    fn formats(self) -> [u32; 2] {
+        match self {
+            Self::Color => [PIX_MJPEG, PIX_YUYV],
+            Self::Depth { .. } => [PIX_Z16, PIX_Y16],
+        }
+    }
+
+    fn offered(self) -> &'static str {
+        match self {
+            Self::Color => "neither MJPEG nor YUYV",
+            Self::Depth { .. } => "neither Z16 nor Y16 depth",
+        }
+    }
+}
+
+/// A V4L2 colour or depth node streaming into memory-mapped buffers.
 pub struct V4l2Camera {
     fd: i32,
     device: String,
     spec: CameraSpec,
+    node: Node,
     pixelformat: u32,
+    bytes_per_line: usize,
     maps: Vec<(*mut c_void, usize)>,
     clock: Clock,
     streaming: bool,
@@ -232,6 +262,38 @@ impl V4l2Camera {
         fps: f64,
         clock: Clock,
     ) -> Result<Self, CameraError> {
+        Self::open_node(device, name, intrinsics, fps, clock, Node::Color)
+    }
+
+    /// Opens `device` as the depth node of camera `name` (`Z16`, else `Y16`) at the depth
+    /// sensor's `intrinsics` size and `fps`; counts are `unit_m` metres each.
+    pub fn open_depth(
+        device: &str,
+        name: &str,
+        intrinsics: CameraIntrinsics,
+        unit_m: f64,
+        fps: f64,
+        clock: Clock,
+    ) -> Result<Self, CameraError> {
+        if !(unit_m.is_finite() && unit_m > 0.0) {
+            return Err(CameraError::Capture {
+                camera: device.into(),
+                message: format!(
+                    "depth unit must be a positive number of metres per count, got {unit_m}"
+                ),
+            });
+        }
+        Self::open_node(device, name, intrinsics, fps, clock, Node::Depth { unit_m })
+    }
+
+    fn open_node(
+        device: &str,
+        name: &str,
+        intrinsics: CameraIntrinsics,
+        fps: f64,
+        clock: Clock,
+        node: Node,
+    ) -> Result<Self, CameraError> {
         let path = CString::new(device).map_err(|_| CameraError::Capture {
             camera: device.into(),
             message: "device path contains a NUL byte".into(),
@@ -249,7 +311,9 @@ impl V4l2Camera {
                 intrinsics,
                 body_id: false,
             },
+            node,
             pixelformat: 0,
+            bytes_per_line: 0,
             maps: Vec::new(),
             clock,
             streaming: false,
@@ -277,7 +341,7 @@ impl V4l2Camera {
         }
         let (w, h) = (self.spec.intrinsics.width, self.spec.intrinsics.height);
         let mut chosen = None;
-        for pf in [PIX_MJPEG, PIX_YUYV] {
+        for pf in self.node.formats() {
             let mut f: Format = zeroed();
             f.kind = BUF_TYPE_VIDEO_CAPTURE;
             f.fmt.pix = PixFormat {
@@ -298,7 +362,7 @@ impl V4l2Camera {
         }
         let pix = chosen.ok_or_else(|| CameraError::Capture {
             camera: dev.clone(),
-            message: "the driver offers neither MJPEG nor YUYV".into(),
+            message: format!("the driver offers {}", self.node.offered()),
         })?;
         if (pix.width, pix.height) != (w, h) {
             return Err(CameraError::Capture {
@@ -310,6 +374,7 @@ impl V4l2Camera {
             });
         }
         self.pixelformat = pix.pixelformat;
+        self.bytes_per_line = pix.bytesperline as usize;
         let mut parm: StreamParm = zeroed();
         parm.kind = BUF_TYPE_VIDEO_CAPTURE;
         let mut capture: CaptureParm = zeroed();
@@ -371,6 +436,24 @@ impl V4l2Camera {
     fn decode(&self, data: &[u8], stamp_ns: u64) -> Result<RgbdFrame, CameraError> {
         let (w, h) = (self.spec.intrinsics.width, self.spec.intrinsics.height);
         let n = w as usize * h as usize;
+        if let Node::Depth { unit_m } = self.node {
+            let depth_mm =
+                decode_depth16(data, w as usize, h as usize, self.bytes_per_line, unit_m).map_err(
+                    |message| CameraError::Capture {
+                        camera: self.device.clone(),
+                        message,
+                    },
+                )?;
+            return Ok(RgbdFrame {
+                camera: self.spec.name.clone(),
+                stamp_ns,
+                width: w,
+                height: h,
+                color: Vec::new(),
+                depth_mm,
+                body_id: Vec::new(),
+            });
+        }
         let color = if self.pixelformat == PIX_MJPEG {
             let img = image::load_from_memory_with_format(data, image::ImageFormat::Jpeg)
                 .map_err(|e| CameraError::Capture {
@@ -539,5 +622,32 @@ mod tests {
             err.contains("/dev/video-none") && err.contains("cannot open"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn a_depth_node_needs_a_device_and_a_positive_unit() {
+        let k = CameraIntrinsics {
+            fx: 500.0,
+            fy: 500.0,
+            cx: 319.5,
+            cy: 239.5,
+            width: 640,
+            height: 480,
+            depth_min: 0.1,
+            depth_max: 1.0,
+        };
+        let open = |unit| {
+            V4l2Camera::open_depth("/dev/video-none", "wrist", k, unit, 30.0, Clock::new())
+                .err()
+                .unwrap()
+                .to_string()
+        };
+        let err = open(0.0001);
+        assert!(
+            err.contains("/dev/video-none") && err.contains("cannot open"),
+            "{err}"
+        );
+        let err = open(0.0);
+        assert!(err.contains("depth unit must be a positive"), "{err}");
     }
 }
