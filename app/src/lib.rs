@@ -1,6 +1,7 @@
 //! The parts of the `geomvla` command shared by the CLI and the GUI (and reachable from the
 //! cross-crate tests): the recorder set-up, training and evaluation, and the eframe app.
 
+pub mod camera_args;
 pub mod eval_cmd;
 pub mod eval_views;
 pub mod gui;

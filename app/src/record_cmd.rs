@@ -4,7 +4,6 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use crossbeam_channel::{Receiver, Sender};
 use geomvla_recorder::arm::Arm;
-use geomvla_recorder::cameras::V4l2Camera;
 use geomvla_recorder::dynamixel::{DynamixelArm, RigConfig};
 use geomvla_recorder::episode::WriterOptions;
 use geomvla_recorder::leader::gamepad::GamepadSource;
@@ -76,8 +75,10 @@ pub struct RecordArgs {
     /// Reset period after each episode, teleop on, not recorded (s; default 10, scripted 0).
     #[arg(long)]
     pub reset_time: Option<f64>,
-    /// A V4L2/UVC webcam for a station camera, `NAME=DEVICE` (e.g. `front=/dev/video0`),
-    /// colour only, at the station camera's size; repeatable, `--robot aloha` only.
+    /// A V4L2/UVC camera for a station camera at its size: `NAME=DEVICE` (colour only, e.g.
+    /// `front=/dev/video0`) or `NAME=color:DEVICE,depth:DEVICE` (an RGB-D camera whose
+    /// `Z16` depth node is registered to colour with the station's `depth_sensor`);
+    /// repeatable, `--robot aloha` only.
     #[arg(long = "camera", value_name = "NAME=DEVICE")]
     pub cameras: Vec<String>,
     /// Simulated station with the scripted leader only: run faster than real time (stamps in
@@ -240,8 +241,7 @@ pub fn recorder(
         episodes: args.episodes,
     };
     let control_hz = station.control_hz;
-    let camera_hz = station.camera_hz;
-    let station_cameras = station.cameras.clone();
+    let station_for_cameras = station.clone();
     let options = RecordOptions {
         task: args.task.clone(),
         instruction,
@@ -272,16 +272,8 @@ pub fn recorder(
         }
         recorder = recorder.with_sim_cameras();
     }
-    for c in &args.cameras {
-        let (name, device) = c.split_once('=').with_context(|| {
-            format!("--camera `{c}`: expected NAME=DEVICE, e.g. front=/dev/video0")
-        })?;
-        let cam = station_cameras
-            .iter()
-            .find(|k| k.name == name)
-            .with_context(|| format!("--camera `{c}`: the station has no camera `{name}`"))?;
-        let v4l2 = V4l2Camera::open(device, name, cam.intrinsics, camera_hz, recorder.clock())?;
-        recorder = recorder.add_camera(Box::new(v4l2));
+    for camera in crate::camera_args::open(&args.cameras, &station_for_cameras, recorder.clock())? {
+        recorder = recorder.add_camera(camera);
     }
     Ok((recorder, keyboard_events))
 }

@@ -2,7 +2,6 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use geomvla_recorder::cameras::{Camera, V4l2Camera};
 use geomvla_recorder::dynamixel::{DynamixelArm, RigConfig};
 use geomvla_recorder::leader::keyboard::KeyboardSource;
 use geomvla_recorder::sim::Task;
@@ -33,7 +32,9 @@ pub struct RunArgs {
     /// Dynamixel rig TOML (`--robot aloha`).
     #[arg(long)]
     pub rig: Option<PathBuf>,
-    /// An RGB-D camera for a station camera, `NAME=DEVICE` (`--robot aloha`; repeatable).
+    /// A camera for a station camera: `NAME=DEVICE` (colour only) or
+    /// `NAME=color:DEVICE,depth:DEVICE` (depth registered to colour with the station's
+    /// `depth_sensor`); `--robot aloha`, repeatable.
     #[arg(long = "camera", value_name = "NAME=DEVICE")]
     pub cameras: Vec<String>,
     /// The oldest a camera frame may be when the policy is queried (`--robot aloha`; default:
@@ -148,23 +149,7 @@ pub fn run(args: RunArgs) -> Result<String> {
                 bail!("--robot aloha needs an interactive terminal: Q/Esc is the emergency stop");
             }
             let rig = RigConfig::load(rig_path)?;
-            let mut cams: Vec<Box<dyn Camera>> = Vec::new();
-            let clock = Clock::new();
-            for c in &args.cameras {
-                let (name, device) = c.split_once('=').with_context(|| {
-                    format!("--camera `{c}`: expected NAME=DEVICE, e.g. front=/dev/video0")
-                })?;
-                let cam = station.camera(name).with_context(|| {
-                    format!("--camera `{c}`: the station has no camera `{name}`")
-                })?;
-                cams.push(Box::new(V4l2Camera::open(
-                    device,
-                    name,
-                    cam.intrinsics,
-                    station.camera_hz,
-                    clock,
-                )?));
-            }
+            let cams = geomvla_app::camera_args::open(&args.cameras, &station, Clock::new())?;
             let mut frames = LiveFrames::start(&station, cams)?;
             if let Some(ms) = args.max_frame_age_ms {
                 frames = frames.with_max_age(std::time::Duration::from_millis(ms));

@@ -9,6 +9,9 @@ pub const VX300S_URDF: &str = include_str!("../urdf/vx300s.urdf");
 pub const WX250S_URDF: &str = include_str!("../urdf/wx250s.urdf");
 /// The simulated single-arm ALOHA2 station of the paper's real-world rig.
 pub const ALOHA2_SIM_STATION: &str = include_str!("../station/aloha2_sim.toml");
+/// The paper's real single-arm ALOHA2 rig: its cameras' intrinsics, mounts and depth sensors
+/// (values to measure per rig, as its comments say).
+pub const ALOHA2_REAL_STATION: &str = include_str!("../station/aloha2_real.toml");
 
 /// The Dynamixel rig of the right ALOHA2 arm pair (servo ids, shadows, modes, limits).
 pub const ALOHA2_RIGHT_RIG: &str = include_str!("../rig/aloha2_right.toml");
@@ -33,6 +36,7 @@ pub const EMBEDDED: &[(&str, &str)] = &[
     ("urdf/vx300s.urdf", VX300S_URDF),
     ("urdf/wx250s.urdf", WX250S_URDF),
     ("station/aloha2_sim.toml", ALOHA2_SIM_STATION),
+    ("station/aloha2_real.toml", ALOHA2_REAL_STATION),
     ("rig/aloha2_right.toml", ALOHA2_RIGHT_RIG),
 ];
 

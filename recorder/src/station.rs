@@ -102,6 +102,24 @@ struct CameraSpec {
     depth_min: f64,
     depth_max: f64,
     pose: PoseSpec,
+    depth_sensor: Option<DepthSensorSpec>,
+}
+
+/// `[cameras.depth_sensor]`: a depth stream of its own (a UVC depth node), to register to the
+/// colour camera.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DepthSensorSpec {
+    /// Metres per depth count (0.001 on the RealSense D435, 0.0001 on the D405).
+    unit_m: f64,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    width: u32,
+    height: u32,
+    /// `T_color_depth`: the depth sensor's optical frame in the colour camera's.
+    pose: PoseSpec,
 }
 
 /// The table top: an axis-aligned slab whose top surface is z = 0 of the base frame.
@@ -172,6 +190,20 @@ pub struct CameraConfig {
     pub name: String,
     pub intrinsics: CameraIntrinsics,
     pub mount: CameraMount,
+    /// The depth sensor, when its stream is separate from the colour one and needs
+    /// registering (`None`: the camera delivers depth registered to colour, or none).
+    pub depth_sensor: Option<DepthSensor>,
+}
+
+/// A camera's separate depth sensor.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthSensor {
+    /// Metres per depth count of its stream.
+    pub unit_m: f64,
+    /// Its own intrinsics (the valid depth range is the camera's).
+    pub intrinsics: CameraIntrinsics,
+    /// `T_color_depth`: its optical frame in the colour camera's.
+    pub t_color_depth: Isometry3<f64>,
 }
 
 /// A whole station: the first arm's base frame is the station's `base` frame.
@@ -308,10 +340,42 @@ impl StationConfig {
                     t_ee_cam: pose,
                 },
             };
+            let depth_sensor = match &c.depth_sensor {
+                None => None,
+                Some(d) => {
+                    let ctx = |m: String| ctx(format!("depth_sensor: {m}"));
+                    if !(d.unit_m.is_finite() && d.unit_m > 0.0) {
+                        return Err(ctx(format!(
+                            "unit_m must be a positive number of metres per count, got {}",
+                            d.unit_m
+                        )));
+                    }
+                    if !(d.fx > 0.0 && d.fy > 0.0 && d.width > 0 && d.height > 0) {
+                        return Err(ctx("fx, fy, width and height must be positive".into()));
+                    }
+                    Some(DepthSensor {
+                        unit_m: d.unit_m,
+                        intrinsics: CameraIntrinsics {
+                            fx: d.fx,
+                            fy: d.fy,
+                            cx: d.cx,
+                            cy: d.cy,
+                            width: d.width,
+                            height: d.height,
+                            ..intrinsics
+                        },
+                        t_color_depth: d
+                            .pose
+                            .to_isometry()
+                            .map_err(|m| ctx(format!("pose: {m}")))?,
+                    })
+                }
+            };
             cameras.push(CameraConfig {
                 name: c.name.clone(),
                 intrinsics,
                 mount,
+                depth_sensor,
             });
         }
         Ok(Self {
@@ -379,6 +443,38 @@ mod tests {
             s.camera("wrist").unwrap().mount,
             CameraMount::Wrist { arm: 0, .. }
         ));
+    }
+
+    #[test]
+    fn the_real_station_gives_each_camera_its_depth_sensor() {
+        let s = StationConfig::from_toml_str(
+            geomvla_assets::ALOHA2_REAL_STATION,
+            "assets/station/aloha2_real.toml",
+            None,
+        )
+        .unwrap();
+        let names: Vec<_> = s.cameras.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["front", "back", "wrist"]);
+        let front = s.camera("front").unwrap().depth_sensor.unwrap();
+        assert_eq!(front.unit_m, 0.001);
+        assert_eq!(front.intrinsics.fx, 385.0);
+        assert_eq!(front.intrinsics.depth_min, 0.28, "the camera's range");
+        assert!((front.t_color_depth.translation.x + 0.015).abs() < 1e-12);
+        let wrist = s.camera("wrist").unwrap().depth_sensor.unwrap();
+        assert_eq!(wrist.unit_m, 0.0001);
+        assert_eq!(wrist.t_color_depth, Isometry3::identity());
+        // The simulated station's cameras deliver registered depth.
+        let sim = StationConfig::builtin_sim().unwrap();
+        assert!(sim.cameras.iter().all(|c| c.depth_sensor.is_none()));
+        // A bad unit is refused, naming the camera.
+        let text = geomvla_assets::ALOHA2_REAL_STATION.replacen("unit_m = 0.0001", "unit_m = 0", 1);
+        let err = StationConfig::from_toml_str(&text, "rig.toml", None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("rig.toml") && err.contains("camera `wrist`: depth_sensor: unit_m"),
+            "{err}"
+        );
     }
 
     #[test]
