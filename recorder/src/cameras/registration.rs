@@ -6,7 +6,7 @@
 //! so a background never shows through a foreground object. Colour pixels no depth pixel
 //! covers — the part of the scene only the colour camera sees — stay invalid.
 
-use nalgebra::{Isometry3, Point3};
+use nalgebra::Isometry3;
 
 use crate::camera::CameraIntrinsics;
 use crate::frame::DEPTH_INVALID;
@@ -36,51 +36,74 @@ impl DepthRegistration {
         }
         let (cw, ch) = (self.color.width as i64, self.color.height as i64);
         let mut out = vec![u16::MAX; self.color.pixel_count()];
-        let k = &self.depth;
+        let (k, c) = (&self.depth, &self.color);
+        let rot = self.t_color_depth.rotation;
+        let t = self.t_color_depth.translation.vector;
+        // Corner (cu, cv) of the depth grid sits at (cu − ½, cv − ½) and touches pixels
+        // cu − 1 … cu, cv − 1 … cv. A pixel's corner lies at the mean depth of the pixels
+        // sharing it that are on the same surface (within 2 %, at least 2 mm, of the pixel's
+        // own depth), so neighbours on a surface share their corners exactly and it tiles the
+        // colour image without seams.
+        let tol = |d: u16| (d / 50).max(2);
+        let neighbours = |cu: usize, cv: usize| {
+            [(cu, cv), (cu + 1, cv), (cu, cv + 1), (cu + 1, cv + 1)]
+                .into_iter()
+                .filter_map(move |(x, y)| {
+                    let (x, y) = (x.checked_sub(1)?, y.checked_sub(1)?);
+                    (x < dw && y < dh).then(|| depth_mm[y * dw + x])
+                })
+                .filter(|&e| e != DEPTH_INVALID)
+        };
+        // Metres from a sum of millimetres over a count of 1 … 4.
+        const MEAN_M: [f64; 5] = [0.0, 1e-3, 1e-3 / 2.0, 1e-3 / 3.0, 1e-3 / 4.0];
+        // A corner at depth z (m) in the colour image: (x, y, z in the colour frame).
+        let place = |cu: usize, cv: usize, z: f64| {
+            let ray = rot * k.unproject(cu as f64 - 0.5, cv as f64 - 0.5, 1.0).coords;
+            let p = t + ray * z;
+            let inv_z = 1.0 / p.z;
+            (p.z > 1e-9).then(|| [c.fx * p.x * inv_z + c.cx, c.fy * p.y * inv_z + c.cy, p.z])
+        };
+        // Corners whose pixels all lie on one surface (the common case) are placed once per
+        // frame; every pixel touching them would compute the same point. `None`: mixed or
+        // behind the colour camera, placed per pixel below.
+        let shared: Vec<Option<[f64; 3]>> = (0..=dh)
+            .flat_map(|cv| (0..=dw).map(move |cu| (cu, cv)))
+            .map(|(cu, cv)| {
+                let (mut lo, mut hi, mut sum, mut n) = (u16::MAX, 0u16, 0u32, 0usize);
+                for e in neighbours(cu, cv) {
+                    (lo, hi, sum, n) = (lo.min(e), hi.max(e), sum + u32::from(e), n + 1);
+                }
+                (n > 0 && hi - lo <= tol(lo))
+                    .then(|| place(cu, cv, f64::from(sum) * MEAN_M[n]))
+                    .flatten()
+            })
+            .collect();
         for v in 0..dh {
             for u in 0..dw {
                 let d = depth_mm[v * dw + u];
                 if d == DEPTH_INVALID {
                     continue;
                 }
-                // The pixel's corners, each at the mean depth of the pixels sharing it that lie
-                // on the same surface (within 2 %, at least 2 mm): neighbours then share their
-                // corners exactly, and a surface tiles the colour image without seams.
-                let tol = (d / 50).max(2);
-                let corner = |cu: usize, cv: usize| {
-                    let (mut sum, mut n) = (0u32, 0u32);
-                    for (x, y) in [(cu, cv), (cu + 1, cv), (cu, cv + 1), (cu + 1, cv + 1)] {
-                        // Corner (cu, cv) touches pixels cu − 1 … cu and cv − 1 … cv.
-                        let (Some(x), Some(y)) = (x.checked_sub(1), y.checked_sub(1)) else {
-                            continue;
-                        };
-                        if x >= dw || y >= dh {
-                            continue;
-                        }
-                        let e = depth_mm[y * dw + x];
-                        if e != DEPTH_INVALID && e.abs_diff(d) <= tol {
-                            sum += u32::from(e);
-                            n += 1;
-                        }
-                    }
-                    f64::from(sum) / f64::from(n.max(1)) / 1000.0
-                };
                 let mut lo = [f64::INFINITY; 2];
                 let mut hi = [f64::NEG_INFINITY; 2];
                 let mut z_color = 0.0;
                 let mut behind = false;
                 for (a, b) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                    let z = corner(u + a, v + b);
-                    let (cu, cv) = (u as f64 - 0.5 + a as f64, v as f64 - 0.5 + b as f64);
-                    let p: Point3<f64> = self.t_color_depth * k.unproject(cu, cv, z);
-                    match self.color.project(&p) {
-                        Some(q) => {
-                            lo = [lo[0].min(q.x), lo[1].min(q.y)];
-                            hi = [hi[0].max(q.x), hi[1].max(q.y)];
-                            z_color += p.z / 4.0;
+                    let (cu, cv) = (u + a, v + b);
+                    let q = shared[cv * (dw + 1) + cu].or_else(|| {
+                        let (mut sum, mut n) = (0u32, 0usize);
+                        for e in neighbours(cu, cv).filter(|e| e.abs_diff(d) <= tol(d)) {
+                            (sum, n) = (sum + u32::from(e), n + 1);
                         }
-                        None => behind = true,
-                    }
+                        place(cu, cv, f64::from(sum) * MEAN_M[n])
+                    });
+                    let Some([x, y, z]) = q else {
+                        behind = true;
+                        continue;
+                    };
+                    lo = [lo[0].min(x), lo[1].min(y)];
+                    hi = [hi[0].max(x), hi[1].max(y)];
+                    z_color += z * 0.25;
                 }
                 if behind {
                     continue;
@@ -117,7 +140,7 @@ impl DepthRegistration {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+    use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
 
     const PLANE_Z: f64 = 1.0;
     const BOX_MIN: [f64; 3] = [-0.10, -0.08, 0.60];
