@@ -1,5 +1,6 @@
 //! `geomvla`: teleop recorder, GeomVLA policy runs and the visual debugger in one binary.
 
+mod calib_cmd;
 mod demo;
 mod export_cmd;
 mod inspect_cmd;
@@ -53,6 +54,11 @@ enum Command {
     /// Record demonstrations (teleoperated or scripted) into a session directory: one
     /// `episode_NNNNNN.mcap` per episode plus `index.jsonl`.
     Record(record_cmd::RecordArgs),
+    /// Camera calibration against the station's own geometry: `calib check EPISODE.mcap`.
+    Calib {
+        #[command(subcommand)]
+        command: calib_cmd::CalibCommand,
+    },
     /// Channels, rates, health and success of an episode file or a session directory;
     /// `--recover` repairs a truncated file.
     Inspect {
@@ -206,6 +212,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Export { command } => print!("{}", export_cmd::run(command)?),
         Command::Eval { command } => print!("{}", eval_cmd::run(command)?),
+        Command::Calib { command } => print!("{}", calib_cmd::run(command)?),
         Command::Inspect { path, recover } => {
             print!("{}", inspect_cmd::run(&path, recover.as_deref())?)
         }

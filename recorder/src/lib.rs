@@ -2,6 +2,7 @@
 //! teleoperation, cameras and MCAP episodes.
 
 pub mod arm;
+pub mod calibration;
 pub mod camera;
 pub mod cameras;
 pub mod dynamixel;

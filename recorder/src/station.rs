@@ -134,6 +134,13 @@ pub struct TableConfig {
     pub color: [u8; 3],
 }
 
+impl TableConfig {
+    /// Pose of the table slab's centre in the base frame (its top surface is z = 0).
+    pub fn t_base_table(&self) -> Isometry3<f64> {
+        Isometry3::translation(self.center[0], self.center[1], -self.thickness / 2.0)
+    }
+}
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct StationSpec {

@@ -6,6 +6,7 @@ use super::world::{ARM_BODY_BASE, OBJECT_BODY_BASE, SimWorld, TABLE_BODY_ID};
 use crate::frame::RgbdFrame;
 use crate::render::{Mesh, MeshError, Rasterizer, RenderError, RenderItem, RenderSettings};
 use crate::robot::Shape;
+use crate::station::{StationConfig, TableConfig};
 use nalgebra::{Isometry3, Vector3};
 use thiserror::Error;
 
@@ -21,11 +22,58 @@ pub enum SimCameraError {
     Render(#[from] RenderError),
 }
 
-struct Part {
-    mesh: Mesh,
+/// One visual part of a body: its mesh, where it sits on the body, its colour.
+pub(crate) struct Part {
+    pub(crate) mesh: Mesh,
     /// T_body_mesh.
-    offset: Isometry3<f64>,
-    color: [u8; 3],
+    pub(crate) offset: Isometry3<f64>,
+    pub(crate) color: [u8; 3],
+}
+
+/// The table top's slab (its body frame at the slab's centre, [`TableConfig::t_base_table`]).
+pub(crate) fn table_part(t: &TableConfig) -> Result<Part, SimCameraError> {
+    Ok(Part {
+        mesh: mesh_or(
+            "table",
+            Mesh::cuboid(Vector3::new(
+                t.size[0] / 2.0,
+                t.size[1] / 2.0,
+                t.thickness / 2.0,
+            )),
+        )?,
+        offset: Isometry3::identity(),
+        color: t.color,
+    })
+}
+
+/// The visual parts of every follower link of `station`: `[arm][link][part]`, from the URDF
+/// primitives (boxes, cylinders, spheres).
+pub(crate) fn follower_link_parts(
+    station: &StationConfig,
+) -> Result<Vec<Vec<Vec<Part>>>, SimCameraError> {
+    let mut links = Vec::new();
+    for arm in &station.arms {
+        let mut per_link = Vec::new();
+        for link in &arm.follower.links {
+            let mut parts = Vec::new();
+            for v in &link.visuals {
+                let what = format!("{}/{}", arm.name, link.name);
+                let mesh = match v.shape {
+                    Shape::Box { half_extents } => Mesh::cuboid(half_extents),
+                    Shape::Cylinder { radius, length } => Mesh::cylinder(radius, length / 2.0, 24),
+                    Shape::Sphere { radius } => Mesh::sphere(radius, 16),
+                };
+                parts.push(Part {
+                    mesh: mesh_or(&what, mesh)?,
+                    offset: v.origin,
+                    color: v.color,
+                });
+            }
+            per_link.push(parts);
+        }
+        links.push(per_link);
+    }
+    Ok(links)
 }
 
 /// Renders every camera of a simulated station.
@@ -79,43 +127,8 @@ fn object_part(name: &str, shape: &ObjectShape, color: [u8; 3]) -> Result<Part, 
 impl StationCameras {
     /// Meshes for everything in `world` (its object list is fixed for the episode).
     pub fn new(world: &SimWorld) -> Result<Self, SimCameraError> {
-        let t = &world.station.table;
-        let table = Part {
-            mesh: mesh_or(
-                "table",
-                Mesh::cuboid(Vector3::new(
-                    t.size[0] / 2.0,
-                    t.size[1] / 2.0,
-                    t.thickness / 2.0,
-                )),
-            )?,
-            offset: Isometry3::identity(),
-            color: t.color,
-        };
-        let mut links = Vec::new();
-        for arm in &world.station.arms {
-            let mut per_link = Vec::new();
-            for link in &arm.follower.links {
-                let mut parts = Vec::new();
-                for v in &link.visuals {
-                    let what = format!("{}/{}", arm.name, link.name);
-                    let mesh = match v.shape {
-                        Shape::Box { half_extents } => Mesh::cuboid(half_extents),
-                        Shape::Cylinder { radius, length } => {
-                            Mesh::cylinder(radius, length / 2.0, 24)
-                        }
-                        Shape::Sphere { radius } => Mesh::sphere(radius, 16),
-                    };
-                    parts.push(Part {
-                        mesh: mesh_or(&what, mesh)?,
-                        offset: v.origin,
-                        color: v.color,
-                    });
-                }
-                per_link.push(parts);
-            }
-            links.push(per_link);
-        }
+        let table = table_part(&world.station.table)?;
+        let links = follower_link_parts(&world.station)?;
         let objects = world
             .objects
             .iter()

@@ -229,7 +229,7 @@ impl SimWorld {
         let mut out = vec![BodyPose {
             id: TABLE_BODY_ID,
             name: "table".into(),
-            pose: Isometry3::translation(t.center[0], t.center[1], -t.thickness / 2.0),
+            pose: t.t_base_table(),
         }];
         for (a, cfg) in self.station.arms.iter().enumerate() {
             for (l, pose) in self.link_poses(a).into_iter().enumerate() {

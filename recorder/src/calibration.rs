@@ -1,0 +1,259 @@
+//! Camera calibration checked against what the station knows of itself: for a recorded frame,
+//! the table top and the follower at its recorded joint state (URDF geometry) are rendered
+//! into the camera with the station's intrinsics and mount, and the rendered depth is compared
+//! with the measured depth on the pixels they cover. A good calibration puts the rendered
+//! robot and table where the camera saw them; a camera that is off by a centimetre or a degree
+//! moves the robot's silhouette onto the table behind and tilts the table, and the residual
+//! jumps. A wrist camera, too close to its own fingers for valid depth, is checked on the
+//! table it sees from every pose of the arm. Objects on the table are not in the station:
+//! they stand in front of the rendered table and count as occluded.
+//!
+//! The robot model is the URDF's primitives (boxes and cylinders), so on a real robot the
+//! residual also holds the gap between those primitives and the real links' shapes; on the
+//! simulated station, which renders the same primitives, it is zero up to rounding.
+
+use nalgebra::Isometry3;
+use thiserror::Error;
+
+use crate::arm::{ARM_JOINTS, JOINTS};
+use crate::episode::{EpisodeError, EpisodeReader};
+use crate::frame::{BODY_NONE, DEPTH_INVALID, RgbdFrame};
+use crate::render::{Rasterizer, RenderError, RenderItem, RenderSettings};
+use crate::sim::SimCameraError;
+use crate::sim::cameras::{Part, follower_link_parts, table_part};
+use crate::station::StationConfig;
+
+/// Measured depth this much nearer than the rendered station is something in front of it (an
+/// object on the table, a held one): left out of the residual and counted as occluded.
+pub const OCCLUSION_MM: f64 = 20.0;
+
+/// Errors of a calibration check.
+#[derive(Debug, Error)]
+pub enum CalibrationError {
+    #[error(transparent)]
+    Episode(#[from] EpisodeError),
+    #[error("robot model: {0}")]
+    Model(#[from] SimCameraError),
+    #[error("rendering: {0}")]
+    Render(#[from] RenderError),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Renders the station's known geometry, the table and the posed followers, into its cameras.
+pub struct StationRenderer {
+    rasterizer: Rasterizer,
+    table: Part,
+    /// `[arm][link][part]`.
+    links: Vec<Vec<Vec<Part>>>,
+}
+
+impl StationRenderer {
+    /// The table and followers of `station` (the followers from their URDF visuals).
+    pub fn new(station: &StationConfig) -> Result<Self, CalibrationError> {
+        Ok(Self {
+            rasterizer: Rasterizer::new(RenderSettings::default())?,
+            table: table_part(&station.table)?,
+            links: follower_link_parts(station)?,
+        })
+    }
+
+    /// What camera `camera` of `station` at `t_base_cam` sees of the table and the followers
+    /// at `joints` (per arm, joint positions with the gripper motor angle last): depth in mm
+    /// and a non-zero body id (1 the table, 2 … the links) where they are, 0 elsewhere.
+    pub fn render(
+        &mut self,
+        station: &StationConfig,
+        joints: &[[f64; JOINTS]],
+        camera: usize,
+        t_base_cam: &Isometry3<f64>,
+    ) -> Result<RgbdFrame, CalibrationError> {
+        let mut items = vec![RenderItem {
+            mesh: &self.table.mesh,
+            t_base_body: station.table.t_base_table(),
+            color: self.table.color,
+            body_id: 1,
+        }];
+        for (a, (arm, q)) in station.arms.iter().zip(joints).enumerate() {
+            let q6: [f64; ARM_JOINTS] = std::array::from_fn(|i| q[i]);
+            let finger = arm.gripper.follower_to_finger(q[6]);
+            for (l, pose) in arm.follower.link_poses(&q6, finger).into_iter().enumerate() {
+                for p in &self.links[a][l] {
+                    items.push(RenderItem {
+                        mesh: &p.mesh,
+                        t_base_body: arm.t_base_arm * pose * p.offset,
+                        color: p.color,
+                        body_id: 2 + (64 * a + l) as u16,
+                    });
+                }
+            }
+        }
+        let cam = &station.cameras[camera];
+        Ok(self
+            .rasterizer
+            .render(&items, &cam.intrinsics, t_base_cam, &cam.name, 0)?)
+    }
+}
+
+/// Depth residuals of one camera: measured minus rendered, on the rendered table and robot.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Residuals {
+    /// `|measured − rendered|` (mm) of every rendered pixel with both depths valid and not
+    /// occluded.
+    pub abs_mm: Vec<f64>,
+    /// Rendered pixels where something nearer hid the station (see [`OCCLUSION_MM`]).
+    pub occluded: usize,
+    /// Rendered pixels whose measured depth was invalid.
+    pub no_depth: usize,
+}
+
+impl Residuals {
+    /// Adds the rendered pixels of `rendered` against `measured` (same camera and size).
+    pub fn add(&mut self, rendered: &RgbdFrame, measured: &[u16]) {
+        for ((&id, &r), &m) in rendered
+            .body_id
+            .iter()
+            .zip(&rendered.depth_mm)
+            .zip(measured)
+        {
+            if id == BODY_NONE || r == DEPTH_INVALID {
+                continue;
+            }
+            if m == DEPTH_INVALID {
+                self.no_depth += 1;
+                continue;
+            }
+            let d = f64::from(m) - f64::from(r);
+            if d < -OCCLUSION_MM {
+                self.occluded += 1;
+            } else {
+                self.abs_mm.push(d.abs());
+            }
+        }
+    }
+
+    /// The `q`-quantile (0 … 1) of the absolute residuals, mm; `None` without any.
+    pub fn quantile(&self, q: f64) -> Option<f64> {
+        if self.abs_mm.is_empty() {
+            return None;
+        }
+        let mut v = self.abs_mm.clone();
+        let k = ((v.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize;
+        let (_, x, _) = v.select_nth_unstable_by(k, f64::total_cmp);
+        Some(*x)
+    }
+}
+
+/// The check of one camera over an episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CameraCheck {
+    /// Camera name.
+    pub camera: String,
+    /// Frames compared.
+    pub frames: usize,
+    /// What the rendered pixels gave.
+    pub residuals: Residuals,
+}
+
+impl CameraCheck {
+    /// Median absolute residual, mm.
+    pub fn median_mm(&self) -> Option<f64> {
+        self.residuals.quantile(0.5)
+    }
+
+    /// 90th percentile of the absolute residual, mm.
+    pub fn p90_mm(&self) -> Option<f64> {
+        self.residuals.quantile(0.9)
+    }
+}
+
+/// Checks every camera of `station` on the episode `reader` reads: every `frame_stride`-th
+/// frame of each camera, with the followers at the recorded joint state of the control tick
+/// nearest the frame's capture time. `station` is the calibration under test: the episode's
+/// own ([`EpisodeReader::station`]) or an edited copy with the same cameras and arms.
+pub fn check_episode(
+    reader: &EpisodeReader,
+    station: &StationConfig,
+    frame_stride: usize,
+) -> Result<Vec<CameraCheck>, CalibrationError> {
+    let meta = reader.meta();
+    let arm_names: Vec<&str> = meta.arms.iter().map(String::as_str).collect();
+    let station_arms: Vec<&str> = station.arms.iter().map(|a| a.name.as_str()).collect();
+    if arm_names != station_arms {
+        return Err(CalibrationError::Invalid(format!(
+            "{}: the episode's arms {arm_names:?} are not the station's {station_arms:?}",
+            reader.path().display()
+        )));
+    }
+    let mut renderer = StationRenderer::new(station)?;
+    let mut checks: Vec<CameraCheck> = station
+        .cameras
+        .iter()
+        .map(|c| CameraCheck {
+            camera: c.name.clone(),
+            frames: 0,
+            residuals: Residuals::default(),
+        })
+        .collect();
+    let stride = frame_stride.max(1);
+    // Per camera: the last frame stamp seen, and how many distinct frames so far.
+    let mut seen: Vec<(Option<u64>, usize)> = vec![(None, 0); station.cameras.len()];
+    let mut previous: Option<(u64, Vec<[f64; JOINTS]>)> = None;
+    for step in reader.steps() {
+        let step = step?;
+        if step.arms.len() != station.arms.len() {
+            continue;
+        }
+        let joints: Vec<[f64; JOINTS]> = step.arms.iter().map(|a| a.follower.position).collect();
+        for f in &step.frames {
+            let Some(c) = station
+                .cameras
+                .iter()
+                .position(|k| k.name == f.frame.camera)
+            else {
+                continue;
+            };
+            let stamp = f.frame.stamp_ns;
+            if seen[c].0 == Some(stamp) || stamp > step.stamp_ns {
+                continue;
+            }
+            seen[c].0 = Some(stamp);
+            seen[c].1 += 1;
+            if !(seen[c].1 - 1).is_multiple_of(stride) {
+                continue;
+            }
+            // The tick nearest the capture: this one or the one before.
+            let q = match &previous {
+                Some((t, q)) if stamp.abs_diff(*t) < stamp.abs_diff(step.stamp_ns) => q,
+                _ => &joints,
+            };
+            let cam = &station.cameras[c];
+            if (f.frame.width, f.frame.height) != (cam.intrinsics.width, cam.intrinsics.height) {
+                return Err(CalibrationError::Invalid(format!(
+                    "{}: camera `{}` frames are {}×{}, the station says {}×{}",
+                    reader.path().display(),
+                    cam.name,
+                    f.frame.width,
+                    f.frame.height,
+                    cam.intrinsics.width,
+                    cam.intrinsics.height
+                )));
+            }
+            let t_base_cam = cam
+                .mount
+                .t_base_cam(|arm| {
+                    let a = station.arms.get(arm)?;
+                    let q6: [f64; ARM_JOINTS] = std::array::from_fn(|i| q[arm][i]);
+                    Some(a.t_base_arm * a.follower.ee_pose(&q6))
+                })
+                .ok_or_else(|| {
+                    CalibrationError::Invalid(format!("camera `{}`: no arm to ride on", cam.name))
+                })?;
+            let rendered = renderer.render(station, q, c, &t_base_cam)?;
+            checks[c].residuals.add(&rendered, &f.frame.depth_mm);
+            checks[c].frames += 1;
+        }
+        previous = Some((step.stamp_ns, joints));
+    }
+    Ok(checks)
+}

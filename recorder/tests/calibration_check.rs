@@ -1,0 +1,112 @@
+//! The calibration check on a recorded simulated episode: the table and the follower rendered
+//! at its recorded joints land on the measured depth (residual under 2 mm), and a camera whose
+//! extrinsic is off by 1 cm and 1° shows it.
+
+// A failed unwrap is this test or benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
+mod record_fixture;
+
+use geomvla_recorder::calibration::{CameraCheck, check_episode};
+use geomvla_recorder::episode::EpisodeReader;
+use geomvla_recorder::lifecycle::LifecycleConfig;
+use geomvla_recorder::sim::Task;
+use geomvla_recorder::station::{CameraMount, StationConfig};
+use geomvla_recorder::teleop::Pacing;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use record_fixture::*;
+
+fn record_episode(dir: &std::path::Path) -> EpisodeReader {
+    let lifecycle = LifecycleConfig {
+        countdown_ns: 0,
+        time_limit_ns: 2 * S,
+        reset_ns: 0,
+        episodes: 1,
+    };
+    scripted_recorder(
+        small_station(),
+        Task::StackBlocks,
+        dir,
+        lifecycle,
+        Pacing::Simulated,
+    )
+    .with_sim_cameras()
+    .run()
+    .unwrap();
+    EpisodeReader::open(dir.join("episode_000000.mcap")).unwrap()
+}
+
+fn by_name<'a>(checks: &'a [CameraCheck], name: &str) -> &'a CameraCheck {
+    checks.iter().find(|c| c.camera == name).unwrap()
+}
+
+/// 1 cm along the camera's (1, 1, 1) diagonal and 1° about a tilted axis, in its own frame.
+fn nudge(t: &Isometry3<f64>) -> Isometry3<f64> {
+    let off = Isometry3::from_parts(
+        Translation3::new(0.00577, 0.00577, 0.00577),
+        UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(Vector3::new(1.0, 1.0, 0.0)),
+            1f64.to_radians(),
+        ),
+    );
+    t * off
+}
+
+#[test]
+fn the_recorded_station_lands_on_its_depth_until_a_camera_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    let reader = record_episode(dir.path());
+    let station = reader.station().unwrap();
+    let checks = check_episode(&reader, &station, 4).unwrap();
+    for c in &checks {
+        let (median, p90) = (c.median_mm().unwrap(), c.p90_mm().unwrap());
+        eprintln!(
+            "{}: {} frames, {} pixels, median {median:.2} mm, p90 {p90:.2} mm, {} occluded",
+            c.camera,
+            c.frames,
+            c.residuals.abs_mm.len(),
+            c.residuals.occluded
+        );
+        assert!(c.frames >= 10, "{c:?}");
+        assert!(
+            c.residuals.abs_mm.len() > 1000,
+            "{}: the station in view",
+            c.camera
+        );
+        assert!(
+            median < 2.0 && p90 < 2.0,
+            "{}: {median} / {p90} mm",
+            c.camera
+        );
+    }
+    // The front camera 1 cm and 1° off; the wrist camera's T_ee_cam likewise.
+    let mut moved: StationConfig = station.clone();
+    for cam in &mut moved.cameras {
+        cam.mount = match cam.mount.clone() {
+            CameraMount::Base(t) if cam.name == "front" => CameraMount::Base(nudge(&t)),
+            CameraMount::Wrist { arm, t_ee_cam } => CameraMount::Wrist {
+                arm,
+                t_ee_cam: nudge(&t_ee_cam),
+            },
+            m => m,
+        };
+    }
+    let off = check_episode(&reader, &moved, 4).unwrap();
+    for name in ["front", "wrist"] {
+        let (good, bad) = (by_name(&checks, name), by_name(&off, name));
+        eprintln!(
+            "{name} moved: median {:.1} mm, p90 {:.1} mm",
+            bad.median_mm().unwrap(),
+            bad.p90_mm().unwrap()
+        );
+        // Calibrated: p90 under 2 mm (0 here); moved: well past it.
+        assert!(
+            bad.p90_mm().unwrap() > 5.0 && good.p90_mm().unwrap() < 2.0,
+            "{name}: p90 {:?} vs {:?}",
+            bad.p90_mm(),
+            good.p90_mm()
+        );
+    }
+    // The back camera did not move: its residual is what it was.
+    assert_eq!(by_name(&off, "back"), by_name(&checks, "back"));
+}
