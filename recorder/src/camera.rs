@@ -23,6 +23,21 @@ pub struct CameraIntrinsics {
 }
 
 impl CameraIntrinsics {
+    /// A `width`×`height` camera with focal length `f` (pixels) on both axes and the principal
+    /// point at the image centre, valid depth from `depth_min` to `depth_max` metres.
+    pub fn centred(width: u32, height: u32, f: f64, depth_min: f64, depth_max: f64) -> Self {
+        Self {
+            fx: f,
+            fy: f,
+            cx: (f64::from(width) - 1.0) / 2.0,
+            cy: (f64::from(height) - 1.0) / 2.0,
+            width,
+            height,
+            depth_min,
+            depth_max,
+        }
+    }
+
     /// Projects a point in the camera frame to pixel coordinates; `None` behind the camera.
     pub fn project(&self, p_cam: &Point3<f64>) -> Option<Point2<f64>> {
         if p_cam.z <= 1e-9 {

@@ -147,16 +147,7 @@ mod tests {
     const BOX_MAX: [f64; 3] = [0.06, 0.10, 0.70];
 
     fn intrinsics(width: u32, height: u32, f: f64) -> CameraIntrinsics {
-        CameraIntrinsics {
-            fx: f,
-            fy: f,
-            cx: (width as f64 - 1.0) / 2.0,
-            cy: (height as f64 - 1.0) / 2.0,
-            width,
-            height,
-            depth_min: 0.1,
-            depth_max: 4.0,
-        }
+        CameraIntrinsics::centred(width, height, f, 0.1, 4.0)
     }
 
     /// What each pixel of a view saw: z (m) and whether it was the box; `None`: nothing.

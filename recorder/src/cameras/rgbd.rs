@@ -106,16 +106,7 @@ mod tests {
     use std::collections::VecDeque;
 
     fn intrinsics(width: u32, height: u32) -> CameraIntrinsics {
-        CameraIntrinsics {
-            fx: 50.0,
-            fy: 50.0,
-            cx: (width as f64 - 1.0) / 2.0,
-            cy: (height as f64 - 1.0) / 2.0,
-            width,
-            height,
-            depth_min: 0.1,
-            depth_max: 4.0,
-        }
+        CameraIntrinsics::centred(width, height, 50.0, 0.1, 4.0)
     }
 
     /// A stream of prepared frames.

@@ -604,16 +604,7 @@ mod tests {
 
     #[test]
     fn missing_device_is_a_clear_error() {
-        let k = CameraIntrinsics {
-            fx: 500.0,
-            fy: 500.0,
-            cx: 319.5,
-            cy: 239.5,
-            width: 640,
-            height: 480,
-            depth_min: 0.1,
-            depth_max: 1.0,
-        };
+        let k = CameraIntrinsics::centred(640, 480, 500.0, 0.1, 1.0);
         let err = V4l2Camera::open("/dev/video-none", "front", k, 30.0, Clock::new())
             .err()
             .unwrap()
@@ -626,16 +617,7 @@ mod tests {
 
     #[test]
     fn a_depth_node_needs_a_device_and_a_positive_unit() {
-        let k = CameraIntrinsics {
-            fx: 500.0,
-            fy: 500.0,
-            cx: 319.5,
-            cy: 239.5,
-            width: 640,
-            height: 480,
-            depth_min: 0.1,
-            depth_max: 1.0,
-        };
+        let k = CameraIntrinsics::centred(640, 480, 500.0, 0.1, 1.0);
         let open = |unit| {
             V4l2Camera::open_depth("/dev/video-none", "wrist", k, unit, 30.0, Clock::new())
                 .err()
