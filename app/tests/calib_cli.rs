@@ -1,6 +1,7 @@
-//! `geomvla calib check` as a user runs it: a recorded simulated episode checks out at 0 mm
-//! against its own calibration, and a station file with the front camera moved by about a
-//! centimetre shows that camera's residual, the others' unchanged.
+//! `geomvla calib check` / `calib refine` as a user runs them: a recorded simulated episode
+//! checks out at 0 mm against its own calibration, a station file with the front camera moved
+//! by about a centimetre shows that camera's residual, the others' unchanged, and refining
+//! from that file writes a station whose front camera is back where it was.
 
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
@@ -51,4 +52,44 @@ fn a_moved_front_camera_shows_in_its_residual() {
     let (median, p90) = row(&off, "front");
     assert!(median >= 2.0 && p90 >= 5.0, "{off}");
     assert_eq!(row(&off, "back"), (0.0, 0.0), "{off}");
+
+    let refined = dir.path().join("refined.toml");
+    let run = cli::geomvla()
+        .args(["calib", "refine"])
+        .arg(&episode)
+        .arg("--station")
+        .arg(&station)
+        .args(["--camera", "front", "--frame-stride", "40", "--out"])
+        .arg(&refined)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        said.contains("front: moved") && said.contains("wrote"),
+        "{said}"
+    );
+    let truth = geomvla_recorder::station::StationConfig::builtin_sim().unwrap();
+    let text = std::fs::read_to_string(&refined).unwrap();
+    let back = geomvla_recorder::station::StationConfig::from_toml_str(&text, "refined.toml", None)
+        .unwrap();
+    let pose = |s: &geomvla_recorder::station::StationConfig| match s.cameras[0].mount {
+        geomvla_recorder::station::CameraMount::Base(t) => t,
+        _ => unreachable!("the front camera is static"),
+    };
+    let d = pose(&truth).inverse() * pose(&back);
+    let (mm, deg) = (
+        d.translation.vector.norm() * 1000.0,
+        d.rotation.angle().to_degrees(),
+    );
+    assert!(
+        mm < 2.0 && deg < 0.2,
+        "{mm} mm {deg}° from the truth\n{said}"
+    );
+    let again = check(&episode, Some(&refined));
+    assert!(row(&again, "front").1 < 2.0, "{again}");
 }

@@ -7,7 +7,8 @@
 
 mod record_fixture;
 
-use geomvla_recorder::calibration::{CameraCheck, check_episode};
+use geomvla_recorder::calibration::refine::refine_camera;
+use geomvla_recorder::calibration::{CameraCheck, check_episode, recorded_frames};
 use geomvla_recorder::episode::EpisodeReader;
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::sim::Task;
@@ -109,4 +110,101 @@ fn the_recorded_station_lands_on_its_depth_until_a_camera_moves() {
     }
     // The back camera did not move: its residual is what it was.
     assert_eq!(by_name(&off, "back"), by_name(&checks, "back"));
+}
+
+/// Translation (mm) and rotation (degrees) between two poses.
+fn gap(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
+    let d = a.inverse() * b;
+    (
+        d.translation.vector.norm() * 1000.0,
+        d.rotation.angle().to_degrees(),
+    )
+}
+
+fn mount_pose(m: &CameraMount) -> Isometry3<f64> {
+    match m {
+        CameraMount::Base(t) => *t,
+        CameraMount::Wrist { t_ee_cam, .. } => *t_ee_cam,
+    }
+}
+
+#[test]
+fn refinement_brings_a_moved_camera_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let reader = record_episode(dir.path());
+    let truth = reader.station().unwrap();
+    let mut moved = truth.clone();
+    for cam in &mut moved.cameras {
+        let t = mount_pose(&cam.mount);
+        cam.mount = match cam.mount.clone() {
+            CameraMount::Base(_) => CameraMount::Base(nudge(&t)),
+            CameraMount::Wrist { arm, .. } => CameraMount::Wrist {
+                arm,
+                t_ee_cam: nudge(&t),
+            },
+        };
+    }
+    let frames = recorded_frames(&reader, &moved, 2).unwrap();
+    for (c, name, max_mm, max_deg) in [(0, "front", 2.0, 0.2), (2, "wrist", 3.0, 0.3)] {
+        assert_eq!(moved.cameras[c].name, name);
+        let t = std::time::Instant::now();
+        let r = refine_camera(&moved, &frames, c, 1500).unwrap();
+        let (mm, deg) = gap(&mount_pose(&truth.cameras[c].mount), &mount_pose(&r.mount));
+        eprintln!(
+            "{name}: {:.2} mm {:.3}° from the truth after {} evaluations ({:.1} s, converged {}), \
+             p90 {:?} -> {:?} mm",
+            mm,
+            deg,
+            r.evaluations,
+            t.elapsed().as_secs_f64(),
+            r.converged,
+            r.before.quantile(0.9),
+            r.after.quantile(0.9)
+        );
+        // Recovered, or it says which directions the frames leave open.
+        assert!(
+            (mm < max_mm && deg < max_deg) || r.weakest.is_some(),
+            "{name}: {mm} mm, {deg}°"
+        );
+        eprintln!("{name}: weakest {:?}", r.weakest);
+        if name == "front" {
+            assert!(mm < max_mm && deg < max_deg && r.weakest.is_none());
+            assert!(r.after.quantile(0.9).unwrap() < 2.0);
+        }
+    }
+}
+
+/// From 5 cm and 5° off, refinement either finds the camera (residual back under 2 mm, within
+/// 2 mm and 0.2° of the truth) or its residual says it did not.
+#[test]
+fn refinement_from_far_off_finds_the_camera_or_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let reader = record_episode(dir.path());
+    let truth = reader.station().unwrap();
+    let mut moved = truth.clone();
+    let far = Isometry3::from_parts(
+        Translation3::new(0.0289, 0.0289, 0.0289),
+        UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(Vector3::new(1.0, -1.0, 0.5)),
+            5f64.to_radians(),
+        ),
+    );
+    let t = mount_pose(&moved.cameras[0].mount);
+    moved.cameras[0].mount = CameraMount::Base(t * far);
+    let frames = recorded_frames(&reader, &moved, 2).unwrap();
+    let r = refine_camera(&moved, &frames, 0, 1500).unwrap();
+    let (mm, deg) = gap(&mount_pose(&truth.cameras[0].mount), &mount_pose(&r.mount));
+    let p90 = r.after.quantile(0.9).unwrap();
+    eprintln!(
+        "front from 5 cm / 5°: {mm:.2} mm {deg:.3}° off after {} evaluations, p90 {:?} -> {p90} mm, converged {}",
+        r.evaluations,
+        r.before.quantile(0.9),
+        r.converged
+    );
+    eprintln!("weakest {:?}", r.weakest);
+    let found = mm < 2.0 && deg < 0.2;
+    assert!(
+        found || p90 >= 2.0 || r.weakest.is_some(),
+        "a camera {mm} mm / {deg}° off was reported as found"
+    );
 }

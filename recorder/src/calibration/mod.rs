@@ -12,6 +12,8 @@
 //! residual also holds the gap between those primitives and the real links' shapes; on the
 //! simulated station, which renders the same primitives, it is zero up to rounding.
 
+pub mod refine;
+
 use nalgebra::Isometry3;
 use thiserror::Error;
 
@@ -167,15 +169,25 @@ impl CameraCheck {
     }
 }
 
-/// Checks every camera of `station` on the episode `reader` reads: every `frame_stride`-th
-/// frame of each camera, with the followers at the recorded joint state of the control tick
-/// nearest the frame's capture time. `station` is the calibration under test: the episode's
-/// own ([`EpisodeReader::station`]) or an edited copy with the same cameras and arms.
-pub fn check_episode(
+/// One recorded frame of a camera with the followers' joints at its capture time.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordedFrame {
+    /// Index of the camera in the station.
+    pub camera: usize,
+    /// Its measured depth, mm.
+    pub depth_mm: Vec<u16>,
+    /// Per arm, the follower's joint positions at the control tick nearest the capture.
+    pub joints: Vec<[f64; JOINTS]>,
+}
+
+/// Every `frame_stride`-th frame of each camera of `station` in the episode `reader` reads,
+/// with the followers' joints at the control tick nearest its capture time. `station` must
+/// have the episode's arms and cameras of the recorded sizes.
+pub fn recorded_frames(
     reader: &EpisodeReader,
     station: &StationConfig,
     frame_stride: usize,
-) -> Result<Vec<CameraCheck>, CalibrationError> {
+) -> Result<Vec<RecordedFrame>, CalibrationError> {
     let meta = reader.meta();
     let arm_names: Vec<&str> = meta.arms.iter().map(String::as_str).collect();
     let station_arms: Vec<&str> = station.arms.iter().map(|a| a.name.as_str()).collect();
@@ -185,17 +197,8 @@ pub fn check_episode(
             reader.path().display()
         )));
     }
-    let mut renderer = StationRenderer::new(station)?;
-    let mut checks: Vec<CameraCheck> = station
-        .cameras
-        .iter()
-        .map(|c| CameraCheck {
-            camera: c.name.clone(),
-            frames: 0,
-            residuals: Residuals::default(),
-        })
-        .collect();
     let stride = frame_stride.max(1);
+    let mut out = Vec::new();
     // Per camera: the last frame stamp seen, and how many distinct frames so far.
     let mut seen: Vec<(Option<u64>, usize)> = vec![(None, 0); station.cameras.len()];
     let mut previous: Option<(u64, Vec<[f64; JOINTS]>)> = None;
@@ -222,11 +225,6 @@ pub fn check_episode(
             if !(seen[c].1 - 1).is_multiple_of(stride) {
                 continue;
             }
-            // The tick nearest the capture: this one or the one before.
-            let q = match &previous {
-                Some((t, q)) if stamp.abs_diff(*t) < stamp.abs_diff(step.stamp_ns) => q,
-                _ => &joints,
-            };
             let cam = &station.cameras[c];
             if (f.frame.width, f.frame.height) != (cam.intrinsics.width, cam.intrinsics.height) {
                 return Err(CalibrationError::Invalid(format!(
@@ -239,21 +237,67 @@ pub fn check_episode(
                     cam.intrinsics.height
                 )));
             }
-            let t_base_cam = cam
-                .mount
-                .t_base_cam(|arm| {
-                    let a = station.arms.get(arm)?;
-                    let q6: [f64; ARM_JOINTS] = std::array::from_fn(|i| q[arm][i]);
-                    Some(a.t_base_arm * a.follower.ee_pose(&q6))
-                })
-                .ok_or_else(|| {
-                    CalibrationError::Invalid(format!("camera `{}`: no arm to ride on", cam.name))
-                })?;
-            let rendered = renderer.render(station, q, c, &t_base_cam)?;
-            checks[c].residuals.add(&rendered, &f.frame.depth_mm);
-            checks[c].frames += 1;
+            // The tick nearest the capture: this one or the one before.
+            let q = match &previous {
+                Some((t, q)) if stamp.abs_diff(*t) < stamp.abs_diff(step.stamp_ns) => q,
+                _ => &joints,
+            };
+            out.push(RecordedFrame {
+                camera: c,
+                depth_mm: f.frame.depth_mm.clone(),
+                joints: q.clone(),
+            });
         }
         previous = Some((step.stamp_ns, joints));
+    }
+    Ok(out)
+}
+
+/// `T_base_cam` of camera `camera` of `station` with the followers at `joints` (a wrist camera
+/// rides on its arm's FK).
+pub fn t_base_cam(
+    station: &StationConfig,
+    camera: usize,
+    joints: &[[f64; JOINTS]],
+) -> Result<Isometry3<f64>, CalibrationError> {
+    let cam = &station.cameras[camera];
+    cam.mount
+        .t_base_cam(|arm| {
+            let a = station.arms.get(arm)?;
+            let q = joints.get(arm)?;
+            let q6: [f64; ARM_JOINTS] = std::array::from_fn(|i| q[i]);
+            Some(a.t_base_arm * a.follower.ee_pose(&q6))
+        })
+        .ok_or_else(|| {
+            CalibrationError::Invalid(format!("camera `{}`: no arm to ride on", cam.name))
+        })
+}
+
+/// Checks every camera of `station` on the episode `reader` reads: every `frame_stride`-th
+/// frame of each camera, with the followers at the recorded joint state of the control tick
+/// nearest the frame's capture time. `station` is the calibration under test: the episode's
+/// own ([`EpisodeReader::station`]) or an edited copy with the same cameras and arms.
+pub fn check_episode(
+    reader: &EpisodeReader,
+    station: &StationConfig,
+    frame_stride: usize,
+) -> Result<Vec<CameraCheck>, CalibrationError> {
+    let frames = recorded_frames(reader, station, frame_stride)?;
+    let mut renderer = StationRenderer::new(station)?;
+    let mut checks: Vec<CameraCheck> = station
+        .cameras
+        .iter()
+        .map(|c| CameraCheck {
+            camera: c.name.clone(),
+            frames: 0,
+            residuals: Residuals::default(),
+        })
+        .collect();
+    for f in &frames {
+        let t = t_base_cam(station, f.camera, &f.joints)?;
+        let rendered = renderer.render(station, &f.joints, f.camera, &t)?;
+        checks[f.camera].residuals.add(&rendered, &f.depth_mm);
+        checks[f.camera].frames += 1;
     }
     Ok(checks)
 }
