@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use geomvla_recorder::calibration::refine::{Refinement, refine_camera};
-use geomvla_recorder::calibration::{OCCLUSION_MM, check_episode, recorded_frames};
+use geomvla_recorder::calibration::{
+    OCCLUSION_MM, StationRenderer, check_episode, overlay, recorded_frames, t_base_cam,
+};
 use geomvla_recorder::episode::EpisodeReader;
 use geomvla_recorder::station::{CameraMount, StationConfig};
 use nalgebra::Isometry3;
@@ -30,6 +32,11 @@ pub enum CalibCommand {
         /// Use every N-th frame of each camera.
         #[arg(long, default_value_t = 5)]
         frame_stride: usize,
+        /// Also write `overlay_<camera>.png` here per camera: its middle frame's colour image
+        /// with the rendered robot's outline (green), the table's (blue), and red where the
+        /// measured depth is over 10 mm off the rendering.
+        #[arg(long)]
+        overlay: Option<PathBuf>,
     },
     /// Moves each camera's mount (`T_base_cam`, or a wrist camera's `T_ee_cam`) to where the
     /// rendered table and follower best match the measured depth over the episode's frames,
@@ -63,7 +70,13 @@ pub fn run(command: CalibCommand) -> Result<String> {
             episode,
             station,
             frame_stride,
-        } => check(&episode, station.as_deref(), frame_stride),
+            overlay,
+        } => check(
+            &episode,
+            station.as_deref(),
+            frame_stride,
+            overlay.as_deref(),
+        ),
         CalibCommand::Refine {
             episode,
             station,
@@ -219,7 +232,12 @@ fn with_camera_pose(text: &str, camera: usize, pose: &Isometry3<f64>) -> Result<
     Ok(out.join("\n") + "\n")
 }
 
-fn check(episode: &Path, station: Option<&Path>, frame_stride: usize) -> Result<String> {
+fn check(
+    episode: &Path,
+    station: Option<&Path>,
+    frame_stride: usize,
+    overlay_dir: Option<&Path>,
+) -> Result<String> {
     let (reader, station, origin) = open(episode, station)?;
     let checks = check_episode(&reader, &station, frame_stride)?;
     let mut out = String::new();
@@ -253,5 +271,43 @@ fn check(episode: &Path, station: Option<&Path>, frame_stride: usize) -> Result<
         "(occluded: measured over {OCCLUSION_MM:.0} mm nearer than the table or robot, e.g. \
          objects on the table; a wrist camera sees the table, its fingers are too close for depth)"
     )?;
+    if let Some(dir) = overlay_dir {
+        for path in write_overlays(&reader, &station, frame_stride, dir)? {
+            writeln!(out, "wrote {}", path.display())?;
+        }
+    }
     Ok(out)
+}
+
+/// `overlay_<camera>.png` in `dir` per camera: [`overlay`] of its middle frame.
+fn write_overlays(
+    reader: &EpisodeReader,
+    station: &StationConfig,
+    frame_stride: usize,
+    dir: &Path,
+) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let frames = recorded_frames(reader, station, frame_stride)?;
+    let mut renderer = StationRenderer::new(station)?;
+    let mut written = Vec::new();
+    for (c, cam) in station.cameras.iter().enumerate() {
+        let own: Vec<_> = frames.iter().filter(|f| f.camera == c).collect();
+        let Some(f) = own.get(own.len() / 2) else {
+            continue;
+        };
+        let t = t_base_cam(station, c, &f.joints)?;
+        let rendered = renderer.render(station, &f.joints, c, &t)?;
+        let rgb = overlay(&f.color, &rendered, &f.depth_mm);
+        let path = dir.join(format!("overlay_{}.png", cam.name));
+        image::save_buffer(
+            &path,
+            &rgb,
+            rendered.width,
+            rendered.height,
+            image::ColorType::Rgb8,
+        )
+        .with_context(|| format!("writing {}", path.display()))?;
+        written.push(path);
+    }
+    Ok(written)
 }

@@ -176,6 +176,8 @@ pub struct RecordedFrame {
     pub camera: usize,
     /// Its measured depth, mm.
     pub depth_mm: Vec<u16>,
+    /// Its colour image, RGB8 (decoded from the recorded JPEG).
+    pub color: Vec<u8>,
     /// Per arm, the follower's joint positions at the control tick nearest the capture.
     pub joints: Vec<[f64; JOINTS]>,
 }
@@ -245,6 +247,7 @@ pub fn recorded_frames(
             out.push(RecordedFrame {
                 camera: c,
                 depth_mm: f.frame.depth_mm.clone(),
+                color: f.frame.color.clone(),
                 joints: q.clone(),
             });
         }
@@ -300,4 +303,113 @@ pub fn check_episode(
         checks[f.camera].frames += 1;
     }
     Ok(checks)
+}
+
+/// Residual this large (mm) marks a pixel red in an [`overlay`].
+pub const OVERLAY_OFF_MM: f64 = 10.0;
+
+/// The colour image `color` (RGB8) with what calibration says about it drawn on: the outline
+/// of the rendered robot in green and of the rendered table in blue, and every rendered pixel
+/// whose measured depth is more than [`OVERLAY_OFF_MM`] off tinted red (occluded pixels, where
+/// something stands in front, are left alone). A calibrated camera shows the outline on the
+/// robot's edges and little red.
+pub fn overlay(color: &[u8], rendered: &RgbdFrame, measured: &[u16]) -> Vec<u8> {
+    let (w, h) = (rendered.width as usize, rendered.height as usize);
+    let mut out = color.to_vec();
+    out.resize(3 * w * h, 0);
+    let id = |x: usize, y: usize| rendered.body_id[y * w + x];
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let (r, m) = (rendered.depth_mm[i], measured[i]);
+            let px = &mut out[3 * i..3 * i + 3];
+            if r != DEPTH_INVALID && m != DEPTH_INVALID {
+                let d = f64::from(m) - f64::from(r);
+                if d.abs() > OVERLAY_OFF_MM && d > -OCCLUSION_MM {
+                    px.copy_from_slice(&[(u16::from(px[0]) / 2 + 127) as u8, px[1] / 2, px[2] / 2]);
+                }
+            }
+            let here = id(x, y);
+            let edge = [
+                (x.wrapping_sub(1), y),
+                (x + 1, y),
+                (x, y.wrapping_sub(1)),
+                (x, y + 1),
+            ]
+            .iter()
+            .any(|&(u, v)| u < w && v < h && id(u, v) != here);
+            if edge {
+                // The edge pixel on the body's side, coloured by the body.
+                match here {
+                    BODY_NONE => {}
+                    1 => px.copy_from_slice(&[60, 140, 255]),
+                    _ => px.copy_from_slice(&[40, 255, 90]),
+                }
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 6×4 rendering with body 2 (a link) on columns 2…3 at 500 mm, the table (1) elsewhere
+    /// at 900 mm.
+    fn rendered() -> RgbdFrame {
+        let (w, h) = (6usize, 4usize);
+        let body: Vec<u16> = (0..w * h)
+            .map(|i| if (2..4).contains(&(i % w)) { 2 } else { 1 })
+            .collect();
+        RgbdFrame {
+            camera: "front".into(),
+            stamp_ns: 0,
+            width: w as u32,
+            height: h as u32,
+            color: Vec::new(),
+            depth_mm: body
+                .iter()
+                .map(|&b| if b == 2 { 500 } else { 900 })
+                .collect(),
+            body_id: body,
+        }
+    }
+
+    #[test]
+    fn the_overlay_outlines_bodies_and_marks_depth_that_is_off() {
+        let r = rendered();
+        let grey = vec![100u8; 3 * 24];
+        let px = |img: &[u8], x: usize, y: usize| -> [u8; 3] {
+            let i = 3 * (y * 6 + x);
+            [img[i], img[i + 1], img[i + 2]]
+        };
+        // Measured as rendered: no red; the link's edge columns green, the table's blue.
+        let same = overlay(&grey, &r, &r.depth_mm);
+        assert_eq!(px(&same, 0, 0), [100, 100, 100]);
+        assert_eq!(px(&same, 2, 1), [40, 255, 90]);
+        assert_eq!(px(&same, 1, 1), [60, 140, 255]);
+        // The table 15 mm farther than rendered: tinted red away from the edges; 30 mm nearer
+        // (an object in front): left alone.
+        let mut far = r.depth_mm.clone();
+        far[0] = 915;
+        far[6] = 870;
+        let off = overlay(&grey, &r, &far);
+        assert_eq!(px(&off, 0, 0), [177, 50, 50]);
+        assert_eq!(px(&off, 0, 1), [100, 100, 100]);
+    }
+
+    #[test]
+    fn residual_quantiles_leave_out_occlusions_and_missing_depth() {
+        let r = rendered();
+        let mut measured = r.depth_mm.clone();
+        measured[0] = 903; // 3 mm off
+        measured[1] = 850; // 50 mm nearer: occluded
+        measured[2] = DEPTH_INVALID;
+        let mut res = Residuals::default();
+        res.add(&r, &measured);
+        assert_eq!((res.abs_mm.len(), res.occluded, res.no_depth), (22, 1, 1));
+        assert_eq!(res.quantile(0.5), Some(0.0));
+        assert_eq!(res.quantile(1.0), Some(3.0));
+    }
 }
