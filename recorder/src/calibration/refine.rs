@@ -72,16 +72,17 @@ fn huber(d: f64) -> f64 {
     }
 }
 
-/// Renders `frames` of `camera` with the station as given; the mean capped Huber cost and the
-/// residuals.
+/// Renders `frames` of `camera` with the station as given: the mean capped Huber cost, and
+/// the residuals added to `residuals` when asked (only before and after the search: they hold
+/// every pixel).
 fn evaluate(
     renderer: &mut StationRenderer,
     station: &StationConfig,
     camera: usize,
     frames: &[&RecordedFrame],
-) -> Result<(f64, Residuals), CalibrationError> {
+    mut residuals: Option<&mut Residuals>,
+) -> Result<f64, CalibrationError> {
     let (mut cost, mut n) = (0.0, 0usize);
-    let mut residuals = Residuals::default();
     for f in frames {
         let t = t_base_cam(station, camera, &f.joints)?;
         let rendered = renderer.render(station, &f.joints, camera, &t)?;
@@ -97,9 +98,11 @@ fn evaluate(
             cost += huber(d);
             n += 1;
         }
-        residuals.add(&rendered, &f.depth_mm);
+        if let Some(res) = residuals.as_deref_mut() {
+            res.add(&rendered, &f.depth_mm);
+        }
     }
-    Ok((cost / n.max(1) as f64, residuals))
+    Ok(cost / n.max(1) as f64)
 }
 
 /// Refines camera `camera`'s mount in `station` on `frames` (those of other cameras are
@@ -121,12 +124,13 @@ pub fn refine_camera(
     let mut renderer = StationRenderer::new(station)?;
     let mut trial = station.clone();
     let mut evaluations = 0;
-    let mut cost_at = |p: &[f64; 6]| -> Result<(f64, Residuals), CalibrationError> {
+    let mut cost_at = |p: &[f64; 6], residuals: Option<&mut Residuals>| {
         trial.cameras[camera].mount = with_mount(&start, &offset(p));
         evaluations += 1;
-        evaluate(&mut renderer, &trial, camera, &frames)
+        evaluate(&mut renderer, &trial, camera, &frames, residuals)
     };
-    let (_, before) = cost_at(&[0.0; 6])?;
+    let mut before = Residuals::default();
+    cost_at(&[0.0; 6], Some(&mut before))?;
     // Nelder–Mead over (tx, ty, tz, rx, ry, rz): metres and radians.
     let steps = [
         0.01,
@@ -161,7 +165,7 @@ pub fn refine_camera(
             if i > 0 {
                 p[i - 1] += steps[i - 1];
             }
-            simplex.push((p, cost_at(&p)?.0));
+            simplex.push((p, cost_at(&p, None)?));
             used += 1;
         }
         converged = false;
@@ -177,11 +181,11 @@ pub fn refine_camera(
                 std::array::from_fn(|k| centroid[k] + t * (simplex[6].0[k] - centroid[k]))
             };
             let reflected = along(-1.0);
-            let fr = cost_at(&reflected)?.0;
+            let fr = cost_at(&reflected, None)?;
             used += 1;
             if fr < simplex[0].1 {
                 let expanded = along(-2.0);
-                let fe = cost_at(&expanded)?.0;
+                let fe = cost_at(&expanded, None)?;
                 used += 1;
                 simplex[6] = if fe < fr {
                     (expanded, fe)
@@ -196,7 +200,7 @@ pub fn refine_camera(
                 } else {
                     along(0.5)
                 };
-                let fc = cost_at(&contracted)?.0;
+                let fc = cost_at(&contracted, None)?;
                 used += 1;
                 if fc < simplex[6].1.min(fr) {
                     simplex[6] = (contracted, fc);
@@ -206,7 +210,7 @@ pub fn refine_camera(
                     for v in simplex.iter_mut().skip(1) {
                         let p: [f64; 6] =
                             std::array::from_fn(|k| best[k] + 0.5 * (v.0[k] - best[k]));
-                        *v = (p, cost_at(&p)?.0);
+                        *v = (p, cost_at(&p, None)?);
                         used += 1;
                     }
                 }
@@ -236,7 +240,7 @@ pub fn refine_camera(
         for &(k, x) in d {
             p[k] += x * unit[k];
         }
-        Ok(cost_at(&p)?.0)
+        cost_at(&p, None)
     };
     let mut hess = nalgebra::Matrix6::<f64>::zeros();
     for i in 0..6 {
@@ -267,7 +271,8 @@ pub fn refine_camera(
             }
         })
     });
-    let (_, after) = cost_at(&best)?;
+    let mut after = Residuals::default();
+    cost_at(&best, Some(&mut after))?;
     let correction = offset(&best);
     Ok(Refinement {
         camera: name,
