@@ -10,7 +10,8 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 use geomvla_recorder::calibration::refine::{Refinement, refine_camera};
 use geomvla_recorder::calibration::{
-    OCCLUSION_MM, StationRenderer, check_episode, overlay, recorded_frames, t_base_cam,
+    OCCLUSION_MM, RecordedFrame, StationRenderer, check_frames, overlay, recorded_frames,
+    t_base_cam,
 };
 use geomvla_recorder::episode::EpisodeReader;
 use geomvla_recorder::station::{CameraMount, StationConfig};
@@ -239,7 +240,8 @@ fn check(
     overlay_dir: Option<&Path>,
 ) -> Result<String> {
     let (reader, station, origin) = open(episode, station)?;
-    let checks = check_episode(&reader, &station, frame_stride)?;
+    let frames = recorded_frames(&reader, &station, frame_stride)?;
+    let checks = check_frames(&station, &frames)?;
     let mut out = String::new();
     writeln!(
         out,
@@ -272,22 +274,20 @@ fn check(
          objects on the table; a wrist camera sees the table, its fingers are too close for depth)"
     )?;
     if let Some(dir) = overlay_dir {
-        for path in write_overlays(&reader, &station, frame_stride, dir)? {
+        for path in write_overlays(&station, &frames, dir)? {
             writeln!(out, "wrote {}", path.display())?;
         }
     }
     Ok(out)
 }
 
-/// `overlay_<camera>.png` in `dir` per camera: [`overlay`] of its middle frame.
+/// `overlay_<camera>.png` in `dir` per camera: [`overlay`] of its middle frame in `frames`.
 fn write_overlays(
-    reader: &EpisodeReader,
     station: &StationConfig,
-    frame_stride: usize,
+    frames: &[RecordedFrame],
     dir: &Path,
 ) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let frames = recorded_frames(reader, station, frame_stride)?;
     let mut renderer = StationRenderer::new(station)?;
     let mut written = Vec::new();
     for (c, cam) in station.cameras.iter().enumerate() {

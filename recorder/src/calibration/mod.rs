@@ -285,7 +285,14 @@ pub fn check_episode(
     station: &StationConfig,
     frame_stride: usize,
 ) -> Result<Vec<CameraCheck>, CalibrationError> {
-    let frames = recorded_frames(reader, station, frame_stride)?;
+    check_frames(station, &recorded_frames(reader, station, frame_stride)?)
+}
+
+/// [`check_episode`] on frames already read ([`recorded_frames`]).
+pub fn check_frames(
+    station: &StationConfig,
+    frames: &[RecordedFrame],
+) -> Result<Vec<CameraCheck>, CalibrationError> {
     let mut renderer = StationRenderer::new(station)?;
     let mut checks: Vec<CameraCheck> = station
         .cameras
@@ -296,7 +303,7 @@ pub fn check_episode(
             residuals: Residuals::default(),
         })
         .collect();
-    for f in &frames {
+    for f in frames {
         let t = t_base_cam(station, f.camera, &f.joints)?;
         let rendered = renderer.render(station, &f.joints, f.camera, &t)?;
         checks[f.camera].residuals.add(&rendered, &f.depth_mm);
