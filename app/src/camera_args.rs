@@ -68,7 +68,9 @@ pub fn open(
             bail!("--camera: camera `{}` is given twice", p.name);
         }
     }
-    let mut cameras: Vec<Box<dyn Camera>> = Vec::new();
+    // Every camera's station entry and depth calibration is checked before any device is
+    // opened.
+    let mut plans = Vec::with_capacity(parsed.len());
     for (a, arg) in args.iter().zip(parsed) {
         let cam = station.camera(&arg.name).with_context(|| {
             format!(
@@ -76,25 +78,32 @@ pub fn open(
                 station.origin, arg.name
             )
         })?;
-        // The calibration is checked before any device is opened.
-        let sensor = match &arg.depth {
+        let depth = match &arg.depth {
             None => None,
-            Some(_) => Some(cam.depth_sensor.with_context(|| {
-                format!(
-                    "--camera `{a}`: camera `{}` of station `{}` has no [cameras.depth_sensor] \
-                     (unit_m, its intrinsics, T_color_depth) to register its depth node with",
-                    arg.name, station.origin
-                )
-            })?),
+            Some(node) => Some((
+                node.clone(),
+                cam.depth_sensor.with_context(|| {
+                    format!(
+                        "--camera `{a}`: camera `{}` of station `{}` has no \
+                         [cameras.depth_sensor] (unit_m, its intrinsics, T_color_depth) to \
+                         register its depth node with",
+                        arg.name, station.origin
+                    )
+                })?,
+            )),
         };
-        let fps = station.camera_hz;
+        plans.push((arg, cam, depth));
+    }
+    let fps = station.camera_hz;
+    let mut cameras: Vec<Box<dyn Camera>> = Vec::new();
+    for (arg, cam, depth) in plans {
         let color = V4l2Camera::open(&arg.color, &arg.name, cam.intrinsics, fps, clock)?;
-        let (Some(depth_node), Some(sensor)) = (&arg.depth, sensor) else {
+        let Some((node, sensor)) = depth else {
             cameras.push(Box::new(color));
             continue;
         };
         let depth = V4l2Camera::open_depth(
-            depth_node,
+            &node,
             &arg.name,
             sensor.intrinsics,
             sensor.unit_m,
@@ -175,6 +184,16 @@ mod tests {
             .err()
             .unwrap()
             .to_string();
+        assert!(e.contains("has no [cameras.depth_sensor]"), "{e}");
+        // Also when another camera comes first: nothing is opened before every camera checks.
+        let e = open(
+            &["front=/dev/video-none".into(), two_nodes.clone()],
+            &sim,
+            Clock::new(),
+        )
+        .err()
+        .unwrap()
+        .to_string();
         assert!(e.contains("has no [cameras.depth_sensor]"), "{e}");
         // On the real station the calibration is there; the missing device is reported.
         let real = StationConfig::from_toml_str(
