@@ -41,6 +41,16 @@ pub enum VlmArg {
     Trained,
 }
 
+/// `--trajectory`: what stage two does with stage one's trajectory denoiser.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum TrajectoryArg {
+    /// Trained on with the action loss (the paper).
+    Trained,
+    /// Kept as stage one left it; with `--vlm frozen` each sample's motion stage is computed
+    /// once (about the without-motion ablation's speed).
+    Frozen,
+}
+
 /// `--tracks`: where stage one's target tracks come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum TracksArg {
@@ -137,6 +147,9 @@ pub struct TrainArgs {
     /// per image, and train the later stages, the projector and the encoder.
     #[arg(long, default_value_t = 0, value_name = "K")]
     pub vlm_frozen_stages: usize,
+    /// Stage two: what happens to stage one's trajectory denoiser.
+    #[arg(long, value_enum, default_value = "trained")]
+    pub trajectory: TrajectoryArg,
     /// One sample every N front-camera frames.
     #[arg(long, default_value_t = 3)]
     pub frame_stride: usize,
@@ -378,6 +391,23 @@ pub fn run(args: TrainArgs) -> Result<String> {
                 "the `without_motion` ablation has no trajectory denoiser: train it with --stage policy"
             );
         }
+        let frozen_trajectory = args.trajectory == TrajectoryArg::Frozen;
+        if frozen_trajectory {
+            let why = if stage == Stage::Trajectory {
+                Some("stage one trains it".to_string())
+            } else if !cfg.ablation.uses_trajectory() {
+                Some(format!("the `{}` ablation has none", cfg.ablation.name()))
+            } else if args.init.is_none() {
+                Some("give --init with a stage-one run to keep".to_string())
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                bail!(
+                    "--trajectory frozen keeps stage one's trajectory denoiser in stage two: {why}"
+                );
+            }
+        }
         let freeze_vlm = match args.vlm {
             VlmArg::Frozen => true,
             VlmArg::Trained => false,
@@ -413,6 +443,7 @@ pub fn run(args: TrainArgs) -> Result<String> {
             freeze_vlm,
             proprio_noise_m: args.proprio_noise,
             frozen_vision_stages: args.vlm_frozen_stages,
+            frozen_trajectory,
         };
         let weights = weights.load(&cfg)?;
         let trainer = Trainer::new(cfg, &weights, options, pretrained_vlm, &device)?;
@@ -493,6 +524,18 @@ fn finish(
         "Florence-2 holds RANDOM weights (no pretrained Florence-2 here): it is trained from scratch"
     };
     writeln!(out, "{vlm}")?;
+    if o.frozen_trajectory {
+        let cached = if o.freeze_vlm {
+            ", its motion stage kept per sample"
+        } else {
+            ""
+        };
+        writeln!(
+            out,
+            "trajectory denoiser frozen as stage one left it{cached}; the motion fusion and \
+             action denoiser train"
+        )?;
+    }
     if !o.freeze_vlm && o.frozen_vision_stages > 0 {
         writeln!(
             out,

@@ -68,6 +68,7 @@ fn overfitting_one_chunk_learns_every_step() {
         freeze_vlm: true,
         proprio_noise_m: 0.0,
         frozen_vision_stages: 0,
+        frozen_trajectory: false,
     };
     let mut trainer = Trainer::new(cfg, &init, options, false, &Device::Cpu).unwrap();
     let samples = [sample];

@@ -222,3 +222,72 @@ fn fixed_first_vision_stages_keep_the_loss_and_cut_only_their_gradients() {
         .to_string();
     assert!(e.contains("4 stages") && e.contains('9'), "{e}");
 }
+
+/// Stage one's trajectory denoiser kept fixed in stage two: no gradient reaches it while the
+/// motion fusion and the action denoiser get theirs; its kept stage (frozen VLM) gives the loss
+/// and gradients of running it again, one entry per observation, told apart by image and
+/// instruction.
+#[test]
+fn a_frozen_trajectory_denoiser_is_kept_per_observation_and_gets_no_gradient() {
+    let cfg = GeomVlaConfig::preset("tiny").unwrap();
+    let vm = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    let plain = GeomVla::new(&cfg, vb).unwrap().with_frozen_vlm(true);
+    // Open the fusion's zero-initialised gate, so gradients reach the motion tokens' sources.
+    let vars: Vec<(String, candle_core::Var)> = vm
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    let gate = &vars
+        .iter()
+        .find(|(k, _)| k == "motion.residual_scale")
+        .unwrap()
+        .1;
+    gate.set(&Tensor::new(&[0.5f32], &Device::Cpu).unwrap())
+        .unwrap();
+    let cached = plain.clone().with_frozen_trajectory(true);
+    let rerun = plain
+        .clone()
+        .with_frozen_vlm(false)
+        .with_frozen_trajectory(true);
+    let obs = tiny_observation();
+    let ee = obs.proprio[0].ee_pose_base;
+    let target = straight_chunk(ee, cfg.action.horizon, [0.0, 0.0, 0.01], |k| k < 2);
+    let mut other_image = obs.clone();
+    other_image.views[0].rgb[11] ^= 1;
+    let mut other_text = obs.clone();
+    other_text.instruction.push('!');
+    let grads = |loss: &Tensor, prefix: &str| -> f32 {
+        let g = loss.backward().unwrap();
+        vars.iter()
+            .filter(|(k, _)| k.starts_with(prefix))
+            .map(|(_, v)| grad_norm(&g, v.as_tensor()))
+            .sum()
+    };
+    let trained = plain.action_loss(&obs, &target, 1).unwrap().total;
+    assert!(
+        grads(&trained, "trajectory.") > 0.0,
+        "the paper's stage two trains it"
+    );
+    for o in [&obs, &obs, &other_image, &other_text] {
+        for seed in [1, 2] {
+            let got = cached.action_loss(o, &target, seed).unwrap().total;
+            let want = rerun.action_loss(o, &target, seed).unwrap().total;
+            assert_eq!(
+                got.to_scalar::<f32>().unwrap(),
+                want.to_scalar::<f32>().unwrap()
+            );
+            assert_eq!(grads(&got, "trajectory."), 0.0);
+            assert_eq!(grads(&want, "trajectory."), 0.0);
+            for trains in ["motion.pool_k", "action."] {
+                let (g, w) = (grads(&got, trains), grads(&want, trains));
+                assert!(g > 0.0 && g == w, "{trains}: {g} against {w}");
+            }
+        }
+    }
+    assert_eq!(cached.trajectory_cache_len(), 3);
+    assert_eq!(rerun.trajectory_cache_len(), 0);
+}

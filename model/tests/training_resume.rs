@@ -74,6 +74,7 @@ fn options(stage: Stage, steps: usize) -> TrainOptions {
         // Noise on the proprioception is a function of (seed, step, slot) too.
         proprio_noise_m: 0.005,
         frozen_vision_stages: 0,
+        frozen_trajectory: false,
     }
 }
 

@@ -16,10 +16,12 @@ mod stage;
 mod stem_cache;
 mod text;
 mod training;
+mod trajectory_cache;
 
 pub use feature_cache::FeatureCache;
 pub use pixel_cache::PixelCache;
 pub use stem_cache::StemCache;
+pub use trajectory_cache::TrajectoryCache;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -150,6 +152,10 @@ pub struct GeomVla {
     stem_cache: Option<Arc<StemCache>>,
     pixel_cache: Option<Arc<PixelCache>>,
     feature_cache: Option<Arc<FeatureCache>>,
+    /// Stage one's trajectory denoiser kept fixed in stage two; its part of the motion stage
+    /// kept per observation by `trajectory_cache` when the VLM is frozen too.
+    frozen_trajectory: bool,
+    trajectory_cache: Option<Arc<TrajectoryCache>>,
 }
 
 /// Seeded standard-normal tensor (f32) drawn from `rng` in row-major order.
@@ -265,6 +271,8 @@ impl GeomVla {
             stem_cache: None,
             pixel_cache: None,
             feature_cache: None,
+            frozen_trajectory: false,
+            trajectory_cache: None,
         })
     }
 
@@ -292,6 +300,23 @@ impl GeomVla {
     pub fn with_feature_cache(mut self) -> Self {
         self.feature_cache = Some(Arc::new(FeatureCache::default()));
         self
+    }
+
+    /// Keeps the trajectory denoiser fixed (stage two from a stage-one checkpoint, a
+    /// deviation from the paper, which trains it on with the action loss): its outputs are
+    /// detached and its noise is a function of the front view and instruction rather than of
+    /// the step's seed, so with a frozen VLM its part of each observation's motion stage is
+    /// computed once and kept, and a step costs about what the without-motion ablation's does.
+    /// Inference is unchanged.
+    pub fn with_frozen_trajectory(mut self, frozen: bool) -> Self {
+        self.frozen_trajectory = frozen;
+        self.trajectory_cache = frozen.then(|| Arc::new(TrajectoryCache::default()));
+        self
+    }
+
+    /// Observations held by the trajectory cache (0 without one).
+    pub fn trajectory_cache_len(&self) -> usize {
+        self.trajectory_cache.as_ref().map_or(0, |c| c.len())
     }
 
     /// Camera images held by the stem cache (0 without one).
@@ -496,9 +521,12 @@ impl GeomVla {
                 let traj = self.trajectory.as_ref().expect("stage implies trajectory");
                 let increments = match &st.increments {
                     Some(inc) => Some(inc.clone()),
-                    None if options.display_trajectories => {
-                        Some(traj.sample(&st.noise, &st.context, self.cfg.trajectory.flow_steps)?)
-                    }
+                    None if options.display_trajectories => match &st.trace {
+                        Some((context, noise)) => {
+                            Some(traj.sample(noise, context, self.cfg.trajectory.flow_steps)?)
+                        }
+                        None => None,
+                    },
                     None => None,
                 };
                 let tracks = match &increments {
@@ -712,15 +740,8 @@ impl GeomVla {
         // --- Trajectory field → motion tokens, on the front view's valid anchors.
         let stage = match (&self.trajectory, &self.motion) {
             (Some(traj), Some(motion)) => {
-                let st = self.motion_stage(
-                    traj,
-                    motion,
-                    &obs.views[0],
-                    &patches,
-                    &pooled_front,
-                    &language,
-                    rng,
-                )?;
+                let st =
+                    self.motion_stage(traj, motion, obs, &patches, &pooled_front, &language, rng)?;
                 if st.is_none() {
                     warnings.push(StepWarning::AnchorsWithoutDepth {
                         view: obs.views[0].name.clone(),

@@ -7,15 +7,16 @@
 
 use candle_core::{DType, Tensor};
 use nalgebra::Point3;
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{GeomVla, PolicyError, normal, points_tensor};
+use super::{GeomVla, PolicyError, normal, points_tensor, trajectory_cache};
 use crate::config::Ablation;
 use crate::error::ModelError;
 use crate::flow;
 use crate::lifting::{LiftedGrid, lift_anchors, project, unproject};
 use crate::motion::MotionFusion;
-use crate::observation::CameraView;
+use crate::observation::{CameraView, Observation};
 use crate::trajectory::{TrajectoryContext, TrajectoryDenoiser, integrate_trajectories};
 
 /// Output of the trajectory stage.
@@ -27,8 +28,54 @@ pub(super) struct MotionStage {
     pub(super) anchors: LiftedGrid,
     /// Rows of `anchors` with valid depth, the ones the denoiser ran on.
     pub(super) kept: Vec<usize>,
-    pub(super) context: TrajectoryContext,
-    pub(super) noise: Tensor,
+    /// The denoiser's context and noise, to sample the trajectories for display; `None` for a
+    /// frozen denoiser's kept stage (training only).
+    pub(super) trace: Option<(TrajectoryContext, Tensor)>,
+}
+
+/// What the trajectory denoiser hands the motion fusion, per ablation.
+#[derive(Clone, Debug)]
+pub(super) enum MotionSource {
+    /// Decoder features `(1, N, H, C)`, pooled over the steps.
+    Decoder(Tensor),
+    /// Encoder tokens `(1, N, C)`, projected (the encoder-only ablation).
+    Points(Tensor),
+    /// Cumulative offsets `(1, N, H, 3)`, embedded then pooled (the denoised-trace ablation).
+    Trace(Tensor),
+}
+
+impl MotionSource {
+    fn detach(self) -> Self {
+        match self {
+            Self::Decoder(t) => Self::Decoder(t.detach()),
+            Self::Points(t) => Self::Points(t.detach()),
+            Self::Trace(t) => Self::Trace(t.detach()),
+        }
+    }
+}
+
+/// The trajectory denoiser's part of the motion stage: everything before the motion fusion's
+/// weights.
+#[derive(Clone, Debug)]
+pub(super) struct TrajectoryStage {
+    source: MotionSource,
+    increments: Option<Tensor>,
+    anchors: LiftedGrid,
+    kept: Vec<usize>,
+    trace: Option<(TrajectoryContext, Tensor)>,
+}
+
+impl TrajectoryStage {
+    /// What a frozen denoiser's cache keeps: its outputs detached (no gradient, and no graph
+    /// held alive), without the display context.
+    fn frozen(self) -> Self {
+        Self {
+            source: self.source.detach(),
+            increments: self.increments.map(|t| t.detach()),
+            trace: None,
+            ..self
+        }
+    }
 }
 
 impl GeomVla {
@@ -57,57 +104,47 @@ impl GeomVla {
     }
 
     /// The motion stage on the front view's valid anchors; `None` when no anchor has valid
-    /// depth.
+    /// depth. With a frozen trajectory denoiser ([`GeomVla::with_frozen_trajectory`]) its part
+    /// draws its noise from the observation's content instead of `rng` and is detached (and,
+    /// with its cache, computed once per observation).
     #[allow(clippy::too_many_arguments)]
     pub(super) fn motion_stage(
         &self,
         traj: &TrajectoryDenoiser,
         motion: &MotionFusion,
-        front: &CameraView,
+        obs: &Observation,
         patches: &Tensor,
         pooled_front: &Tensor,
         language: &Tensor,
         rng: &mut ChaCha8Rng,
     ) -> Result<Option<MotionStage>, PolicyError> {
+        let front = &obs.views[0];
+        let run = |rng: &mut ChaCha8Rng| {
+            self.trajectory_stage(traj, front, patches, pooled_front, language, rng)
+        };
+        let stage = if self.frozen_trajectory {
+            let key = trajectory_cache::key(obs, front);
+            let frozen = || {
+                let mut content_rng = ChaCha8Rng::seed_from_u64(trajectory_cache::seed(&key));
+                Ok::<_, PolicyError>(run(&mut content_rng)?.map(TrajectoryStage::frozen))
+            };
+            match (&self.trajectory_cache, self.frozen_vlm) {
+                (Some(cache), true) => cache.get_or_compute(key, frozen)?,
+                _ => frozen()?,
+            }
+        } else {
+            run(rng)?
+        };
+        let Some(stage) = stage else {
+            return Ok(None);
+        };
+        let motion_tokens = match &stage.source {
+            MotionSource::Decoder(features) => motion.pool(features)?,
+            MotionSource::Points(tokens) => motion.project_points(tokens)?,
+            MotionSource::Trace(offsets) => motion.pool(&motion.embed_trace(offsets)?)?,
+        };
         let dev = &self.device;
-        let tcfg = &self.cfg.trajectory;
-        let anchors = match lift_anchors(front, tcfg.anchor_grid) {
-            Ok(a) => a,
-            Err(ModelError::NoValidDepth { .. }) => return Ok(None),
-            Err(e) => return Err(e.into()),
-        };
-        let kept = anchors.valid_indices();
-        let ctx =
-            self.trajectory_context(traj, &anchors, &kept, patches, pooled_front, language)?;
-        let n = kept.len();
-        let f0 = normal(rng, &[1, n, traj.horizon(), 3], dev)?;
-        let time = |t: f64| flow::constant_time(t, 1, dev);
-        let mut increments = None;
-        let motion_tokens = match self.cfg.ablation {
-            Ablation::EncoderOnly => motion.project_points(&ctx.scene_tokens)?,
-            Ablation::PartialDenoising { tau } => {
-                let (v0, _) = traj.velocity(&f0, &time(0.0)?, &ctx)?;
-                let f_tau = (&f0 + (v0 * tau)?)?;
-                motion.pool(&traj.velocity(&f_tau, &time(tau)?, &ctx)?.1)?
-            }
-            Ablation::DenoisedLatent => {
-                let f1 = flow::euler_sample(&f0, tcfg.flow_steps, |x, t| {
-                    Ok(traj.velocity(x, t, &ctx)?.0)
-                })?;
-                increments = Some(traj.denormalise(&f1)?);
-                motion.pool(&traj.velocity(&f1, &time(1.0)?, &ctx)?.1)?
-            }
-            Ablation::DenoisedTrace => {
-                let inc = traj.sample(&f0, &ctx, tcfg.flow_steps)?;
-                let offsets = inc.cumsum(2)?;
-                increments = Some(inc);
-                motion.pool(&motion.embed_trace(&offsets)?)?
-            }
-            Ablation::Full
-            | Ablation::ArbitraryFrame { .. }
-            | Ablation::ImageSpaceMotion
-            | Ablation::WithoutMotion => motion.pool(&traj.velocity(&f0, &time(0.0)?, &ctx)?.1)?,
-        };
+        let (anchors, kept) = (stage.anchors, stage.kept);
         let motion_positions = if self.cfg.ablation == Ablation::ImageSpaceMotion {
             let pts: Vec<[f32; 3]> = kept
                 .iter()
@@ -125,11 +162,70 @@ impl GeomVla {
         Ok(Some(MotionStage {
             motion_tokens,
             motion_positions,
+            increments: stage.increments,
+            anchors,
+            kept,
+            trace: stage.trace,
+        }))
+    }
+
+    /// The trajectory denoiser's part of the motion stage, its noise drawn from `rng`.
+    fn trajectory_stage(
+        &self,
+        traj: &TrajectoryDenoiser,
+        front: &CameraView,
+        patches: &Tensor,
+        pooled_front: &Tensor,
+        language: &Tensor,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Option<TrajectoryStage>, PolicyError> {
+        let dev = &self.device;
+        let tcfg = &self.cfg.trajectory;
+        let anchors = match lift_anchors(front, tcfg.anchor_grid) {
+            Ok(a) => a,
+            Err(ModelError::NoValidDepth { .. }) => return Ok(None),
+            Err(e) => return Err(e.into()),
+        };
+        let kept = anchors.valid_indices();
+        let ctx =
+            self.trajectory_context(traj, &anchors, &kept, patches, pooled_front, language)?;
+        let n = kept.len();
+        let f0 = normal(rng, &[1, n, traj.horizon(), 3], dev)?;
+        let time = |t: f64| flow::constant_time(t, 1, dev);
+        let mut increments = None;
+        let source = match self.cfg.ablation {
+            Ablation::EncoderOnly => MotionSource::Points(ctx.scene_tokens.clone()),
+            Ablation::PartialDenoising { tau } => {
+                let (v0, _) = traj.velocity(&f0, &time(0.0)?, &ctx)?;
+                let f_tau = (&f0 + (v0 * tau)?)?;
+                MotionSource::Decoder(traj.velocity(&f_tau, &time(tau)?, &ctx)?.1)
+            }
+            Ablation::DenoisedLatent => {
+                let f1 = flow::euler_sample(&f0, tcfg.flow_steps, |x, t| {
+                    Ok(traj.velocity(x, t, &ctx)?.0)
+                })?;
+                increments = Some(traj.denormalise(&f1)?);
+                MotionSource::Decoder(traj.velocity(&f1, &time(1.0)?, &ctx)?.1)
+            }
+            Ablation::DenoisedTrace => {
+                let inc = traj.sample(&f0, &ctx, tcfg.flow_steps)?;
+                let offsets = inc.cumsum(2)?;
+                increments = Some(inc);
+                MotionSource::Trace(offsets)
+            }
+            Ablation::Full
+            | Ablation::ArbitraryFrame { .. }
+            | Ablation::ImageSpaceMotion
+            | Ablation::WithoutMotion => {
+                MotionSource::Decoder(traj.velocity(&f0, &time(0.0)?, &ctx)?.1)
+            }
+        };
+        Ok(Some(TrajectoryStage {
+            source,
             increments,
             anchors,
             kept,
-            context: ctx,
-            noise: f0,
+            trace: Some((ctx, f0)),
         }))
     }
 

@@ -61,9 +61,13 @@ impl Stage {
         }
     }
 
-    /// Whether variable `name` is trained in this stage.
-    fn trains(&self, name: &str, freeze_vlm: bool, frozen_vision_stages: usize) -> bool {
-        if freeze_vlm && name.starts_with("florence2.") {
+    /// Whether variable `name` is trained in this stage under `options`.
+    fn trains(&self, name: &str, options: &TrainOptions) -> bool {
+        let frozen_vision_stages = options.frozen_vision_stages;
+        if options.freeze_vlm && name.starts_with("florence2.") {
+            return false;
+        }
+        if options.frozen_trajectory && name.starts_with("trajectory.") {
             return false;
         }
         let fixed_stage = ["convs", "blocks"].iter().any(|part| {
@@ -119,6 +123,13 @@ pub struct TrainOptions {
     /// projector and encoder train. 0 (the default): all of Florence-2 trains.
     #[serde(default)]
     pub frozen_vision_stages: usize,
+    /// Stage two only: keep the trajectory denoiser as stage one left it
+    /// (`GeomVla::with_frozen_trajectory`; a deviation from the paper, which trains it on with
+    /// the action loss), so its predictions keep stage one's accuracy and, with the VLM
+    /// frozen, each sample's motion stage is computed once. The motion fusion and the action
+    /// denoiser train. `false` (the default): the paper's stage two.
+    #[serde(default)]
+    pub frozen_trajectory: bool,
 }
 
 impl TrainOptions {
@@ -148,6 +159,11 @@ impl TrainOptions {
                 "proprioception noise {} m must be zero or positive",
                 self.proprio_noise_m
             )));
+        }
+        if self.frozen_trajectory && self.stage == Stage::Trajectory {
+            return Err(TrainError::Options(
+                "a frozen trajectory denoiser is for stage two: stage one trains it".into(),
+            ));
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return Err(TrainError::Options(format!(
@@ -397,7 +413,8 @@ impl Trainer {
             &cfg,
             VarBuilder::from_varmap(&varmap, candle_core::DType::F32, device),
         )?
-        .with_frozen_vlm(options.freeze_vlm);
+        .with_frozen_vlm(options.freeze_vlm)
+        .with_frozen_trajectory(options.frozen_trajectory);
         // A frozen VLM's tokens are kept whole, so its resized pixels are needed only once;
         // with fixed first DaViT stages their output is kept instead; a VLM trained whole
         // re-encodes every step from the kept pixels.
@@ -755,11 +772,7 @@ fn trainable(varmap: &VarMap, options: &TrainOptions) -> Vec<(String, Var)> {
         .lock()
         .expect("varmap lock")
         .iter()
-        .filter(|(k, _)| {
-            options
-                .stage
-                .trains(k, options.freeze_vlm, options.frozen_vision_stages)
-        })
+        .filter(|(k, _)| options.stage.trains(k, options))
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
     v.sort_by(|a, b| a.0.cmp(&b.0));
@@ -831,9 +844,30 @@ mod tests {
     use crate::observation::ArmProprio;
     use nalgebra::{Isometry3, Vector3};
 
+    fn options(stage: Stage, freeze_vlm: bool, frozen_vision_stages: usize) -> TrainOptions {
+        TrainOptions {
+            stage,
+            steps: 1,
+            batch_size: 1,
+            grad_accum: 1,
+            lr: 1e-3,
+            warmup: 0,
+            lr_floor: 0.1,
+            weight_decay: 0.0,
+            clip_norm: 0.0,
+            seed: 0,
+            checkpoint_every: 0,
+            freeze_vlm,
+            proprio_noise_m: 0.0,
+            frozen_vision_stages,
+            frozen_trajectory: false,
+        }
+    }
+
     #[test]
     fn fixed_vision_stages_leave_only_the_later_ones_and_the_rest_trained() {
         let p = Stage::Policy;
+        let o = |freeze_vlm, stages| options(p, freeze_vlm, stages);
         for (name, fixed) in [
             ("florence2.vision_tower.convs.0.proj.weight", true),
             (
@@ -852,11 +886,35 @@ mod tests {
             ),
             ("action.head.weight", false),
         ] {
-            assert_eq!(p.trains(name, false, 2), !fixed, "{name}");
-            assert!(p.trains(name, false, 0), "{name}");
+            assert_eq!(p.trains(name, &o(false, 2)), !fixed, "{name}");
+            assert!(p.trains(name, &o(false, 0)), "{name}");
         }
-        assert!(!p.trains("florence2.image_projection", true, 0));
-        assert!(!Stage::Trajectory.trains("action.head.weight", false, 2));
+        assert!(!p.trains("florence2.image_projection", &o(true, 0)));
+        let traj = options(Stage::Trajectory, false, 2);
+        assert!(!Stage::Trajectory.trains("action.head.weight", &traj));
+    }
+
+    #[test]
+    fn a_frozen_trajectory_denoiser_leaves_the_motion_fusion_and_action_denoiser_trained() {
+        let frozen = TrainOptions {
+            frozen_trajectory: true,
+            ..options(Stage::Policy, true, 0)
+        };
+        let p = Stage::Policy;
+        assert!(!p.trains("trajectory.decoder.0.attn.q.weight", &frozen));
+        assert!(p.trains("motion.pool_k.weight", &frozen));
+        assert!(p.trains("action.head.weight", &frozen));
+        assert!(!p.trains("florence2.image_projection", &frozen));
+        assert!(p.trains("trajectory.decoder.0.attn.q.weight", &options(p, true, 0)));
+        // Stage one trains it: freezing it there is refused.
+        let e = TrainOptions {
+            frozen_trajectory: true,
+            ..options(Stage::Trajectory, true, 0)
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("stage two"), "{e}");
     }
 
     #[test]
