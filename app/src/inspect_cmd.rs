@@ -27,6 +27,11 @@ fn health_line(h: &Health) -> String {
         {
             let _ = write!(s, " (NO FRAME FOR {gap:.0} ms)");
         }
+        if let Some(&n) = h.camera_unpaired.get(cam)
+            && n > 0
+        {
+            let _ = write!(s, " ({n} unpaired)");
+        }
     }
     if h.control_longest_gap_ms > MAX_GAP_PERIODS * 1000.0 / h.target_control_hz {
         let _ = write!(

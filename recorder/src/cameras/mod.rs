@@ -88,6 +88,7 @@ pub fn spawn(
                 match camera.capture() {
                     Ok(Some(frame)) => {
                         stats.captured += 1;
+                        sink.note_unpaired(&stats.camera, frame.stamp_ns, camera.unpaired());
                         match sink.record_frame(frame) {
                             Some(true) => stats.recorded += 1,
                             Some(false) => stats.dropped += 1,

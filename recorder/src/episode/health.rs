@@ -33,6 +33,11 @@ pub struct Health {
     pub target_camera_fps: f64,
     /// Ticks and frames the recorder had to drop because its queue was full.
     pub dropped_frames: u64,
+    /// Frames each camera dropped during the episode for want of a partner stream (a colour
+    /// frame with no depth frame near it in time, or a depth frame no colour frame took);
+    /// 0 for a single-stream camera. Empty in episodes recorded before it was kept.
+    #[serde(default)]
+    pub camera_unpaired: BTreeMap<String, u64>,
     /// Largest deviation of a control tick interval from the target period, milliseconds.
     pub worst_jitter_ms: f64,
     /// Whether the control rate and every camera rate reached [`HEALTHY_FRACTION`] of their
@@ -89,6 +94,7 @@ impl Health {
             camera_longest_gap_ms,
             target_camera_fps,
             dropped_frames,
+            camera_unpaired: BTreeMap::new(),
             worst_jitter_ms,
             healthy: false,
         };

@@ -118,6 +118,9 @@ pub struct EpisodeWriter {
     cameras: HashMap<String, usize>,
     tick_stamps: Vec<u64>,
     camera_stamps: BTreeMap<String, Vec<u64>>,
+    /// Per camera, its running unpaired-frame count when first noted in this episode and
+    /// when last noted.
+    unpaired: BTreeMap<String, (u64, u64)>,
     dropped: u64,
 }
 
@@ -220,6 +223,7 @@ impl EpisodeWriter {
             out: Some(out_tx),
             writer: Some(writer),
             tick_stamps: Vec::new(),
+            unpaired: BTreeMap::new(),
             dropped: 0,
         })
     }
@@ -236,13 +240,32 @@ impl EpisodeWriter {
 
     /// Health measured from what was queued so far.
     pub fn health(&self) -> Health {
-        Health::from_stamps(
-            &self.tick_stamps,
-            self.meta.control_hz,
-            &self.camera_stamps,
-            self.meta.camera_fps,
-            self.dropped,
-        )
+        Health {
+            camera_unpaired: self
+                .unpaired
+                .iter()
+                .map(|(cam, (first, last))| (cam.clone(), last.saturating_sub(*first)))
+                .collect(),
+            ..Health::from_stamps(
+                &self.tick_stamps,
+                self.meta.control_hz,
+                &self.camera_stamps,
+                self.meta.camera_fps,
+                self.dropped,
+            )
+        }
+    }
+
+    /// Notes `camera`'s running count of frames dropped for want of a partner stream
+    /// ([`crate::cameras::Camera::unpaired`]); the episode's health reports how far it rose
+    /// between the first and the last note. Unknown cameras are ignored.
+    pub fn note_unpaired(&mut self, camera: &str, total: u64) {
+        if self.cameras.contains_key(camera) {
+            self.unpaired
+                .entry(camera.to_string())
+                .or_insert((total, total))
+                .1 = total;
+        }
     }
 
     /// Queues one control tick (joint states, action, end-effector poses of every arm).

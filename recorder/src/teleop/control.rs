@@ -433,6 +433,15 @@ impl RecordingSink {
         r
     }
 
+    /// Notes `camera`'s running unpaired-frame count at `stamp_ns` in the open episode
+    /// ([`EpisodeWriter::note_unpaired`]); nothing without one.
+    pub fn note_unpaired(&self, camera: &str, stamp_ns: u64, total: u64) {
+        self.with(stamp_ns, |w| {
+            w.note_unpaired(camera, total);
+            Ok(true)
+        });
+    }
+
     /// Queues `/tf` transforms.
     pub fn record_transforms(&self, stamp_ns: u64, t: Vec<Transform>) -> Option<bool> {
         self.hand_over(Deferred::Transforms(stamp_ns, t))
