@@ -10,12 +10,16 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 use geomvla_recorder::calibration::refine::{Refinement, refine_camera};
 use geomvla_recorder::calibration::{
-    OCCLUSION_MM, RecordedFrame, StationRenderer, check_frames, overlay, recorded_frames,
-    t_base_cam,
+    OCCLUSION_MM, RecordedFrame, Residuals, StationRenderer, check_frames, check_frames_each,
+    overlay, recorded_frames, t_base_cam,
 };
 use geomvla_recorder::episode::EpisodeReader;
+use geomvla_recorder::frame::RgbdFrame;
 use geomvla_recorder::station::{CameraMount, StationConfig};
+use geomvla_viewer::rerun_log::{SinkSpec, open_sink, paths};
 use nalgebra::Isometry3;
+use rerun::RecordingStream;
+use rerun::blueprint::Blueprint;
 
 /// `geomvla calib …`.
 #[derive(Subcommand)]
@@ -38,6 +42,11 @@ pub enum CalibCommand {
         /// measured depth is over 10 mm off the rendering.
         #[arg(long)]
         overlay: Option<PathBuf>,
+        /// Also stream every checked frame's overlay and median residual to Rerun
+        /// (`calibration/<camera>/overlay`, `…/depth_residual_mm` on the `time` timeline):
+        /// `spawn`, `connect[=URL]`, `save=FILE.rrd`, `serve`.
+        #[arg(long, value_name = "SINK")]
+        rerun: Option<SinkSpec>,
     },
     /// Moves each camera's mount (`T_base_cam`, or a wrist camera's `T_ee_cam`) to where the
     /// rendered table and follower best match the measured depth over the episode's frames,
@@ -72,11 +81,13 @@ pub fn run(command: CalibCommand) -> Result<String> {
             station,
             frame_stride,
             overlay,
+            rerun,
         } => check(
             &episode,
             station.as_deref(),
             frame_stride,
             overlay.as_deref(),
+            rerun.as_ref(),
         ),
         CalibCommand::Refine {
             episode,
@@ -238,10 +249,27 @@ fn check(
     station: Option<&Path>,
     frame_stride: usize,
     overlay_dir: Option<&Path>,
+    rerun: Option<&SinkSpec>,
 ) -> Result<String> {
     let (reader, station, origin) = open(episode, station)?;
     let frames = recorded_frames(&reader, &station, frame_stride)?;
-    let checks = check_frames(&station, &frames)?;
+    let checks = match rerun {
+        Some(spec) => {
+            let opened = open_sink(spec, "calib-check", Blueprint::auto())?;
+            let mut failed = None;
+            let checks = check_frames_each(&station, &frames, |f, rendered| {
+                if failed.is_none() {
+                    failed = log_frame(&opened.rec, &station, f, rendered).err();
+                }
+            })?;
+            if let Some(e) = failed {
+                return Err(e).with_context(|| format!("streaming to Rerun ({spec})"));
+            }
+            opened.rec.flush_blocking()?;
+            checks
+        }
+        None => check_frames(&station, &frames)?,
+    };
     let mut out = String::new();
     writeln!(
         out,
@@ -279,6 +307,33 @@ fn check(
         }
     }
     Ok(out)
+}
+
+/// One checked frame to Rerun: its overlay and its median residual at its capture time.
+fn log_frame(
+    rec: &RecordingStream,
+    station: &StationConfig,
+    f: &RecordedFrame,
+    rendered: &RgbdFrame,
+) -> rerun::RecordingStreamResult<()> {
+    let name = &station.cameras[f.camera].name;
+    rec.set_duration_secs(paths::TIME_TIMELINE, f.stamp_ns as f64 / 1e9);
+    rec.log(
+        paths::calibration_overlay(name),
+        &rerun::Image::from_rgb24(
+            overlay(&f.color, rendered, &f.depth_mm),
+            [rendered.width, rendered.height],
+        ),
+    )?;
+    let mut residuals = Residuals::default();
+    residuals.add(rendered, &f.depth_mm);
+    if let Some(median) = residuals.quantile(0.5) {
+        rec.log(
+            paths::calibration_residual(name),
+            &rerun::Scalars::single(median),
+        )?;
+    }
+    Ok(())
 }
 
 /// `overlay_<camera>.png` in `dir` per camera: [`overlay`] of its middle frame in `frames`.

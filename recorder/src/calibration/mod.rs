@@ -180,6 +180,8 @@ pub struct RecordedFrame {
     pub color: Vec<u8>,
     /// Per arm, the follower's joint positions at the control tick nearest the capture.
     pub joints: Vec<[f64; JOINTS]>,
+    /// Capture time, ns.
+    pub stamp_ns: u64,
 }
 
 /// Every `frame_stride`-th frame of each camera of `station` in the episode `reader` reads,
@@ -249,6 +251,7 @@ pub fn recorded_frames(
                 depth_mm: f.frame.depth_mm.clone(),
                 color: f.frame.color.clone(),
                 joints: q.clone(),
+                stamp_ns: stamp,
             });
         }
         previous = Some((step.stamp_ns, joints));
@@ -293,6 +296,16 @@ pub fn check_frames(
     station: &StationConfig,
     frames: &[RecordedFrame],
 ) -> Result<Vec<CameraCheck>, CalibrationError> {
+    check_frames_each(station, frames, |_, _| {})
+}
+
+/// [`check_frames`], handing `each` every frame with its rendering (for an overlay or a
+/// per-frame residual) as it goes.
+pub fn check_frames_each(
+    station: &StationConfig,
+    frames: &[RecordedFrame],
+    mut each: impl FnMut(&RecordedFrame, &RgbdFrame),
+) -> Result<Vec<CameraCheck>, CalibrationError> {
     let mut renderer = StationRenderer::new(station)?;
     let mut checks: Vec<CameraCheck> = station
         .cameras
@@ -308,6 +321,7 @@ pub fn check_frames(
         let rendered = renderer.render(station, &f.joints, f.camera, &t)?;
         checks[f.camera].residuals.add(&rendered, &f.depth_mm);
         checks[f.camera].frames += 1;
+        each(f, &rendered);
     }
     Ok(checks)
 }

@@ -85,3 +85,14 @@ pub fn error_scalar(kind: &str) -> String {
 pub fn logger_scalar(kind: &str) -> String {
     format!("plots/logger/{kind}")
 }
+
+/// `calib check`: a camera's calibration overlay per checked frame (its colour image with the
+/// rendered robot and table outlined and depth that is off in red).
+pub fn calibration_overlay(camera: &str) -> String {
+    format!("calibration/{camera}/overlay")
+}
+
+/// `calib check`: a camera's median depth residual per checked frame, millimetres.
+pub fn calibration_residual(camera: &str) -> String {
+    format!("calibration/{camera}/depth_residual_mm")
+}
