@@ -202,6 +202,11 @@ fn a_recorded_episode_opens_with_its_prediction_error_and_goes_to_rerun() {
         s.frame().is_some_and(|f| !f.cameras.is_empty())
     });
     assert!(h.state().error.is_none(), "{:?}", h.state().error);
+    // The camera panels through the episode's calibration: it renders without an error.
+    h.get_by_label("calibration overlay").click();
+    h.run_steps(2);
+    assert!(h.state().calibration_overlay, "{:?}", h.state().error);
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
     h.state_mut().checkpoint_path = ckpt.display().to_string();
     h.get_by_label("Load checkpoint").click();
     step_until(&mut h, MINUTE, "the prediction", |s| {

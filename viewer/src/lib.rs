@@ -7,6 +7,7 @@ pub use geomvla_model as model;
 pub use geomvla_recorder as recorder;
 
 pub mod action_error;
+pub mod calibration_overlay;
 pub mod closed_loop;
 pub mod colormap;
 pub mod debug_frame;

@@ -8,6 +8,7 @@ use super::sim_source::SimRollout;
 use super::source::{Annotator, FrameSource, Loaders};
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
+use geomvla_viewer::calibration_overlay::CalibrationOverlay;
 use geomvla_viewer::debug_frame::DebugFrame;
 use geomvla_viewer::render3d::egui_view::view3d;
 use geomvla_viewer::render3d::{Layers, OrbitCamera, Scene3d};
@@ -44,6 +45,12 @@ pub struct DebugScreen {
     pub layers: Layers,
     /// Whether the timings panel is drawn (goldens turn it off: timings vary run to run).
     pub timings_visible: bool,
+    /// Whether the camera panels show the calibration overlay instead of the colour image.
+    pub calibration_overlay: bool,
+    /// The renderer of the overlay, for the source's station.
+    overlay: Option<CalibrationOverlay>,
+    /// The station the source's frames come from, when it says.
+    source_station: Option<StationConfig>,
     camera: OrbitCamera,
     open_job: Option<Job<Result<Box<dyn FrameSource>, String>>>,
     policy_job: Option<Job<Result<Box<dyn Annotator>, String>>>,
@@ -85,6 +92,9 @@ impl DebugScreen {
             policy_seed: 0,
             layers: Layers::default(),
             timings_visible: true,
+            calibration_overlay: false,
+            overlay: None,
+            source_station: None,
             camera: OrbitCamera::station_default(),
             open_job: None,
             policy_job: None,
@@ -120,6 +130,8 @@ impl DebugScreen {
         self.frame_job = None;
         self.source_name = source.describe();
         self.len = source.len();
+        self.source_station = source.station().cloned();
+        self.overlay = None;
         let policy = self.loaded.take().and_then(|l| l.policy);
         self.loaded = Some(Loaded { source, policy });
         self.index = 0;
@@ -282,20 +294,53 @@ impl DebugScreen {
     }
 
     fn rebuild_scene(&mut self, ctx: &egui::Context) {
-        let Some(frame) = &self.frame else { return };
+        let Some(frame) = self.frame.clone() else {
+            return;
+        };
         if self.panels.is_empty() {
+            let overlays = if self.calibration_overlay {
+                self.overlay_images(&frame)
+            } else {
+                None
+            };
             self.panels = frame
                 .cameras
                 .iter()
-                .map(|c| CameraPanel::new(ctx, c))
+                .enumerate()
+                .map(|(i, c)| match &overlays {
+                    Some(o) => CameraPanel::with_color(ctx, c, &o[i]),
+                    None => CameraPanel::new(ctx, c),
+                })
                 .collect();
         }
         if self.scene_layers != Some(self.layers) {
             let t = Instant::now();
-            self.scene = Arc::new(Scene3d::from_frame(frame, &self.layers));
+            self.scene = Arc::new(Scene3d::from_frame(&frame, &self.layers));
             self.scene_ms = t.elapsed().as_secs_f64() * 1e3;
             self.scene_id += 1;
             self.scene_layers = Some(self.layers);
+        }
+    }
+
+    /// The calibration overlay of `frame`'s cameras through the source's station (the
+    /// screen's own when the source has none); on an error it is shown and the overlay
+    /// turned off.
+    fn overlay_images(&mut self, frame: &DebugFrame) -> Option<Vec<Vec<u8>>> {
+        let station = self.source_station.as_ref().unwrap_or(&self.station);
+        let result = match &mut self.overlay {
+            Some(o) => o.images(frame),
+            None => CalibrationOverlay::new(station).and_then(|o| {
+                let o = self.overlay.insert(o);
+                o.images(frame)
+            }),
+        };
+        match result {
+            Ok(images) => Some(images),
+            Err(e) => {
+                self.error = Some(format!("calibration overlay: {e}"));
+                self.calibration_overlay = false;
+                None
+            }
         }
     }
 
@@ -447,6 +492,16 @@ impl DebugScreen {
         ui.heading("Layers");
         for (label, on) in self.layers.entries() {
             ui.checkbox(on, label);
+        }
+        if ui
+            .checkbox(&mut self.calibration_overlay, "calibration overlay")
+            .on_hover_text(
+                "camera panels: the table and robot rendered through the station's calibration, \
+                 outlined, red where the measured depth is over 10 mm off",
+            )
+            .changed()
+        {
+            self.panels.clear();
         }
         ui.separator();
         if !self.source_name.is_empty() {

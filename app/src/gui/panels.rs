@@ -18,15 +18,17 @@ fn image(w: u32, h: u32, rgb: &[u8]) -> egui::ColorImage {
 impl CameraPanel {
     /// Uploads `camera`'s images.
     pub fn new(ctx: &egui::Context, camera: &CameraFrame) -> Self {
+        Self::with_color(ctx, camera, &camera.rgb)
+    }
+
+    /// Uploads `camera`'s depth and `rgb` (its size, e.g. a calibration overlay) as its
+    /// colour image.
+    pub fn with_color(ctx: &egui::Context, camera: &CameraFrame, rgb: &[u8]) -> Self {
         let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
         let opts = egui::TextureOptions::LINEAR;
         Self {
             name: camera.name.clone(),
-            color: ctx.load_texture(
-                format!("{} colour", camera.name),
-                image(w, h, &camera.rgb),
-                opts,
-            ),
+            color: ctx.load_texture(format!("{} colour", camera.name), image(w, h, rgb), opts),
             depth: ctx.load_texture(
                 format!("{} depth", camera.name),
                 image(w, h, &depth_panel(camera)),

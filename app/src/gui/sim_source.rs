@@ -65,6 +65,10 @@ impl FrameSource for SimRollout {
         self.worlds.len()
     }
 
+    fn station(&self) -> Option<&StationConfig> {
+        self.worlds.first().map(|w| &w.station)
+    }
+
     fn frame(&mut self, index: usize) -> Result<DebugFrame, String> {
         let world = self.worlds.get(index).ok_or_else(|| {
             format!(

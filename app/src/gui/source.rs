@@ -2,6 +2,7 @@
 //! traits; the app plugs in the simulated station here and the viewer's episode reader and
 //! policy runner where they are available ([`Loaders`]).
 
+use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::debug_frame::DebugFrame;
 use std::path::Path;
 use std::sync::Arc;
@@ -18,6 +19,11 @@ pub trait FrameSource: Send {
     }
     /// Frame `index` (< `len`); the error says what is wrong with the data.
     fn frame(&mut self, index: usize) -> Result<DebugFrame, String>;
+    /// The station the frames were recorded on (its calibration draws the overlay), when the
+    /// source knows it.
+    fn station(&self) -> Option<&StationConfig> {
+        None
+    }
 }
 
 /// A policy that fills a frame's prediction (and its error against the recorded future).

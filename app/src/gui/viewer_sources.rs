@@ -43,6 +43,10 @@ impl FrameSource for EpisodeFrames {
             .frame(index, DEFAULT_CLOUD_STRIDE, RECORDED_FUTURE_STEPS)
             .map_err(|e| e.to_string())
     }
+
+    fn station(&self) -> Option<&StationConfig> {
+        Some(self.0.station())
+    }
 }
 
 /// Opens an episode file for the Debug screen.
