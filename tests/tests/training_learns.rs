@@ -82,6 +82,7 @@ fn stage_two_on_one_episode_learns_its_actions() {
         freeze_vlm: true,
         proprio_noise_m: 0.0,
         frozen_vision_stages: 0,
+        frozen_trajectory: false,
     };
     let mut trainer = Trainer::new(cfg, &init, options, false, &Device::Cpu).unwrap();
     let before = mean_loss(&trainer, &samples);
