@@ -32,7 +32,7 @@ fn marks(rgb: &[u8], overlay: &[u8]) -> (usize, usize) {
 fn the_overlay_marks_a_moved_camera_only() {
     let dir = tempfile::tempdir().unwrap();
     let episode = record_episode(dir.path(), 0.4);
-    let mut source = EpisodeSource::open(&episode).unwrap();
+    let source = EpisodeSource::open(&episode).unwrap();
     let frame = source.frame(source.len() / 2, 64, 0).unwrap();
     let station = source.station().clone();
     let own = CalibrationOverlay::new(&station)
