@@ -107,6 +107,11 @@ pub struct TrainArgs {
     /// and train it on the demonstrated joints with the action loss.
     #[arg(long)]
     pub joint_angles: bool,
+    /// New runs: Florence-2's last stage at twice the resolution, a patch grid of twice the
+    /// preset's per side (the `sim` preset: 24×24 instead of 12×12, a 640×480 view's scene
+    /// tokens 27×20 px instead of 53×40).
+    #[arg(long)]
+    pub fine_patches: bool,
     /// Optimiser steps of the run.
     #[arg(long, default_value_t = 1000)]
     pub steps: usize,
@@ -315,6 +320,13 @@ fn new_run(args: &TrainArgs, stage: Stage) -> Result<(GeomVlaConfig, InitWeights
                     meta.model.ablation.name()
                 );
             }
+            if args.fine_patches {
+                bail!(
+                    "--fine-patches builds a new model; the --init checkpoint {} keeps its own \
+                     patch grid",
+                    dir.display()
+                );
+            }
             let mut cfg = meta.model.with_ablation(ablation);
             let new_joint = args.joint_angles && cfg.joint.is_none();
             if new_joint {
@@ -337,6 +349,9 @@ fn new_run(args: &TrainArgs, stage: Stage) -> Result<(GeomVlaConfig, InitWeights
                 .with_ablation(ablation);
             if args.joint_angles {
                 cfg = cfg.with_joint_angles();
+            }
+            if args.fine_patches {
+                cfg.florence2 = cfg.florence2.with_fine_last_stage();
             }
             if stage == Stage::Policy && ablation.uses_trajectory() {
                 eprintln!(

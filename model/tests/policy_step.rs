@@ -248,3 +248,32 @@ fn bad_observations_give_clear_errors() {
     let e = m.step(&o, 0).unwrap_err().to_string();
     assert!(e.contains("front, wrist") && e.contains("depth"), "{e}");
 }
+
+/// Florence-2's last stage at twice the resolution: twice the patch grid per side, four times
+/// the scene tokens per view, each lifted from its own quarter of the pixels; the step runs.
+#[test]
+fn a_fine_last_stage_doubles_the_patch_grid() {
+    let mut cfg = GeomVlaConfig::preset("tiny").unwrap();
+    let coarse = cfg.florence2.patch_grid();
+    cfg.florence2 = cfg.florence2.with_fine_last_stage();
+    let g = cfg.florence2.patch_grid();
+    assert_eq!(g, 2 * coarse);
+    let p = model(&cfg, 1).step(&tiny_observation(), 3).unwrap();
+    assert_eq!(p.scene_tokens.len(), 2 * g * g);
+    let mut positions: Vec<[u64; 3]> = p
+        .scene_tokens
+        .iter()
+        .filter(|t| t.view == 0 && t.valid_depth)
+        .map(|t| t.position_base.map(|v| v.to_bits()))
+        .collect();
+    let n = positions.len();
+    positions.sort();
+    positions.dedup();
+    assert!(
+        n > g * g / 2 && positions.len() == n,
+        "{n} tokens, {} distinct",
+        positions.len()
+    );
+    // Applying it again changes nothing: the stage is already fine.
+    assert_eq!(cfg.florence2.clone().with_fine_last_stage(), cfg.florence2);
+}

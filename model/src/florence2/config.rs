@@ -197,6 +197,24 @@ impl Florence2Config {
         self.text.d_model
     }
 
+    /// The same model with its last DaViT stage at twice the resolution (its convolution
+    /// embedding at stride 1 instead of 2): a patch grid of `2·patch_grid()` per side, so a
+    /// scene token covers a quarter of the image area and is lifted from a quarter of the
+    /// pixels. The position tables grow to hold the grid and its image tokens with room for
+    /// an instruction. Weights of one are not weights of the other.
+    pub fn with_fine_last_stage(mut self) -> Self {
+        let last = self.vision.patch_stride.len() - 1;
+        if self.vision.patch_stride[last] != 2 {
+            return self;
+        }
+        self.vision.patch_stride[last] = 1;
+        let grid = self.patch_grid();
+        self.vision.max_pos_embeddings = self.vision.max_pos_embeddings.max(grid);
+        self.text.max_position_embeddings =
+            self.text.max_position_embeddings.max(1 + grid * grid + 64);
+        self
+    }
+
     /// Side of the square input image in pixels.
     pub fn image_size(&self) -> usize {
         self.image_size
