@@ -1,7 +1,8 @@
 //! `geomvla train` refuses bad input with an error naming the file, and leaves nothing that
 //! looks like a finished checkpoint: an empty session directory, episodes without a view the
 //! preset needs, `--init` from another preset or from a w/o-motion checkpoint for the full
-//! model, `--trajectory frozen` without a stage-one run, a corrupt SpatialTrackerV2 `.npz`.
+//! model, `--fine-patches` on an `--init` checkpoint, `--trajectory frozen` without a stage-one
+//! run, a corrupt SpatialTrackerV2 `.npz`.
 
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
@@ -115,6 +116,24 @@ fn bad_training_input_is_named_and_writes_no_checkpoint() {
         e.contains("config.json")
             && e.contains("no trajectory denoiser")
             && e.contains("--ablation without_motion"),
+        "{e}"
+    );
+    no_checkpoint(&out);
+
+    // A finer patch grid for a checkpoint whose weights have the preset's.
+    let e = train(&[
+        "--stage",
+        "policy",
+        "--init",
+        tiny.to_str().unwrap(),
+        "--fine-patches",
+        "--data",
+        s,
+        "--out",
+        o,
+    ]);
+    assert!(
+        e.contains("--fine-patches") && e.contains(tiny.to_str().unwrap()),
         "{e}"
     );
     no_checkpoint(&out);
