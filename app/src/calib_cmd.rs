@@ -204,7 +204,8 @@ fn report(out: &mut String, r: &Refinement, seconds: f64) -> Result<()> {
         writeln!(
             out,
             "  NOT PINNED DOWN: moving ({:.1}, {:.1}, {:.1}) mm / ({:.2}, {:.2}, {:.2})° barely \
-             changes the residual; record the arm over more of the scene",
+             changes the residual; record the arm over more of the scene (for a wrist \
+             camera: `geomvla record --leader sweep`)",
             w[0], w[1], w[2], w[3], w[4], w[5]
         )?;
     }

@@ -8,7 +8,9 @@ use geomvla_recorder::dynamixel::{DynamixelArm, RigConfig};
 use geomvla_recorder::episode::WriterOptions;
 use geomvla_recorder::leader::gamepad::GamepadSource;
 use geomvla_recorder::leader::keyboard::KeyboardSource;
-use geomvla_recorder::leader::{ArmLeader, CartesianLeader, Disturbance, Leader, ScriptedLeader};
+use geomvla_recorder::leader::{
+    ArmLeader, CartesianLeader, Disturbance, Leader, ScriptedLeader, SweepLeader,
+};
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::record::{RecordOptions, Recorder, RecorderStatus, SessionReport};
 use geomvla_recorder::sim::Task;
@@ -36,6 +38,9 @@ pub enum LeaderKind {
     Gamepad,
     /// The terminal keyboard (raw mode): keys move the tool through IK.
     Keyboard,
+    /// The calibration sweep: the follower visits fixed poses with the wrist camera looking
+    /// at the table from several sides, then returns (for `geomvla calib refine`).
+    Sweep,
 }
 
 /// `geomvla record` arguments.
@@ -121,6 +126,9 @@ impl RecordArgs {
     }
 }
 
+/// The instruction stored with calibration sweeps unless `--instruction` is given.
+pub const SWEEP_INSTRUCTION: &str = "calibration sweep";
+
 fn secs(s: f64, what: &str) -> Result<u64> {
     if !(s.is_finite() && s >= 0.0) {
         bail!("--{what} must be a non-negative number of seconds, got {s}");
@@ -154,11 +162,15 @@ pub fn recorder(
     if args.expert_noise != 0.0 && !scripted {
         bail!("--expert-noise is only for --leader scripted (it disturbs the scripted expert)");
     }
-    if args.fast && !scripted {
-        bail!("--fast is only for --robot sim --leader scripted (teleop runs in real time)");
+    let sweep = args.leader == LeaderKind::Sweep;
+    if args.fast && !(args.robot == RobotKind::Sim && (scripted || sweep)) {
+        bail!(
+            "--fast is only for --robot sim with --leader scripted or sweep (teleop runs in real time)"
+        );
     }
     let instruction = match (&args.instruction, sim_task) {
         (Some(i), _) => i.clone(),
+        (None, _) if sweep => SWEEP_INSTRUCTION.to_string(),
         (None, Some(t)) => t.instruction().to_string(),
         (None, None) => bail!(
             "task `{}` is not a simulated task: give --instruction",
@@ -208,6 +220,7 @@ pub fn recorder(
                 leader
             })
         }
+        LeaderKind::Sweep => Box::new(SweepLeader::new(gripper)),
         LeaderKind::Aloha => {
             let leader: Box<dyn Arm> = Box::new(DynamixelArm::connect(&need_rig()?.leader)?);
             Box::new(ArmLeader::new(leader)?)
@@ -230,12 +243,19 @@ pub fn recorder(
             ))
         }
     };
-    let idle = if scripted { 0.0 } else { 3.0 };
+    // Scripted leaders start at once on the simulator; the sweep on a real arm gives the
+    // operator a countdown, and needs no reset (it returns to where it started).
+    let idle = if scripted || (sweep && args.robot == RobotKind::Sim) {
+        0.0
+    } else {
+        3.0
+    };
     let lifecycle = LifecycleConfig {
         countdown_ns: secs(args.countdown.unwrap_or(idle), "countdown")?,
         time_limit_ns: secs(args.episode_time, "episode-time")?,
         reset_ns: secs(
-            args.reset_time.unwrap_or(if scripted { 0.0 } else { 10.0 }),
+            args.reset_time
+                .unwrap_or(if scripted || sweep { 0.0 } else { 10.0 }),
             "reset-time",
         )?,
         episodes: args.episodes,

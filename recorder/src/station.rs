@@ -71,6 +71,11 @@ impl GripperCalibration {
     pub fn leader_unnormalize(&self, n: f64) -> f64 {
         self.mapping().leader.unnormalize(n)
     }
+    /// The inverse of [`Self::leader_to_follower`]: the leader angle a virtual leader holds to
+    /// keep the follower's gripper at `follower`.
+    pub fn follower_to_leader(&self, follower: f64) -> f64 {
+        self.leader_unnormalize(self.follower_normalize(follower))
+    }
     /// Follower gripper angle → finger joint opening (m), linear between the calibration ends.
     pub fn follower_to_finger(&self, follower: f64) -> f64 {
         let n = self.follower_normalize(follower);

@@ -1,6 +1,7 @@
 //! The calibration check on a recorded simulated episode: the table and the follower rendered
 //! at its recorded joints land on the measured depth (residual under 2 mm), and a camera whose
-//! extrinsic is off by 1 cm and 1° shows it.
+//! extrinsic is off by 1 cm and 1° shows it. Refinement brings a moved static camera back from a
+//! task episode, and a moved wrist camera from the calibration sweep.
 
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
@@ -10,6 +11,7 @@ mod record_fixture;
 use geomvla_recorder::calibration::refine::refine_camera;
 use geomvla_recorder::calibration::{CameraCheck, check_episode, recorded_frames};
 use geomvla_recorder::episode::EpisodeReader;
+use geomvla_recorder::leader::SweepLeader;
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::{CameraMount, StationConfig};
@@ -207,4 +209,64 @@ fn refinement_from_far_off_finds_the_camera_or_says_so() {
         found || p90 >= 2.0 || r.weakest.is_some(),
         "a camera {mm} mm / {deg}° off was reported as found"
     );
+}
+
+/// The calibration sweep (`record --leader sweep`) shows the wrist camera the table from
+/// enough sides that its `T_ee_cam`, 1 cm and 1° off, comes back within 3 mm and 0.3°, with
+/// every direction pinned down. A task episode's first seconds do not (the test above).
+#[test]
+fn the_calibration_sweep_pins_the_wrist_camera_down() {
+    let dir = tempfile::tempdir().unwrap();
+    let station = small_station();
+    let lifecycle = LifecycleConfig {
+        countdown_ns: 0,
+        time_limit_ns: 120 * S,
+        reset_ns: 0,
+        episodes: 1,
+    };
+    let leader = SweepLeader::new(station.arms[0].gripper);
+    let report = leader_recorder(
+        station,
+        Task::StackBlocks,
+        dir.path(),
+        lifecycle,
+        Pacing::Simulated,
+        leader,
+    )
+    .with_sim_cameras()
+    .run()
+    .unwrap();
+    let reader = EpisodeReader::open(dir.path().join(&report.episodes[0].file)).unwrap();
+    let truth = reader.station().unwrap();
+    let wrist = truth
+        .cameras
+        .iter()
+        .position(|c| c.name == "wrist")
+        .unwrap();
+    let mut moved = truth.clone();
+    let t = mount_pose(&moved.cameras[wrist].mount);
+    if let CameraMount::Wrist { t_ee_cam, .. } = &mut moved.cameras[wrist].mount {
+        *t_ee_cam = nudge(&t);
+    }
+    let frames = recorded_frames(&reader, &moved, 12).unwrap();
+    let n = frames.iter().filter(|f| f.camera == wrist).count();
+    let start = std::time::Instant::now();
+    let r = refine_camera(&moved, &frames, wrist, 3000).unwrap();
+    let (mm, deg) = gap(
+        &mount_pose(&truth.cameras[wrist].mount),
+        &mount_pose(&r.mount),
+    );
+    eprintln!(
+        "wrist on the sweep ({n} frames): {mm:.2} mm {deg:.3}° from the truth after {} \
+         evaluations ({:.1} s, converged {}), p90 {:?} -> {:?} mm, weakest {:?}",
+        r.evaluations,
+        start.elapsed().as_secs_f64(),
+        r.converged,
+        r.before.quantile(0.9),
+        r.after.quantile(0.9),
+        r.weakest
+    );
+    assert!(mm < 3.0 && deg < 0.3, "{mm} mm, {deg}°");
+    assert!(r.weakest.is_none(), "{:?}", r.weakest);
+    assert!(r.after.quantile(0.9).unwrap() < 2.0);
 }

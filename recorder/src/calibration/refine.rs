@@ -43,7 +43,8 @@ pub struct Refinement {
     /// `(tx, ty, tz` in mm, `rx, ry, rz` in degrees, camera frame`)` of a move of about 5 mm
     /// and 0.5° that raises the cost by under 2 % (from the cost's numeric Hessian at the
     /// result). Depth cannot see a camera slide parallel to a plane it mostly sees, nor a
-    /// slide traded against a turn: record the arm and objects over more of the scene.
+    /// slide traded against a turn: record the arm and objects over more of the scene (a wrist
+    /// camera: the calibration sweep, [`crate::leader::SweepLeader`]).
     pub weakest: Option<[f64; 6]>,
 }
 

@@ -1,6 +1,7 @@
 //! Leaders: what produces the leader joint positions the control loop maps onto the follower.
 //! The real ALOHA leader arm ([`ArmLeader`]), the scripted expert on the simulated station
-//! ([`ScriptedLeader`], optionally pushed off its path by a [`Disturbance`]), and end-effector teleoperation through IK ([`CartesianLeader`]) fed by
+//! ([`ScriptedLeader`], optionally pushed off its path by a [`Disturbance`]), the calibration
+//! sweep ([`SweepLeader`]), and end-effector teleoperation through IK ([`CartesianLeader`]) fed by
 //! a gamepad ([`gamepad::GamepadSource`]) or the terminal keyboard ([`keyboard::KeyboardSource`]).
 //! Keyboard keys and gamepad buttons also produce [`LifecycleEvent`]s.
 
@@ -10,11 +11,13 @@ pub mod disturbance;
 pub mod gamepad;
 pub mod keyboard;
 pub mod scripted;
+pub mod sweep;
 
 pub use arm_leader::ArmLeader;
 pub use cartesian::{CartesianCommand, CartesianLeader, CartesianSource};
 pub use disturbance::Disturbance;
 pub use scripted::ScriptedLeader;
+pub use sweep::SweepLeader;
 
 use thiserror::Error;
 

@@ -47,9 +47,7 @@ impl ScriptedLeader {
     /// The follower command expressed in leader space (gripper mapped back).
     fn hold(&self, command: &[f64; JOINTS]) -> [f64; JOINTS] {
         let mut q = *command;
-        q[ARM_JOINTS] = self
-            .gripper
-            .leader_unnormalize(self.gripper.follower_normalize(command[ARM_JOINTS]));
+        q[ARM_JOINTS] = self.gripper.follower_to_leader(command[ARM_JOINTS]);
         q
     }
 }

@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use geomvla_recorder::episode::WriterOptions;
-use geomvla_recorder::leader::ScriptedLeader;
+use geomvla_recorder::leader::{Leader, ScriptedLeader};
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::record::{RecordOptions, Recorder};
 use geomvla_recorder::sim::Task;
@@ -41,14 +41,15 @@ pub fn scripted_recorder(
     leader_recorder(station, task, out, lifecycle, pacing, leader)
 }
 
-/// A recorder of `leader`, the scripted `task` expert on `station` (for example disturbed).
+/// A recorder of `leader` (for example a disturbed scripted expert, or the calibration
+/// sweep) on `station`, laid out for `task`.
 pub fn leader_recorder(
     station: StationConfig,
     task: Task,
     out: &Path,
     lifecycle: LifecycleConfig,
     pacing: Pacing,
-    leader: ScriptedLeader,
+    leader: impl Leader + 'static,
 ) -> Recorder {
     let gripper = station.arms[0].gripper;
     let robot = SimRobot::new(station.clone(), task, 3);
