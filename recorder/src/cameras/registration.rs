@@ -6,7 +6,7 @@
 //! so a background never shows through a foreground object. Colour pixels no depth pixel
 //! covers — the part of the scene only the colour camera sees — stay invalid.
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Vector3};
 
 use crate::camera::CameraIntrinsics;
 use crate::frame::DEPTH_INVALID;
@@ -45,40 +45,61 @@ impl DepthRegistration {
         // own depth), so neighbours on a surface share their corners exactly and it tiles the
         // colour image without seams.
         let tol = |d: u16| (d / 50).max(2);
+        // The (up to four) valid pixels touching corner (cu, cv).
         let neighbours = |cu: usize, cv: usize| {
-            [(cu, cv), (cu + 1, cv), (cu, cv + 1), (cu + 1, cv + 1)]
-                .into_iter()
-                .filter_map(move |(x, y)| {
-                    let (x, y) = (x.checked_sub(1)?, y.checked_sub(1)?);
-                    (x < dw && y < dh).then(|| depth_mm[y * dw + x])
-                })
-                .filter(|&e| e != DEPTH_INVALID)
+            let mut near = [DEPTH_INVALID; 4];
+            for (row, y) in [(0, cv.wrapping_sub(1)), (2, cv)] {
+                if y < dh {
+                    let line = &depth_mm[y * dw..(y + 1) * dw];
+                    if cu >= 1 {
+                        near[row] = line[cu - 1];
+                    }
+                    if cu < dw {
+                        near[row + 1] = line[cu];
+                    }
+                }
+            }
+            near.into_iter().filter(|&e| e != DEPTH_INVALID)
         };
         // Metres from a sum of millimetres over a count of 1 … 4.
         const MEAN_M: [f64; 5] = [0.0, 1e-3, 1e-3 / 2.0, 1e-3 / 3.0, 1e-3 / 4.0];
         // A corner at depth z (m) in the colour image: (x, y, z in the colour frame).
+        // The corner's ray R·((cu − ½ − cx)/fx, (cv − ½ − cy)/fy, 1), as a column part plus
+        // a row part computed once per frame.
+        let r = rot.to_rotation_matrix();
+        let col_ray: Vec<Vector3<f64>> = (0..=dw)
+            .map(|cu| r * Vector3::new((cu as f64 - 0.5 - k.cx) / k.fx, 0.0, 0.0))
+            .collect();
+        let row_ray: Vec<Vector3<f64>> = (0..=dh)
+            .map(|cv| r * Vector3::new(0.0, (cv as f64 - 0.5 - k.cy) / k.fy, 1.0))
+            .collect();
         let place = |cu: usize, cv: usize, z: f64| {
-            let ray = rot * k.unproject(cu as f64 - 0.5, cv as f64 - 0.5, 1.0).coords;
+            let ray = col_ray[cu] + row_ray[cv];
             let p = t + ray * z;
             let inv_z = 1.0 / p.z;
             (p.z > 1e-9).then(|| [c.fx * p.x * inv_z + c.cx, c.fy * p.y * inv_z + c.cy, p.z])
         };
         // Corners whose pixels all lie on one surface (the common case) are placed once per
         // frame; every pixel touching them would compute the same point. `None`: mixed or
-        // behind the colour camera, placed per pixel below.
-        let shared: Vec<Option<[f64; 3]>> = (0..=dh)
-            .flat_map(|cv| (0..=dw).map(move |cu| (cu, cv)))
-            .map(|(cu, cv)| {
-                let (mut lo, mut hi, mut sum, mut n) = (u16::MAX, 0u16, 0u32, 0usize);
-                for e in neighbours(cu, cv) {
-                    (lo, hi, sum, n) = (lo.min(e), hi.max(e), sum + u32::from(e), n + 1);
-                }
-                (n > 0 && hi - lo <= tol(lo))
-                    .then(|| place(cu, cv, f64::from(sum) * MEAN_M[n]))
-                    .flatten()
-            })
-            .collect();
+        // behind the colour camera, placed per pixel below. Two rows of corners are kept, the
+        // top and bottom edges of the pixel row at hand, so they stay in cache.
+        let shared = |cu: usize, cv: usize| {
+            let (mut lo, mut hi, mut sum, mut n) = (u16::MAX, 0u16, 0u32, 0usize);
+            for e in neighbours(cu, cv) {
+                (lo, hi, sum, n) = (lo.min(e), hi.max(e), sum + u32::from(e), n + 1);
+            }
+            (n > 0 && hi - lo <= tol(lo))
+                .then(|| place(cu, cv, f64::from(sum) * MEAN_M[n]))
+                .flatten()
+        };
+        let corner_row = |cv: usize, row: &mut Vec<Option<[f64; 3]>>| {
+            row.clear();
+            row.extend((0..=dw).map(|cu| shared(cu, cv)));
+        };
+        let (mut top, mut bottom) = (Vec::with_capacity(dw + 1), Vec::with_capacity(dw + 1));
+        corner_row(0, &mut top);
         for v in 0..dh {
+            corner_row(v + 1, &mut bottom);
             for u in 0..dw {
                 let d = depth_mm[v * dw + u];
                 if d == DEPTH_INVALID {
@@ -90,7 +111,8 @@ impl DepthRegistration {
                 let mut behind = false;
                 for (a, b) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
                     let (cu, cv) = (u + a, v + b);
-                    let q = shared[cv * (dw + 1) + cu].or_else(|| {
+                    let row = if b == 0 { &top } else { &bottom };
+                    let q = row[cu].or_else(|| {
                         let (mut sum, mut n) = (0u32, 0usize);
                         for e in neighbours(cu, cv).filter(|e| e.abs_diff(d) <= tol(d)) {
                             (sum, n) = (sum + u32::from(e), n + 1);
@@ -108,8 +130,9 @@ impl DepthRegistration {
                 if behind {
                     continue;
                 }
-                let mm = (z_color * 1000.0).round();
-                if !(1.0..f64::from(u16::MAX)).contains(&mm) {
+                // Rounded to the millimetre (z is positive here, so half up is `round`).
+                let mm = (z_color * 1000.0 + 0.5) as i64;
+                if !(1..i64::from(u16::MAX)).contains(&mm) {
                     continue;
                 }
                 let mm = mm as u16;
@@ -117,8 +140,8 @@ impl DepthRegistration {
                 // widened by a millionth of a pixel so that neighbouring footprints, which
                 // share edges up to rounding, leave no gap between them.
                 const SEAM: f64 = 1e-6;
-                let (u0, u1) = ((lo[0] - SEAM).ceil() as i64, (hi[0] + SEAM).ceil() as i64);
-                let (v0, v1) = ((lo[1] - SEAM).ceil() as i64, (hi[1] + SEAM).ceil() as i64);
+                let (u0, u1) = (ceil(lo[0] - SEAM), ceil(hi[0] + SEAM));
+                let (v0, v1) = (ceil(lo[1] - SEAM), ceil(hi[1] + SEAM));
                 for cv in v0.max(0)..v1.min(ch) {
                     let row = cv as usize * cw as usize;
                     for cu in u0.max(0)..u1.min(cw) {
@@ -127,6 +150,7 @@ impl DepthRegistration {
                     }
                 }
             }
+            std::mem::swap(&mut top, &mut bottom);
         }
         for px in &mut out {
             if *px == u16::MAX {
@@ -135,6 +159,13 @@ impl DepthRegistration {
         }
         Ok(out)
     }
+}
+
+/// `x.ceil() as i64` without the libm call the x86-64 baseline makes for `ceil` (no SSE4.1),
+/// for |x| far below 2⁶³ (pixel coordinates).
+fn ceil(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) < x { i + 1 } else { i }
 }
 
 #[cfg(test)]
@@ -345,6 +376,15 @@ mod tests {
             .filter(|&i| registered[i] != depth_mm[i])
             .count();
         assert_eq!(differ, 0, "pixels moved or changed");
+    }
+
+    #[test]
+    fn ceil_matches_the_standard_one() {
+        for x in [
+            -2.5, -1.0, -0.999_999, -1e-9, 0.0, 1e-9, 0.5, 1.0, 1.000_001, 639.5,
+        ] {
+            assert_eq!(ceil(x), x.ceil() as i64, "{x}");
+        }
     }
 
     #[test]
