@@ -218,25 +218,9 @@ fn refinement_from_far_off_finds_the_camera_or_says_so() {
 fn the_calibration_sweep_pins_the_wrist_camera_down() {
     let dir = tempfile::tempdir().unwrap();
     let station = small_station();
-    let lifecycle = LifecycleConfig {
-        countdown_ns: 0,
-        time_limit_ns: 120 * S,
-        reset_ns: 0,
-        episodes: 1,
-    };
     let leader = SweepLeader::new(station.arms[0].gripper);
-    let report = leader_recorder(
-        station,
-        Task::StackBlocks,
-        dir.path(),
-        lifecycle,
-        Pacing::Simulated,
-        leader,
-    )
-    .with_sim_cameras()
-    .run()
-    .unwrap();
-    let reader = EpisodeReader::open(dir.path().join(&report.episodes[0].file)).unwrap();
+    let episode = record_one_episode(dir.path(), 120.0, leader);
+    let reader = EpisodeReader::open(episode).unwrap();
     let truth = reader.station().unwrap();
     let wrist = truth
         .cameras

@@ -3,7 +3,7 @@
 
 #![allow(dead_code)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use geomvla_recorder::episode::WriterOptions;
 use geomvla_recorder::leader::{Leader, ScriptedLeader};
@@ -75,4 +75,27 @@ pub fn leader_recorder(
         out: out.to_path_buf(),
     };
     Recorder::new(station, control, options)
+}
+
+/// Records one episode of `leader` on the small station (stack_blocks layout, simulated
+/// pacing, cameras on) into `dir`, at most `seconds` long: the episode's file.
+pub fn record_one_episode(dir: &Path, seconds: f64, leader: impl Leader + 'static) -> PathBuf {
+    let lifecycle = LifecycleConfig {
+        countdown_ns: 0,
+        time_limit_ns: (seconds * S as f64) as u64,
+        reset_ns: 0,
+        episodes: 1,
+    };
+    let report = leader_recorder(
+        small_station(),
+        Task::StackBlocks,
+        dir,
+        lifecycle,
+        Pacing::Simulated,
+        leader,
+    )
+    .with_sim_cameras()
+    .run()
+    .unwrap();
+    dir.join(&report.episodes[0].file)
 }
