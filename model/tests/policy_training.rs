@@ -196,6 +196,10 @@ fn fixed_first_vision_stages_keep_the_loss_and_cut_only_their_gradients() {
                     assert_eq!(grad_norm(&gg, t), 0.0, "{name} is fixed");
                     cut += 1;
                 }
+                // A key projection's bias adds the same score to every key of a query, which
+                // softmax ignores: its gradient is zero in exact arithmetic, so both paths give
+                // rounding noise there (about 1e-6, differing run to run) and it is skipped.
+                _ if name.ends_with("k_proj.bias") => {}
                 _ if name.starts_with("florence2.") => {
                     let (a, b) = (grad_norm(&gw, t), grad_norm(&gg, t));
                     assert!(
