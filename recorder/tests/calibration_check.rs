@@ -176,6 +176,18 @@ fn refinement_brings_a_moved_camera_back() {
     }
 }
 
+/// 5 cm along the camera's (1, 1, 1) diagonal and 5° about a tilted axis, in its own frame.
+fn far(t: &Isometry3<f64>) -> Isometry3<f64> {
+    let off = Isometry3::from_parts(
+        Translation3::new(0.0289, 0.0289, 0.0289),
+        UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(Vector3::new(1.0, -1.0, 0.5)),
+            5f64.to_radians(),
+        ),
+    );
+    t * off
+}
+
 /// From 5 cm and 5° off, refinement either finds the camera (residual back under 2 mm, within
 /// 2 mm and 0.2° of the truth) or its residual says it did not.
 #[test]
@@ -184,15 +196,8 @@ fn refinement_from_far_off_finds_the_camera_or_says_so() {
     let reader = record_episode(dir.path());
     let truth = reader.station().unwrap();
     let mut moved = truth.clone();
-    let far = Isometry3::from_parts(
-        Translation3::new(0.0289, 0.0289, 0.0289),
-        UnitQuaternion::from_axis_angle(
-            &nalgebra::Unit::new_normalize(Vector3::new(1.0, -1.0, 0.5)),
-            5f64.to_radians(),
-        ),
-    );
     let t = mount_pose(&moved.cameras[0].mount);
-    moved.cameras[0].mount = CameraMount::Base(t * far);
+    moved.cameras[0].mount = CameraMount::Base(far(&t));
     let frames = recorded_frames(&reader, &moved, 2).unwrap();
     let r = refine_camera(&moved, &frames, 0, 1500).unwrap();
     let (mm, deg) = gap(&mount_pose(&truth.cameras[0].mount), &mount_pose(&r.mount));
@@ -213,7 +218,8 @@ fn refinement_from_far_off_finds_the_camera_or_says_so() {
 
 /// The calibration sweep (`record --leader sweep`) shows the wrist camera the table from
 /// enough sides that its `T_ee_cam`, 1 cm and 1° off, comes back within 3 mm and 0.3°, with
-/// every direction pinned down. A task episode's first seconds do not (the test above).
+/// every direction pinned down. A task episode's first seconds do not (the test above). From
+/// 5 cm and 5° off it finds the camera or says it did not.
 #[test]
 fn the_calibration_sweep_pins_the_wrist_camera_down() {
     let dir = tempfile::tempdir().unwrap();
@@ -253,4 +259,27 @@ fn the_calibration_sweep_pins_the_wrist_camera_down() {
     assert!(mm < 3.0 && deg < 0.3, "{mm} mm, {deg}°");
     assert!(r.weakest.is_none(), "{:?}", r.weakest);
     assert!(r.after.quantile(0.9).unwrap() < 2.0);
+    // From 5 cm and 5° off: found, or the residual or the weak direction says it was not.
+    if let CameraMount::Wrist { t_ee_cam, .. } = &mut moved.cameras[wrist].mount {
+        *t_ee_cam = far(&t);
+    }
+    let frames = recorded_frames(&reader, &moved, 12).unwrap();
+    let r = refine_camera(&moved, &frames, wrist, 3000).unwrap();
+    let (mm, deg) = gap(
+        &mount_pose(&truth.cameras[wrist].mount),
+        &mount_pose(&r.mount),
+    );
+    let p90 = r.after.quantile(0.9).unwrap();
+    eprintln!(
+        "wrist from 5 cm / 5° on the sweep: {mm:.2} mm {deg:.3}° after {} evaluations, p90 {:?} \
+         -> {p90} mm, converged {}, weakest {:?}",
+        r.evaluations,
+        r.before.quantile(0.9),
+        r.converged,
+        r.weakest
+    );
+    assert!(
+        (mm < 3.0 && deg < 0.3) || p90 >= 2.0 || r.weakest.is_some(),
+        "a wrist camera {mm} mm / {deg}° off was reported as found"
+    );
 }
