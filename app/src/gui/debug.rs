@@ -294,7 +294,8 @@ impl DebugScreen {
     }
 
     fn rebuild_scene(&mut self, ctx: &egui::Context) {
-        let Some(frame) = self.frame.clone() else {
+        // Taken out for the call (the overlay needs `&mut self`) and put back below.
+        let Some(frame) = self.frame.take() else {
             return;
         };
         if self.panels.is_empty() {
@@ -320,6 +321,7 @@ impl DebugScreen {
             self.scene_id += 1;
             self.scene_layers = Some(self.layers);
         }
+        self.frame = Some(frame);
     }
 
     /// The calibration overlay of `frame`'s cameras through the source's station (the

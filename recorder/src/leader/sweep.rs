@@ -72,11 +72,8 @@ impl Leg {
 /// was in when the episode started, then reports itself done (the episode ends). The gripper
 /// stays where it was. Holds the last command outside recording (countdown, reset).
 pub struct SweepLeader {
-    poses: Vec<[f64; ARM_JOINTS]>,
     gripper: GripperCalibration,
     legs: Vec<Leg>,
-    /// Leader-space gripper held through the sweep.
-    grip: f64,
     elapsed: f64,
     last: Option<[f64; JOINTS]>,
     done: bool,
@@ -85,16 +82,9 @@ pub struct SweepLeader {
 impl SweepLeader {
     /// The sweep over [`SWEEP_POSES`] for an arm whose gripper calibration is `gripper`.
     pub fn new(gripper: GripperCalibration) -> Self {
-        Self::with_poses(SWEEP_POSES.to_vec(), gripper)
-    }
-
-    /// A sweep over `poses` instead.
-    pub fn with_poses(poses: Vec<[f64; ARM_JOINTS]>, gripper: GripperCalibration) -> Self {
         Self {
-            poses,
             gripper,
             legs: Vec::new(),
-            grip: 0.0,
             elapsed: 0.0,
             last: None,
             done: false,
@@ -103,13 +93,13 @@ impl SweepLeader {
 
     /// The sweep's length from `start` (follower arm joints), s.
     pub fn duration_from(&self, start: &[f64; ARM_JOINTS]) -> f64 {
-        self.plan(start).iter().map(Leg::duration).sum()
+        Self::plan(start).iter().map(Leg::duration).sum()
     }
 
-    fn plan(&self, start: &[f64; ARM_JOINTS]) -> Vec<Leg> {
-        let mut legs = Vec::with_capacity(self.poses.len() + 1);
+    fn plan(start: &[f64; ARM_JOINTS]) -> Vec<Leg> {
+        let mut legs = Vec::with_capacity(SWEEP_POSES.len() + 1);
         let mut from = *start;
-        for p in &self.poses {
+        for p in &SWEEP_POSES {
             legs.push(Leg::new(from, *p, SWEEP_DWELL_S));
             from = *p;
         }
@@ -143,8 +133,7 @@ impl Leader for SweepLeader {
     fn start_episode(&mut self, input: &LeaderInput) -> Result<(), LeaderError> {
         let start = self.hold(input.command);
         let arm: [f64; ARM_JOINTS] = std::array::from_fn(|k| start[k]);
-        self.legs = self.plan(&arm);
-        self.grip = start[ARM_JOINTS];
+        self.legs = Self::plan(&arm);
         self.elapsed = 0.0;
         self.last = Some(start);
         self.done = false;
@@ -153,11 +142,9 @@ impl Leader for SweepLeader {
     fn read(&mut self, input: &LeaderInput) -> Result<LeaderOutput, LeaderError> {
         let mut target = self.last.unwrap_or_else(|| self.hold(input.command));
         if input.recording && !self.done {
+            // The gripper keeps the start's value `last` holds.
             match self.target_at(self.elapsed) {
-                Some(arm) => {
-                    target[..ARM_JOINTS].copy_from_slice(&arm);
-                    target[ARM_JOINTS] = self.grip;
-                }
+                Some(arm) => target[..ARM_JOINTS].copy_from_slice(&arm),
                 None => self.done = true,
             }
             self.elapsed += input.dt;
