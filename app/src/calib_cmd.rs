@@ -14,7 +14,7 @@ use geomvla_recorder::calibration::{
     overlay, recorded_frames, t_base_cam,
 };
 use geomvla_recorder::episode::EpisodeReader;
-use geomvla_recorder::frame::RgbdFrame;
+use geomvla_recorder::station::frame::RgbdFrame;
 use geomvla_recorder::station::{CameraMount, StationConfig};
 use geomvla_viewer::rerun_log::{SinkSpec, open_sink, paths};
 use nalgebra::Isometry3;

@@ -4,10 +4,10 @@
 //! and registered to colour with the station's `depth_sensor` calibration.
 
 use anyhow::{Context, Result, bail};
-use geomvla_recorder::cameras::registration::DepthRegistration;
-use geomvla_recorder::cameras::{Camera, RgbdPair, V4l2Camera};
+use geomvla_recorder::clock::Clock;
+use geomvla_recorder::devices::cameras::registration::DepthRegistration;
+use geomvla_recorder::devices::cameras::{Camera, RgbdPair, V4l2Camera};
 use geomvla_recorder::station::StationConfig;
-use geomvla_recorder::teleop::Clock;
 
 /// One parsed `--camera` value.
 #[derive(Clone, Debug, PartialEq, Eq)]

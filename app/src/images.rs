@@ -1,8 +1,8 @@
 //! Writing camera frames as PNG files a person can look at.
 
 use anyhow::{Context, Result};
-use geomvla_recorder::frame::RgbdFrame;
-use geomvla_recorder::render::depth_colormap;
+use geomvla_recorder::sim::render::depth_colormap;
+use geomvla_recorder::station::frame::RgbdFrame;
 use std::path::{Path, PathBuf};
 
 /// Writes `<dir>/<stem>_color.png` and `<dir>/<stem>_depth.png` (depth colour-mapped from the

@@ -3,19 +3,21 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use crossbeam_channel::{Receiver, Sender};
-use geomvla_recorder::arm::Arm;
-use geomvla_recorder::dynamixel::{DynamixelArm, RigConfig};
-use geomvla_recorder::episode::WriterOptions;
-use geomvla_recorder::leader::gamepad::GamepadSource;
-use geomvla_recorder::leader::keyboard::KeyboardSource;
-use geomvla_recorder::leader::{
+use geomvla_recorder::clock::Pacing;
+use geomvla_recorder::devices::dynamixel::{DynamixelArm, RigConfig};
+use geomvla_recorder::devices::leader::gamepad::GamepadSource;
+use geomvla_recorder::devices::leader::keyboard::KeyboardSource;
+use geomvla_recorder::devices::leader::{
     ArmLeader, CartesianLeader, Disturbance, Leader, ScriptedLeader, SweepLeader,
 };
+use geomvla_recorder::devices::robot::{ArmRobot, Robot, SimRobot};
+use geomvla_recorder::episode::WriterOptions;
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::record::{RecordOptions, Recorder, RecorderStatus, SessionReport};
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::GripperCalibration;
-use geomvla_recorder::teleop::{ArmRobot, ControlLoop, Pacing, Robot, SimRobot};
+use geomvla_recorder::station::arm::Arm;
+use geomvla_recorder::teleop::ControlLoop;
 use std::path::PathBuf;
 
 /// Which follower is recorded.

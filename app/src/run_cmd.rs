@@ -2,10 +2,11 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use geomvla_recorder::dynamixel::{DynamixelArm, RigConfig};
-use geomvla_recorder::leader::keyboard::KeyboardSource;
+use geomvla_recorder::clock::{Clock, Pacing};
+use geomvla_recorder::devices::dynamixel::{DynamixelArm, RigConfig};
+use geomvla_recorder::devices::leader::keyboard::KeyboardSource;
+use geomvla_recorder::devices::robot::ArmRobot;
 use geomvla_recorder::sim::Task;
-use geomvla_recorder::teleop::{ArmRobot, Clock, Pacing};
 use geomvla_viewer::closed_loop::{
     EpisodeOutcome, LiveFrames, LoopRobot, RunOptions, run_robot, run_sim,
 };

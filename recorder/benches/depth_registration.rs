@@ -10,7 +10,7 @@
 
 use std::time::Instant;
 
-use geomvla_recorder::cameras::registration::DepthRegistration;
+use geomvla_recorder::devices::cameras::registration::DepthRegistration;
 use geomvla_recorder::station::StationConfig;
 
 const FRAMES: usize = 30;

@@ -13,12 +13,12 @@
 
 use std::time::{Duration, Instant};
 
-use geomvla_recorder::arm::{Arm, JOINTS, START_POSE};
-use geomvla_recorder::dynamixel::control_table as ct;
-use geomvla_recorder::dynamixel::{
+use geomvla_recorder::devices::dynamixel::control_table as ct;
+use geomvla_recorder::devices::dynamixel::{
     DynamixelArm, EmulatedBus, EmulatorConfig, InstructionPacket, RigConfig, StatusError,
     StatusPacket, servos_for_arm,
 };
+use geomvla_recorder::station::arm::{Arm, JOINTS, START_POSE};
 
 const RIG_PATH: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),

@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use fixture::*;
 use geomvla_recorder::episode::messages::{jpeg_msg, u16_image_msg};
 use geomvla_recorder::episode::{EpisodeWriter, WriterOptions};
-use geomvla_recorder::frame::RgbdFrame;
+use geomvla_recorder::station::frame::RgbdFrame;
 use prost::Message;
 
 const W: u32 = 640;

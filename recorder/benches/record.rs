@@ -9,14 +9,16 @@
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
 
-use geomvla_recorder::arm::{JOINTS, START_POSE};
+use geomvla_recorder::clock::Pacing;
+use geomvla_recorder::devices::leader::{Leader, LeaderError, LeaderInput, LeaderOutput};
+use geomvla_recorder::devices::robot::SimRobot;
 use geomvla_recorder::episode::WriterOptions;
-use geomvla_recorder::leader::{Leader, LeaderError, LeaderInput, LeaderOutput};
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::record::{RecordOptions, Recorder, SessionReport};
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
-use geomvla_recorder::teleop::{ControlLoop, Pacing, SimRobot};
+use geomvla_recorder::station::arm::{JOINTS, START_POSE};
+use geomvla_recorder::teleop::ControlLoop;
 
 /// A leader sweeping the waist and wrist slowly for as long as the episode lasts.
 struct Sweep {

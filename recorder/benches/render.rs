@@ -9,9 +9,9 @@
 
 use std::time::Instant;
 
-use geomvla_recorder::camera::CameraIntrinsics;
-use geomvla_recorder::frame::RgbdFrame;
-use geomvla_recorder::render::{Mesh, Rasterizer, RenderItem, RenderSettings, depth_colormap};
+use geomvla_recorder::sim::render::{Mesh, Rasterizer, RenderItem, RenderSettings, depth_colormap};
+use geomvla_recorder::station::frame::RgbdFrame;
+use geomvla_recorder::station::pinhole::CameraIntrinsics;
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>) -> Isometry3<f64> {

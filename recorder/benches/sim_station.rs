@@ -6,10 +6,10 @@
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
 
-use geomvla_recorder::frame::RgbdFrame;
 use geomvla_recorder::sim::{ScriptedExpert, SimWorld, StationCameras, Task, camera_due};
 use geomvla_recorder::station::StationConfig;
-use geomvla_recorder::teleop::leader_to_follower;
+use geomvla_recorder::station::frame::RgbdFrame;
+use geomvla_recorder::station::leader_to_follower;
 use std::time::{Duration, Instant};
 
 fn percentile(v: &mut [f64], p: f64) -> f64 {

@@ -17,7 +17,9 @@ use std::thread::JoinHandle;
 use crossbeam_channel::Sender;
 use thiserror::Error;
 
-use crate::cameras::{self, Camera, CameraStats, SimCamera, SnapshotBoard, WorldSnapshot};
+use crate::clock::{Clock, Pacing, Ticker};
+use crate::devices::cameras::{self, Camera, CameraStats, SimCamera, SnapshotBoard, WorldSnapshot};
+use crate::episode::RecordingSink;
 use crate::episode::{
     BodyPose, EpisodeAttachment, EpisodeError, EpisodeMeta, EpisodeStatus, EpisodeSummary,
     EpisodeWriter, IndexEntry, Session, Transform, WriterOptions, arm_base_frame_id,
@@ -26,9 +28,7 @@ use crate::episode::{
 use crate::lifecycle::{EventSource, Lifecycle, LifecycleAction, LifecycleConfig, LifecycleEvent};
 use crate::sim::{Task, camera_due};
 use crate::station::StationConfig;
-use crate::teleop::{
-    Clock, ControlLoop, ControlReport, Pacing, RecordingSink, TeleopError, Ticker,
-};
+use crate::teleop::{ControlLoop, ControlReport, TeleopError};
 
 /// Name of the station base frame in `/tf`.
 pub const BASE_FRAME: &str = "base";
@@ -333,7 +333,7 @@ impl ControlThread {
         });
         let mut ticker = Ticker::new(self.clock, hz, self.options.pacing);
         let mut report = ControlReport {
-            jitter: crate::teleop::JitterStats::new(hz),
+            jitter: crate::clock::JitterStats::new(hz),
             realtime,
             ..Default::default()
         };

@@ -10,12 +10,12 @@ mod record_fixture;
 
 use geomvla_recorder::calibration::refine::refine_camera;
 use geomvla_recorder::calibration::{CameraCheck, check_episode, recorded_frames};
+use geomvla_recorder::clock::Pacing;
+use geomvla_recorder::devices::leader::SweepLeader;
 use geomvla_recorder::episode::EpisodeReader;
-use geomvla_recorder::leader::SweepLeader;
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::{CameraMount, StationConfig};
-use geomvla_recorder::teleop::Pacing;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use record_fixture::*;
 

@@ -8,13 +8,13 @@
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-use geomvla_recorder::camera::CameraIntrinsics;
-use geomvla_recorder::cameras::{Camera, CameraError, spawn};
+use geomvla_recorder::devices::cameras::{Camera, CameraError, spawn};
+use geomvla_recorder::episode::RecordingSink;
 use geomvla_recorder::episode::{
     CameraSpec, EpisodeMeta, EpisodeReader, EpisodeStatus, EpisodeWriter, WriterOptions,
 };
-use geomvla_recorder::frame::RgbdFrame;
-use geomvla_recorder::teleop::RecordingSink;
+use geomvla_recorder::station::frame::RgbdFrame;
+use geomvla_recorder::station::pinhole::CameraIntrinsics;
 
 /// Frames at the given stamps, each with the running unpaired count it reports after it.
 struct Paired {

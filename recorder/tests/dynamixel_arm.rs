@@ -7,14 +7,14 @@
 use std::time::Duration;
 
 use geomvla_assets::VX300S_URDF;
-use geomvla_recorder::arm::{Arm, ArmError, JOINTS, START_POSE};
-use geomvla_recorder::dynamixel::control_table as ct;
-use geomvla_recorder::dynamixel::units::RAD_PER_TICK;
-use geomvla_recorder::dynamixel::{
+use geomvla_recorder::devices::dynamixel::control_table as ct;
+use geomvla_recorder::devices::dynamixel::units::RAD_PER_TICK;
+use geomvla_recorder::devices::dynamixel::{
     ArmConfig, DynamixelArm, EmulatedBus, EmulatorConfig, FailurePolicy, RigConfig, SafetyOutcome,
     ServoFaults, servos_for_arm,
 };
-use geomvla_recorder::robot::ArmModel;
+use geomvla_recorder::station::arm::{Arm, ArmError, JOINTS, START_POSE};
+use geomvla_recorder::station::kinematics::ArmModel;
 
 const RIG_PATH: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),

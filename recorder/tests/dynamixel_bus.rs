@@ -6,9 +6,9 @@
 
 use std::time::Duration;
 
-use geomvla_recorder::dynamixel::control_table as ct;
-use geomvla_recorder::dynamixel::emulator::XM540_W270;
-use geomvla_recorder::dynamixel::{
+use geomvla_recorder::devices::dynamixel::control_table as ct;
+use geomvla_recorder::devices::dynamixel::emulator::XM540_W270;
+use geomvla_recorder::devices::dynamixel::{
     Bus, BusConfig, Decoder, DxlError, EmulatedBus, EmulatedServo, EmulatorConfig, ErrorCode,
     Instruction, InstructionPacket, ServoFaults,
 };

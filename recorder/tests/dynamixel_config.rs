@@ -5,12 +5,12 @@
 
 use std::f64::consts::{FRAC_PI_2, PI};
 
-use geomvla_recorder::arm::JOINT_NAMES;
-use geomvla_recorder::dynamixel::units::RAD_PER_TICK;
-use geomvla_recorder::dynamixel::{
-    FailurePolicy, GripperCalibration, GripperMapping, JointCalibration, JointMode, RigConfig,
-    RigError, Role,
+use geomvla_recorder::devices::dynamixel::units::RAD_PER_TICK;
+use geomvla_recorder::devices::dynamixel::{
+    FailurePolicy, JointCalibration, JointMode, RigConfig, RigError, Role,
 };
+use geomvla_recorder::station::arm::JOINT_NAMES;
+use geomvla_recorder::station::gripper::{GripperMapping, GripperRange};
 
 const RIG_PATH: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -46,7 +46,10 @@ fn aloha2_rig_file_loads_with_the_aloha2_layout() {
     assert_eq!(limits.upper[2], 1.6057);
     assert_eq!(limits.lower[1], -1.85);
     // The ALOHA start pose is inside the follower's limits.
-    for (i, q) in geomvla_recorder::arm::START_POSE.iter().enumerate() {
+    for (i, q) in geomvla_recorder::station::arm::START_POSE
+        .iter()
+        .enumerate()
+    {
         assert!(
             limits.lower[i] <= *q && *q <= limits.upper[i],
             "{}",
@@ -237,7 +240,7 @@ fn gripper_mapping_reproduces_the_aloha2_ends() {
     assert!((m.leader_to_follower(-0.0552) - 0.6197).abs() < 1e-12);
     let mid_leader = (0.8298 + -0.0552) / 2.0;
     assert!((m.leader_to_follower(mid_leader) - (1.6214 + 0.6197) / 2.0).abs() < 1e-12);
-    let f = GripperCalibration::ALOHA2_FOLLOWER;
+    let f = GripperRange::ALOHA2_FOLLOWER;
     assert!((f.normalize(1.6214) - 1.0).abs() < 1e-12);
     assert!(f.normalize(0.6197).abs() < 1e-12);
     assert!((f.unnormalize(f.normalize(1.1)) - 1.1).abs() < 1e-12);

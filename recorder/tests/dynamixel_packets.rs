@@ -4,9 +4,9 @@
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
 
-use geomvla_recorder::dynamixel::crc::crc16;
-use geomvla_recorder::dynamixel::packet::{encode_frame, stuff, unstuff};
-use geomvla_recorder::dynamixel::{
+use geomvla_recorder::devices::dynamixel::crc::crc16;
+use geomvla_recorder::devices::dynamixel::packet::{encode_frame, stuff, unstuff};
+use geomvla_recorder::devices::dynamixel::{
     Decoder, ErrorCode, FrameError, InstructionPacket, StatusError, StatusPacket,
 };
 use rand::{Rng, SeedableRng};

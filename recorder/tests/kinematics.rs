@@ -4,8 +4,8 @@
 #![allow(clippy::unwrap_used)]
 
 use geomvla_assets::{VX300S_URDF, WX250S_URDF};
-use geomvla_recorder::arm::START_POSE;
-use geomvla_recorder::robot::{ArmModel, IkOptions};
+use geomvla_recorder::station::arm::START_POSE;
+use geomvla_recorder::station::kinematics::{ArmModel, IkOptions};
 use nalgebra::{Isometry3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

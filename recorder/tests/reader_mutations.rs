@@ -16,12 +16,12 @@ mod mutation;
 use std::path::Path;
 
 use episode_fixture::*;
-use geomvla_recorder::dynamixel::RigConfig;
+use geomvla_recorder::devices::dynamixel::RigConfig;
 use geomvla_recorder::episode::{
     EpisodeReader, EpisodeWriter, Health, IndexEntry, Session, WriterOptions, recover,
 };
-use geomvla_recorder::robot::ArmModel;
 use geomvla_recorder::station::StationConfig;
+use geomvla_recorder::station::kinematics::ArmModel;
 use mutation::{BoundedAlloc, Reader, long_run as long_run_of, mcap_length_fields, seeded};
 
 #[global_allocator]

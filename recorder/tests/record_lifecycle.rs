@@ -7,12 +7,12 @@
 mod record_fixture;
 
 use crossbeam_channel::{Sender, unbounded};
+use geomvla_recorder::clock::Pacing;
+use geomvla_recorder::devices::leader::keyboard::KeyboardSource;
 use geomvla_recorder::episode::{EpisodeReader, Session};
-use geomvla_recorder::leader::keyboard::KeyboardSource;
 use geomvla_recorder::lifecycle::{EventSource, LifecycleConfig, LifecycleEvent};
 use geomvla_recorder::record::RecorderStatus;
 use geomvla_recorder::sim::Task;
-use geomvla_recorder::teleop::Pacing;
 use record_fixture::*;
 
 /// Presses keys on given control ticks (one poll per tick), through the keyboard key map.

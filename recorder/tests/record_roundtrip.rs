@@ -8,10 +8,10 @@ mod record_fixture;
 
 use std::collections::HashMap;
 
+use geomvla_recorder::clock::Pacing;
 use geomvla_recorder::episode::{EpisodeReader, EpisodeStatus, Session};
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::sim::{Task, camera_due};
-use geomvla_recorder::teleop::Pacing;
 use record_fixture::*;
 
 #[test]

@@ -9,10 +9,10 @@ mod record_fixture;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use geomvla_recorder::clock::Pacing;
 use geomvla_recorder::episode::{EpisodeReader, EpisodeStatus, recover};
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::sim::Task;
-use geomvla_recorder::teleop::Pacing;
 use record_fixture::*;
 
 const CHILD_ENV: &str = "GEOMVLA_RECORD_SIGKILL_CHILD";

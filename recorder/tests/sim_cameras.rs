@@ -4,11 +4,11 @@
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
 
-use geomvla_recorder::frame::BODY_NONE;
 use geomvla_recorder::sim::tracks::{body_point_at_pixel, track};
 use geomvla_recorder::sim::world::OBJECT_BODY_BASE;
 use geomvla_recorder::sim::{ObjectShape, SimWorld, StationCameras, Task, run_scripted};
 use geomvla_recorder::station::StationConfig;
+use geomvla_recorder::station::frame::BODY_NONE;
 use nalgebra::Point3;
 
 fn world(task: Task, seed: u64) -> SimWorld {

@@ -5,13 +5,13 @@
 #![allow(clippy::unwrap_used)]
 
 use crossbeam_channel::unbounded;
-use geomvla_recorder::arm::{ARM_JOINTS, JOINTS};
-use geomvla_recorder::leader::cartesian::GRIPPER_RATE;
-use geomvla_recorder::leader::keyboard::{HOLD_TICKS, KeyboardSource, LINEAR_SPEED};
-use geomvla_recorder::leader::{CartesianLeader, Leader, LeaderInput};
+use geomvla_recorder::devices::leader::cartesian::GRIPPER_RATE;
+use geomvla_recorder::devices::leader::keyboard::{HOLD_TICKS, KeyboardSource, LINEAR_SPEED};
+use geomvla_recorder::devices::leader::{CartesianLeader, Leader, LeaderInput};
 use geomvla_recorder::lifecycle::LifecycleEvent;
 use geomvla_recorder::sim::{SimWorld, Task};
 use geomvla_recorder::station::StationConfig;
+use geomvla_recorder::station::arm::{ARM_JOINTS, JOINTS};
 
 #[test]
 fn keys_move_the_tool_in_a_straight_line_and_close_the_gripper() {

@@ -8,13 +8,16 @@
 
 use std::time::Duration;
 
-use geomvla_recorder::arm::{ARM_JOINTS, JOINT_NAMES, JOINTS, START_POSE};
-use geomvla_recorder::dynamixel::{
+use geomvla_recorder::devices::dynamixel::{
     ArmConfig, DynamixelArm, EmulatedBus, EmulatorConfig, RigConfig, servos_for_arm,
 };
-use geomvla_recorder::leader::{ArmLeader, Leader, LeaderError, LeaderInput, LeaderOutput};
+use geomvla_recorder::devices::leader::{
+    ArmLeader, Leader, LeaderError, LeaderInput, LeaderOutput,
+};
+use geomvla_recorder::devices::robot::ArmRobot;
+use geomvla_recorder::station::arm::{ARM_JOINTS, JOINT_NAMES, JOINTS, START_POSE};
 use geomvla_recorder::station::{GripperCalibration, StationConfig};
-use geomvla_recorder::teleop::{ArmRobot, ControlLoop};
+use geomvla_recorder::teleop::ControlLoop;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

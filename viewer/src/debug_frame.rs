@@ -4,8 +4,8 @@
 //! The Rerun logger, the GUI's 3D view and the headless snapshots all draw from this one type,
 //! so they always show the same data.
 
-use geomvla_recorder::camera::CameraIntrinsics;
-use geomvla_recorder::robot::ArmModel;
+use geomvla_recorder::station::kinematics::ArmModel;
+use geomvla_recorder::station::pinhole::CameraIntrinsics;
 use nalgebra::Isometry3;
 use std::sync::Arc;
 

@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use geomvla_recorder::episode::{EpisodeMeta, EpisodeReader, Step};
-use geomvla_recorder::robot::ArmModel;
 use geomvla_recorder::station::StationConfig;
+use geomvla_recorder::station::kinematics::ArmModel;
 use nalgebra::Isometry3;
 
 use crate::debug_frame::{DebugFrame, EePathStep};

@@ -86,7 +86,7 @@ pub fn arm_proprio(arm: &ArmConfig, joints: &[f64; 7]) -> ArmProprio {
 mod tests {
     use super::*;
     use crate::debug_frame::CameraFrame;
-    use geomvla_recorder::camera::CameraIntrinsics;
+    use geomvla_recorder::station::pinhole::CameraIntrinsics;
     use nalgebra::Isometry3;
 
     fn frame(names: &[&str]) -> DebugFrame {

@@ -2,8 +2,8 @@
 
 use std::sync::Arc;
 
-use geomvla_recorder::robot::ArmModel;
 use geomvla_recorder::station::ArmConfig;
+use geomvla_recorder::station::kinematics::ArmModel;
 use nalgebra::Isometry3;
 
 use crate::debug_frame::ArmPose;

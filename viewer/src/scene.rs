@@ -1,9 +1,9 @@
 //! What the cameras saw at one step: calibrated RGB-D frames in the world frame and the point
 //! cloud lifted from them.
 
-use geomvla_recorder::camera::CameraIntrinsics;
 use geomvla_recorder::episode::{Step, camera_frame_id};
-use geomvla_recorder::frame::{DEPTH_INVALID, RgbdFrame};
+use geomvla_recorder::station::frame::{DEPTH_INVALID, RgbdFrame};
+use geomvla_recorder::station::pinhole::CameraIntrinsics;
 use nalgebra::{Isometry3, Point3};
 
 use crate::debug_frame::{CameraFrame, PointCloud};

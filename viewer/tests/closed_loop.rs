@@ -9,9 +9,10 @@
 mod fixture;
 
 use fixture::*;
-use geomvla_recorder::arm::{ArmError, JOINTS, JointLimits, JointState};
+use geomvla_recorder::clock::Pacing;
+use geomvla_recorder::devices::robot::{Robot, SimRobot};
 use geomvla_recorder::sim::{SimWorld, Task};
-use geomvla_recorder::teleop::{Pacing, Robot, SimRobot};
+use geomvla_recorder::station::arm::{ArmError, JOINTS, JointLimits, JointState};
 use geomvla_viewer::closed_loop::{
     EpisodeOutcome, LoopRobot, RunOptions, SimFrames, joint_targets, run_episode, run_sim,
 };
@@ -93,7 +94,7 @@ fn a_closed_loop_run_logs_every_step() {
     // tested on its commands below: the world clamps whatever it is sent).
     let scalar = rerun::Scalars::descriptor_scalars().component;
     let mut logged = 0;
-    for name in geomvla_recorder::arm::JOINT_NAMES {
+    for name in geomvla_recorder::station::arm::JOINT_NAMES {
         let entity = geomvla_viewer::rerun_log::paths::joint_scalar("right", name);
         for c in chunks
             .iter()

@@ -15,19 +15,20 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use fixture::*;
-use geomvla_recorder::arm::{
-    ARM_JOINTS, ArmError, FailSafeAction, JOINTS, JointLimits, JointState, START_POSE,
-};
-use geomvla_recorder::cameras::{Camera, CameraError};
-use geomvla_recorder::dynamixel::{
+use geomvla_recorder::clock::Pacing;
+use geomvla_recorder::devices::cameras::{Camera, CameraError};
+use geomvla_recorder::devices::dynamixel::{
     ArmConfig, DynamixelArm, EmulatedBus, EmulatorConfig, FailurePolicy, RigConfig, servos_for_arm,
 };
+use geomvla_recorder::devices::robot::{ArmRobot, Robot};
 use geomvla_recorder::episode::CameraSpec;
-use geomvla_recorder::frame::RgbdFrame;
 use geomvla_recorder::lifecycle::{EventSource, LifecycleEvent};
 use geomvla_recorder::sim::{SimWorld, StationCameras, Task};
 use geomvla_recorder::station::StationConfig;
-use geomvla_recorder::teleop::{ArmRobot, Pacing, Robot};
+use geomvla_recorder::station::arm::{
+    ARM_JOINTS, ArmError, FailSafeAction, JOINTS, JointLimits, JointState, START_POSE,
+};
+use geomvla_recorder::station::frame::RgbdFrame;
 use geomvla_viewer::closed_loop::{EpisodeOutcome, LiveFrames, LoopRobot, RunOptions, run_robot};
 use geomvla_viewer::policy_runner::PolicyRunner;
 use nalgebra::Isometry3;

@@ -158,7 +158,7 @@ fn sim_frame_renders_robot_and_cloud_deterministically() {
     let mut checked = 0;
     for (link, pose) in arm.model.links.iter().zip(&arm.link_poses) {
         for v in link.visuals.iter().filter(|v| {
-            matches!(v.shape, geomvla_recorder::robot::Shape::Box { half_extents } if half_extents.min() > 0.015)
+            matches!(v.shape, geomvla_recorder::station::kinematics::Shape::Box { half_extents } if half_extents.min() > 0.015)
         }) {
             let centre = Point3::from((pose * v.origin).translation.vector);
             let [u, y] = cam.project(&centre, W, H).unwrap();

@@ -165,7 +165,10 @@ fn replay_stream_has_the_layout_counts_and_robot_fk() {
     // Link transforms are the FK of the logged joint scalars.
     let scalar_id = rerun::Scalars::descriptor_scalars().component;
     let mut joints: HashMap<i64, [f64; 7]> = HashMap::new();
-    for (j, name) in geomvla_recorder::arm::JOINT_NAMES.iter().enumerate() {
+    for (j, name) in geomvla_recorder::station::arm::JOINT_NAMES
+        .iter()
+        .enumerate()
+    {
         for c in of_entity(&chunks, &paths::joint_scalar("right", name)) {
             for (f, v) in frame_of(c)
                 .into_iter()

@@ -5,11 +5,11 @@
 use super::jobs::Job;
 use crate::record_cmd::{LeaderKind, RecordArgs, recorder};
 use crossbeam_channel::{Receiver, Sender, unbounded};
+use geomvla_recorder::devices::leader::keyboard::{KeyAction, map_key};
 use geomvla_recorder::episode::Tick;
-use geomvla_recorder::frame::RgbdFrame;
-use geomvla_recorder::leader::keyboard::{KeyAction, map_key};
 use geomvla_recorder::lifecycle::{EventSource, LifecycleEvent};
 use geomvla_recorder::record::{RecorderStatus, SessionReport};
+use geomvla_recorder::station::frame::RgbdFrame;
 
 /// Lifecycle events from the GUI.
 struct GuiEvents(Receiver<LifecycleEvent>);

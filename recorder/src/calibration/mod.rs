@@ -17,13 +17,13 @@ pub mod refine;
 use nalgebra::Isometry3;
 use thiserror::Error;
 
-use crate::arm::{ARM_JOINTS, JOINTS};
 use crate::episode::{EpisodeError, EpisodeReader};
-use crate::frame::{BODY_NONE, DEPTH_INVALID, RgbdFrame};
-use crate::render::{Rasterizer, RenderError, RenderItem, RenderSettings};
 use crate::sim::SimCameraError;
 use crate::sim::cameras::{Part, follower_link_parts, table_part};
+use crate::sim::render::{Rasterizer, RenderError, RenderItem, RenderSettings};
 use crate::station::StationConfig;
+use crate::station::arm::{ARM_JOINTS, JOINTS};
+use crate::station::frame::{BODY_NONE, DEPTH_INVALID, RgbdFrame};
 
 /// Measured depth this much nearer than the rendered station is something in front of it (an
 /// object on the table, a held one): left out of the residual and counted as occluded.

@@ -14,7 +14,7 @@
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use super::{CalibrationError, RecordedFrame, Residuals, StationRenderer, t_base_cam};
-use crate::frame::DEPTH_INVALID;
+use crate::station::frame::DEPTH_INVALID;
 use crate::station::{CameraMount, StationConfig};
 
 /// Huber width of the per-pixel cost, mm.
@@ -44,7 +44,7 @@ pub struct Refinement {
     /// and 0.5° that raises the cost by under 2 % (from the cost's numeric Hessian at the
     /// result). Depth cannot see a camera slide parallel to a plane it mostly sees, nor a
     /// slide traded against a turn: record the arm and objects over more of the scene (a wrist
-    /// camera: the calibration sweep, [`crate::leader::SweepLeader`]).
+    /// camera: the calibration sweep, [`crate::devices::leader::SweepLeader`]).
     pub weakest: Option<[f64; 6]>,
 }
 

@@ -4,8 +4,8 @@ use nalgebra::Isometry3;
 use prost::bytes::Bytes;
 
 use super::schema::{foxglove, geomvla, pose_from_foxglove, pose_to_foxglove, timestamp};
-use crate::arm::{JOINT_NAMES, JOINTS, JointState};
-use crate::camera::CameraIntrinsics;
+use crate::station::arm::{JOINT_NAMES, JOINTS, JointState};
+use crate::station::pinhole::CameraIntrinsics;
 
 /// Foxglove `RawImage` encoding of depth images: one little-endian u16 (millimetres) per pixel.
 pub const DEPTH_ENCODING: &str = "16UC1";

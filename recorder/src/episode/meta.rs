@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::EpisodeError;
 use super::health::Health;
-use crate::camera::CameraIntrinsics;
+use crate::station::pinhole::CameraIntrinsics;
 
 /// Name of the MCAP metadata record that marks a geomvla episode.
 pub const EPISODE_METADATA: &str = "geomvla.episode";

@@ -22,7 +22,7 @@
 //!
 //! ```no_run
 //! use geomvla_recorder::episode::*;
-//! # fn demo(meta: EpisodeMeta, tick: Tick, frame: geomvla_recorder::frame::RgbdFrame)
+//! # fn demo(meta: EpisodeMeta, tick: Tick, frame: geomvla_recorder::station::frame::RgbdFrame)
 //! #     -> Result<(), EpisodeError> {
 //! let mut session = Session::create("/data/sessions/today")?;
 //! let n = session.next_episode()?;
@@ -53,8 +53,10 @@ pub mod recover;
 mod resync;
 pub mod schema;
 pub mod session;
+pub mod sink;
 pub mod station;
 pub mod step;
+pub mod tick;
 pub mod topics;
 pub mod writer;
 
@@ -65,7 +67,7 @@ pub use meta::{CameraSpec, EPISODE_METADATA, EpisodeMeta, EpisodeStatus};
 pub use reader::{ChannelInfo, EpisodeReader, Messages, RawMessage};
 pub use recover::{RecoveryReport, recover};
 pub use session::{INDEX_FILE, IndexEntry, Session};
+pub use sink::RecordingSink;
 pub use step::{ArmStep, DecodedFrame, Step, Steps};
-pub use writer::{
-    ArmSample, EpisodeAttachment, EpisodeSummary, EpisodeWriter, Tick, WriterOptions,
-};
+pub use tick::{ArmSample, Tick};
+pub use writer::{EpisodeAttachment, EpisodeSummary, EpisodeWriter, WriterOptions};

@@ -19,9 +19,9 @@ use super::messages::{
 };
 use super::meta::{EPISODE_METADATA, EpisodeMeta};
 use super::schema::{PROTOBUF, descriptor_set, foxglove, geomvla};
+use super::tick::Tick;
 use super::topics;
-use super::writer::Tick;
-use crate::frame::RgbdFrame;
+use crate::station::frame::RgbdFrame;
 
 /// What the writer thread returns: messages written and their time bounds.
 pub(super) type WriteResult = Result<(u64, Option<(u64, u64)>), EpisodeError>;

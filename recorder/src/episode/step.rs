@@ -15,9 +15,9 @@ use super::reader::{EpisodeReader, Messages, RawMessage};
 use super::schema::geomvla;
 use super::schema::{foxglove, stamp_ns};
 use super::topics;
-use crate::arm::{JOINTS, JointState};
-use crate::camera::CameraIntrinsics;
-use crate::frame::RgbdFrame;
+use crate::station::arm::{JOINTS, JointState};
+use crate::station::frame::RgbdFrame;
+use crate::station::pinhole::CameraIntrinsics;
 
 /// How long a step waits for a later frame of a camera before it takes the best one so far
 /// (a camera that stopped must not hold back every later step).

@@ -16,15 +16,14 @@ use std::time::Duration;
 use crossbeam_channel::{Sender, TrySendError, bounded};
 use mcap::records::Metadata;
 use mcap::{Attachment, WriteOptions};
-use nalgebra::Isometry3;
 
 use super::error::EpisodeError;
 use super::health::Health;
 use super::messages::{BodyPose, Transform};
 use super::meta::{EPISODE_METADATA, EpisodeMeta, EpisodeStatus};
 use super::pipeline::{Job, Out, WriteResult, encode_loop, register_channels, write_loop};
-use crate::arm::{JOINTS, JointState};
-use crate::frame::RgbdFrame;
+use super::tick::Tick;
+use crate::station::frame::RgbdFrame;
 
 /// Tuning of an [`EpisodeWriter`].
 #[derive(Clone, Debug)]
@@ -66,28 +65,6 @@ pub struct EpisodeAttachment {
     pub media_type: String,
     /// File contents.
     pub data: Vec<u8>,
-}
-
-/// One arm at one control tick.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ArmSample {
-    /// Measured follower state.
-    pub follower: JointState,
-    /// Measured leader state (teleoperation only).
-    pub leader: Option<JointState>,
-    /// Joint targets sent to the follower at this tick.
-    pub action: Option<[f64; JOINTS]>,
-    /// End-effector pose `T_base_ee` in the arm's base frame.
-    pub ee_pose: Option<Isometry3<f64>>,
-}
-
-/// Everything the control loop records at one tick, all stamped `stamp_ns`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Tick {
-    /// Tick time in nanoseconds.
-    pub stamp_ns: u64,
-    /// One sample per arm, in the order of [`EpisodeMeta::arms`].
-    pub arms: Vec<ArmSample>,
 }
 
 /// What [`EpisodeWriter::finish`] reports.
@@ -257,7 +234,7 @@ impl EpisodeWriter {
     }
 
     /// Notes `camera`'s running count of frames dropped for want of a partner stream
-    /// ([`crate::cameras::Camera::unpaired`]); the episode's health reports how far it rose
+    /// ([`crate::devices::cameras::Camera::unpaired`]); the episode's health reports how far it rose
     /// between the first and the last note. Unknown cameras are ignored.
     pub fn note_unpaired(&mut self, camera: &str, total: u64) {
         if self.cameras.contains_key(camera) {

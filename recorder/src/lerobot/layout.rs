@@ -2,7 +2,7 @@
 
 use serde_json::{Value, json};
 
-use crate::arm::JOINT_NAMES;
+use crate::station::arm::JOINT_NAMES;
 
 /// The layout version LeRobot checks (`CODEBASE_VERSION`).
 pub const CODEBASE_VERSION: &str = "v3.0";

@@ -10,12 +10,12 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use super::error::ExportError;
-use crate::arm::JOINTS;
 use crate::episode::messages::{
     DEPTH_ENCODING, action_for_arm, joint_state_from_msg, u16_image_from_msg,
 };
 use crate::episode::schema::{foxglove, geomvla};
 use crate::episode::{EpisodeMeta, EpisodeReader, topics};
+use crate::station::arm::JOINTS;
 
 /// One point of the export's frame grid.
 #[derive(Clone, Debug, PartialEq)]

@@ -3,9 +3,9 @@
 
 use super::objects::ObjectShape;
 use super::world::{ARM_BODY_BASE, OBJECT_BODY_BASE, SimWorld, TABLE_BODY_ID};
-use crate::frame::RgbdFrame;
-use crate::render::{Mesh, MeshError, Rasterizer, RenderError, RenderItem, RenderSettings};
-use crate::robot::Shape;
+use crate::sim::render::{Mesh, MeshError, Rasterizer, RenderError, RenderItem, RenderSettings};
+use crate::station::frame::RgbdFrame;
+use crate::station::kinematics::Shape;
 use crate::station::{StationConfig, TableConfig};
 use nalgebra::{Isometry3, Vector3};
 use thiserror::Error;

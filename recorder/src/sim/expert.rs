@@ -3,11 +3,12 @@
 //! The expert plays a *virtual leader arm*: its output is leader joint targets (six arm joints
 //! and the leader gripper angle) that the teleop mapping turns into follower commands.
 
+use super::goals::{rank_slots, triangle_targets};
 use super::objects::{ObjectRole, axis_of};
 use super::tasks::{BOTTLE, Task};
 use super::world::SimWorld;
-use crate::arm::{ARM_JOINTS, JOINTS, START_POSE};
-use crate::robot::IkOptions;
+use crate::station::arm::{ARM_JOINTS, JOINTS, START_POSE};
+use crate::station::kinematics::IkOptions;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
 use std::collections::VecDeque;
 use std::f64::consts::{FRAC_PI_2, PI};
@@ -504,16 +505,6 @@ impl ScriptedExpert {
     }
 }
 
-/// Rank-by-color goal slots: pink, green, blue from left (+y) to right as the wrist camera
-/// sees them, in a row in front of the initial one.
-pub fn rank_slots() -> [(&'static str, [f64; 2]); 3] {
-    [
-        ("pink bottle", [0.42, 0.12]),
-        ("green bottle", [0.42, 0.0]),
-        ("blue bottle", [0.42, -0.12]),
-    ]
-}
-
 /// Place-in-triangle: the left and right bottles (by y) and where they go, given the middle
 /// bottle as the anchor vertex.
 pub fn triangle_plan(world: &SimWorld) -> (String, String, [[f64; 2]; 2]) {
@@ -529,12 +520,4 @@ pub fn triangle_plan(world: &SimWorld) -> (String, String, [[f64; 2]; 2]) {
     let anchor = bottles[1].pose.translation.vector;
     let targets = triangle_targets([anchor.x, anchor.y]);
     (bottles[0].name.clone(), bottles[2].name.clone(), targets)
-}
-
-/// Where the left and right bottles go for an anchor bottle at `anchor`.
-pub fn triangle_targets(anchor: [f64; 2]) -> [[f64; 2]; 2] {
-    [
-        [anchor[0] + 0.11, anchor[1] + 0.065],
-        [anchor[0] + 0.11, anchor[1] - 0.065],
-    ]
 }

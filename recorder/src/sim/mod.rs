@@ -2,7 +2,9 @@
 
 pub mod cameras;
 pub mod expert;
+pub mod goals;
 pub mod objects;
+pub mod render;
 pub mod rollout;
 pub mod settle;
 pub mod tasks;
@@ -11,7 +13,7 @@ pub mod world;
 
 pub use cameras::{SimCameraError, StationCameras};
 pub use expert::ScriptedExpert;
-pub use objects::{ObjectRole, ObjectShape};
+pub use objects::{ObjectRole, ObjectShape, SimObject};
 pub use rollout::{RolloutOutcome, Tick, camera_due, run_scripted};
 pub use tasks::{Task, UnknownTask};
-pub use world::{BodyPose, SimObject, SimWorld};
+pub use world::{BodyPose, SimWorld};

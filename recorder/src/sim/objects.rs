@@ -103,3 +103,44 @@ mod tests {
         assert!((b.half_extent_along(&d) - 0.05 / 2f64.sqrt()).abs() < 1e-12);
     }
 }
+
+/// One object of the scene.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimObject {
+    pub name: String,
+    pub role: ObjectRole,
+    pub shape: ObjectShape,
+    pub color: [u8; 3],
+    /// T_base_obj at the object's centre.
+    pub pose: Isometry3<f64>,
+    pub graspable: bool,
+    /// Held by a gripper now.
+    pub held: bool,
+    /// Resting inside this cup (index into the object list).
+    pub inside: Option<usize>,
+    /// A cap joined to its marker body: `(body index, T_body_cap)`.
+    pub joined_to: Option<(usize, Isometry3<f64>)>,
+}
+
+impl SimObject {
+    /// A free object at `pose`.
+    pub fn new(
+        name: &str,
+        role: ObjectRole,
+        shape: ObjectShape,
+        color: [u8; 3],
+        pose: Isometry3<f64>,
+    ) -> Self {
+        Self {
+            name: name.to_string(),
+            role,
+            shape,
+            color,
+            pose,
+            graspable: role != ObjectRole::Cup,
+            held: false,
+            inside: None,
+            joined_to: None,
+        }
+    }
+}

@@ -4,9 +4,9 @@
 use super::expert::ScriptedExpert;
 use super::tasks::Task;
 use super::world::SimWorld;
-use crate::arm::JOINTS;
 use crate::station::StationConfig;
-use crate::teleop::leader_to_follower;
+use crate::station::arm::JOINTS;
+use crate::station::leader_to_follower;
 
 /// Result of one scripted episode.
 #[derive(Clone, Debug, PartialEq)]

@@ -1,8 +1,7 @@
 //! Where a released object comes to rest: upright or lying, inside a container when aligned
 //! over it, else on the highest surface below its centre (table, another object, the floor).
 
-use super::objects::{ObjectRole, ObjectShape, axis_of, top_face_contains};
-use super::world::SimObject;
+use super::objects::{ObjectRole, ObjectShape, SimObject, axis_of, top_face_contains};
 use crate::station::TableConfig;
 use nalgebra::{Translation3, Unit, UnitQuaternion, Vector3};
 

@@ -1,8 +1,9 @@
 //! The paper's real-world tasks: instructions, seeded layouts with distractors, success.
 
-use super::expert::{rank_slots, triangle_targets};
+use super::goals::{rank_slots, triangle_targets};
+use super::objects::SimObject;
 use super::objects::{ObjectRole, ObjectShape, axis_of};
-use super::world::{SimObject, SimWorld};
+use super::world::SimWorld;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

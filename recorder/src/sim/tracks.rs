@@ -2,8 +2,8 @@
 //! trajectory denoiser (what SpatialTrackerV2 pseudo-labels approximate on real videos).
 
 use super::world::BodyPose;
-use crate::camera::CameraIntrinsics;
-use crate::frame::{BODY_NONE, RgbdFrame};
+use crate::station::frame::{BODY_NONE, RgbdFrame};
+use crate::station::pinhole::CameraIntrinsics;
 use nalgebra::{Isometry3, Point3};
 
 /// A surface point attached to a body: the body id and the point in the body frame.

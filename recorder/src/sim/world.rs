@@ -7,10 +7,10 @@
 //! holding the cap pulls it along the marker's axis by more than [`UNCAP_DISTANCE_M`].
 //! Objects do not push each other (the world is kinematic).
 
-use super::objects::{ObjectRole, ObjectShape};
+use super::objects::SimObject;
 use super::settle::settle;
-use crate::arm::{ARM_JOINTS, JOINTS, JointLimits, JointState, START_POSE};
 use crate::station::StationConfig;
+use crate::station::arm::{ARM_JOINTS, JOINTS, JointLimits, JointState, START_POSE};
 use nalgebra::{Isometry3, Unit, Vector3};
 
 /// Pull along the marker axis that separates a joined cap (m).
@@ -30,47 +30,6 @@ pub const TABLE_BODY_ID: u16 = 1;
 pub const ARM_BODY_BASE: u16 = 10;
 /// Body id of object `i`: `OBJECT_BODY_BASE + i`.
 pub const OBJECT_BODY_BASE: u16 = 200;
-
-/// One object of the scene.
-#[derive(Clone, Debug, PartialEq)]
-pub struct SimObject {
-    pub name: String,
-    pub role: ObjectRole,
-    pub shape: ObjectShape,
-    pub color: [u8; 3],
-    /// T_base_obj at the object's centre.
-    pub pose: Isometry3<f64>,
-    pub graspable: bool,
-    /// Held by a gripper now.
-    pub held: bool,
-    /// Resting inside this cup (index into the object list).
-    pub inside: Option<usize>,
-    /// A cap joined to its marker body: `(body index, T_body_cap)`.
-    pub joined_to: Option<(usize, Isometry3<f64>)>,
-}
-
-impl SimObject {
-    /// A free object at `pose`.
-    pub fn new(
-        name: &str,
-        role: ObjectRole,
-        shape: ObjectShape,
-        color: [u8; 3],
-        pose: Isometry3<f64>,
-    ) -> Self {
-        Self {
-            name: name.to_string(),
-            role,
-            shape,
-            color,
-            pose,
-            graspable: role != ObjectRole::Cup,
-            held: false,
-            inside: None,
-            joined_to: None,
-        }
-    }
-}
 
 /// An object held by a gripper.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -1,26 +1,15 @@
 //! Leader → follower teleoperation (ALOHA): the six arm joints copy 1:1, the gripper maps
 //! through `follower_unnormalize(leader_normalize(x))`, and every target is clamped to the
 //! follower's limits and per-tick step before it is sent. [`control`] runs that loop at the
-//! station's control rate on its own thread, paced by [`clock::Ticker`].
+//! station's control rate on its own thread, paced by [`crate::clock::Ticker`].
 
-pub mod clock;
 pub mod control;
 pub mod realtime;
-pub mod robot;
 
-pub use clock::{Clock, JitterStats, Pacing, TickTiming, Ticker};
-pub use control::{ControlLoop, ControlReport, RecordingSink, TeleopError, TickRecord};
-pub use robot::{ArmRobot, Robot, SimRobot};
+pub use control::{ControlLoop, ControlReport, TeleopError, TickRecord};
 
-use crate::arm::{ARM_JOINTS, JOINTS, JointLimits, first_non_finite};
-use crate::station::GripperCalibration;
-
-/// Follower joint targets for leader joint positions.
-pub fn leader_to_follower(leader: &[f64; JOINTS], gripper: &GripperCalibration) -> [f64; JOINTS] {
-    let mut out = *leader;
-    out[ARM_JOINTS] = gripper.leader_to_follower(leader[ARM_JOINTS]);
-    out
-}
+use crate::station::arm::{JOINTS, JointLimits, first_non_finite};
+use crate::station::{GripperCalibration, leader_to_follower};
 
 /// The whole per-tick mapping: [`leader_to_follower`] then [`JointLimits::clamp_step`]
 /// against the previous command.

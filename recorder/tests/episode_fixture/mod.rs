@@ -2,10 +2,10 @@
 //! the episode benchmark (`mod episode_fixture;`, or `#[path]` from the bench). Everything is seeded.
 #![allow(dead_code)]
 
-use geomvla_recorder::arm::{JOINTS, JointState};
-use geomvla_recorder::camera::CameraIntrinsics;
 use geomvla_recorder::episode::{ArmSample, CameraSpec, EpisodeMeta, EpisodeStatus, Tick};
-use geomvla_recorder::frame::RgbdFrame;
+use geomvla_recorder::station::arm::{JOINTS, JointState};
+use geomvla_recorder::station::frame::RgbdFrame;
+use geomvla_recorder::station::pinhole::CameraIntrinsics;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -6,9 +6,9 @@
 
 use std::path::Path;
 
+use geomvla_recorder::clock::Pacing;
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::sim::Task;
-use geomvla_recorder::teleop::Pacing;
 
 use crate::record_fixture::{S, scripted_recorder, small_station};
 

@@ -5,13 +5,15 @@
 
 use std::path::{Path, PathBuf};
 
+use geomvla_recorder::clock::Pacing;
+use geomvla_recorder::devices::leader::{Leader, ScriptedLeader};
+use geomvla_recorder::devices::robot::SimRobot;
 use geomvla_recorder::episode::WriterOptions;
-use geomvla_recorder::leader::{Leader, ScriptedLeader};
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::record::{RecordOptions, Recorder};
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
-use geomvla_recorder::teleop::{ControlLoop, Pacing, SimRobot};
+use geomvla_recorder::teleop::ControlLoop;
 
 pub const S: u64 = 1_000_000_000;
 

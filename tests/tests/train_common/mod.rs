@@ -5,9 +5,9 @@
 
 use std::path::{Path, PathBuf};
 
+use geomvla_recorder::clock::Pacing;
 use geomvla_recorder::lifecycle::LifecycleConfig;
 use geomvla_recorder::sim::Task;
-use geomvla_recorder::teleop::Pacing;
 
 #[path = "../../../recorder/tests/record_fixture/mod.rs"]
 mod record_fixture;

@@ -9,12 +9,12 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use geomvla_recorder::arm::JointState;
-use geomvla_recorder::cameras::Camera;
-use geomvla_recorder::frame::RgbdFrame;
+use geomvla_recorder::devices::cameras::Camera;
+use geomvla_recorder::devices::robot::Robot;
 use geomvla_recorder::sim::StationCameras;
 use geomvla_recorder::station::StationConfig;
-use geomvla_recorder::teleop::Robot;
+use geomvla_recorder::station::arm::JointState;
+use geomvla_recorder::station::frame::RgbdFrame;
 use nalgebra::Isometry3;
 
 use crate::debug_frame::CameraFrame;

@@ -10,12 +10,13 @@ pub mod frames;
 use std::sync::Arc;
 use std::time::Instant;
 
-use geomvla_recorder::arm::{JOINTS, JointState, first_non_finite};
+use geomvla_recorder::clock::{Clock, Pacing, Ticker};
+use geomvla_recorder::devices::robot::{Robot, SimRobot};
 use geomvla_recorder::lifecycle::{EventSource, LifecycleEvent};
-use geomvla_recorder::robot::IkOptions;
 use geomvla_recorder::sim::{SimWorld, Task};
+use geomvla_recorder::station::arm::{JOINTS, JointState, first_non_finite};
+use geomvla_recorder::station::kinematics::IkOptions;
 use geomvla_recorder::station::{ArmConfig, StationConfig};
-use geomvla_recorder::teleop::{Clock, Pacing, Robot, SimRobot, Ticker};
 
 use crate::debug_frame::{DebugFrame, EePathStep};
 use crate::error::ViewerError;

@@ -2,8 +2,8 @@
 //! triangles in the world frame, one list per kind, built on the CPU.
 
 use crate::debug_frame::{DebugFrame, EePathStep};
-use geomvla_recorder::render::{Mesh, turbo};
-use geomvla_recorder::robot::Shape;
+use geomvla_recorder::sim::render::{Mesh, turbo};
+use geomvla_recorder::station::kinematics::Shape;
 use nalgebra::{Isometry3, Point3, Vector3};
 
 /// One vertex (or point): world position and RGBA8 colour; 16 bytes on the GPU.

@@ -4,9 +4,9 @@
 
 use super::Render3dError;
 use crate::debug_frame::{ArmPose, CameraFrame, DebugFrame, EePathStep};
-use geomvla_recorder::frame::RgbdFrame;
 use geomvla_recorder::sim::{SimWorld, StationCameras, Task, run_scripted};
 use geomvla_recorder::station::StationConfig;
+use geomvla_recorder::station::frame::RgbdFrame;
 use std::sync::Arc;
 
 /// Steps of the recorded future stored with a sim frame.

@@ -2,9 +2,9 @@
 
 use std::collections::{HashMap, HashSet};
 
-use geomvla_recorder::arm::JOINT_NAMES;
 use geomvla_recorder::episode::messages::jpeg_msg;
-use geomvla_recorder::robot::Shape;
+use geomvla_recorder::station::arm::JOINT_NAMES;
+use geomvla_recorder::station::kinematics::Shape;
 use nalgebra::Isometry3;
 use rerun::{RecordingStream, RecordingStreamResult};
 

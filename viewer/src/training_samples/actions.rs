@@ -7,7 +7,7 @@ use geomvla_model::observation::ArmProprio;
 use geomvla_model::policy::ActionTarget;
 use geomvla_recorder::episode::ArmStep;
 use geomvla_recorder::station::ArmConfig;
-use geomvla_recorder::teleop::leader_to_follower;
+use geomvla_recorder::station::leader_to_follower;
 
 use super::ActionSource;
 use crate::episode_source::EpisodeSource;

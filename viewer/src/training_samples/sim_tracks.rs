@@ -17,9 +17,9 @@ use geomvla_model::train::TrackTarget;
 use geomvla_recorder::episode::messages::body_poses_from_msg;
 use geomvla_recorder::episode::schema::{geomvla, stamp_ns};
 use geomvla_recorder::episode::{EpisodeReader, topics};
-use geomvla_recorder::frame::BODY_NONE;
 use geomvla_recorder::sim::BodyPose;
 use geomvla_recorder::sim::tracks::{BodyPoint, track};
+use geomvla_recorder::station::frame::BODY_NONE;
 use nalgebra::Point3;
 
 use super::frames::CameraFrameAt;
