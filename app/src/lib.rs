@@ -1,13 +1,11 @@
-//! The parts of the `geomvla` command shared by the CLI and the GUI (and reachable from the
-//! cross-crate tests): the recorder set-up, training and evaluation, and the eframe app.
+//! The `geomvla` command's parts, shared by the CLI, the GUI and the cross-crate tests: the
+//! subcommands ([`commands`]), the eframe app ([`gui`]) and what both use.
 
 pub mod camera_args;
-pub mod eval_cmd;
-pub mod eval_views;
+pub mod commands;
 pub mod gui;
 pub mod images;
 pub mod policy_source;
-pub mod record_cmd;
-pub mod sim_cmd;
-pub mod train_cmd;
+pub mod runtime_dir;
+pub mod station;
 pub mod train_data;

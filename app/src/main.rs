@@ -1,15 +1,10 @@
 //! `geomvla`: teleop recorder, GeomVLA policy runs and the visual debugger in one binary.
 
-mod calib_cmd;
-mod demo;
-mod export_cmd;
-mod inspect_cmd;
-mod model_cmd;
-mod replay_cmd;
-mod run_cmd;
-mod runtime_dir;
-mod snapshot_cmd;
-use geomvla_app::{eval_cmd, gui, images, record_cmd, sim_cmd, train_cmd};
+use geomvla_app::commands::{
+    calib, demo, eval, export, inspect, model, record, replay, sim, snapshot, train,
+};
+use geomvla_app::station::load_station;
+use geomvla_app::{commands, gui, runtime_dir};
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -53,11 +48,11 @@ enum Command {
     },
     /// Record demonstrations (teleoperated or scripted) into a session directory: one
     /// `episode_NNNNNN.mcap` per episode plus `index.jsonl`.
-    Record(record_cmd::RecordArgs),
+    Record(record::RecordArgs),
     /// Camera calibration against the station's own geometry: `calib check EPISODE.mcap`.
     Calib {
         #[command(subcommand)]
-        command: calib_cmd::CalibCommand,
+        command: calib::CalibCommand,
     },
     /// Channels, rates, health and success of an episode file or a session directory;
     /// `--recover` repairs a truncated file.
@@ -70,20 +65,20 @@ enum Command {
     },
     /// Play an episode into Rerun, optionally with a policy's predictions beside what the
     /// demonstrator did next.
-    Replay(replay_cmd::ReplayArgs),
+    Replay(replay::ReplayArgs),
     /// Run a policy in closed loop on the simulated station, streaming to Rerun.
-    Run(run_cmd::RunArgs),
+    Run(commands::run::RunArgs),
     /// Train GeomVLA on recorded sessions: `--stage traj`, then `--stage policy --init`.
-    Train(train_cmd::TrainArgs),
+    Train(train::TrainArgs),
     /// Export recorded sessions for other tools: `export lerobot` writes a LeRobot v3.0 dataset.
     Export {
         #[command(subcommand)]
-        command: export_cmd::ExportCommand,
+        command: export::ExportCommand,
     },
     /// Evaluate a checkpoint: closed-loop success, trajectory and action errors (JSON).
     Eval {
         #[command(subcommand)]
-        command: eval_cmd::EvalCommand,
+        command: eval::EvalCommand,
     },
     /// The eframe GUI: Collect (record demonstrations) and Debug (3D view of episodes).
     Gui {
@@ -95,7 +90,7 @@ enum Command {
         rerun: geomvla_viewer::rerun_log::SinkSpec,
     },
     /// Render one frame's debug view to PNG, headless (3D views and camera panels).
-    Snapshot(snapshot_cmd::SnapshotArgs),
+    Snapshot(snapshot::SnapshotArgs),
     /// The simulated station.
     Sim {
         #[command(subcommand)]
@@ -178,7 +173,7 @@ fn run(cli: Cli) -> Result<()> {
     let Some(command) = cli.command else {
         if gui::display_available() {
             return gui::run(
-                sim_cmd::load_station(None)?,
+                load_station(None)?,
                 geomvla_viewer::rerun_log::SinkSpec::Spawn,
             );
         }
@@ -186,10 +181,8 @@ fn run(cli: Cli) -> Result<()> {
         return Ok(());
     };
     match command {
-        Command::Gui { station, rerun } => {
-            gui::run(sim_cmd::load_station(station.as_deref())?, rerun)?
-        }
-        Command::Snapshot(args) => print!("{}", snapshot_cmd::run(&args)?),
+        Command::Gui { station, rerun } => gui::run(load_station(station.as_deref())?, rerun)?,
+        Command::Snapshot(args) => print!("{}", snapshot::run(&args)?),
         Command::Demo {
             out,
             task,
@@ -203,18 +196,18 @@ fn run(cli: Cli) -> Result<()> {
                 demo::run(station.as_deref(), task, seed, untrained, &out)?
             );
         }
-        Command::Record(args) => print!("{}", record_cmd::run(args)?),
-        Command::Replay(args) => print!("{}", replay_cmd::run(args)?),
-        Command::Run(args) => print!("{}", run_cmd::run(args)?),
+        Command::Record(args) => print!("{}", record::run(args)?),
+        Command::Replay(args) => print!("{}", replay::run(args)?),
+        Command::Run(args) => print!("{}", commands::run::run(args)?),
         Command::Train(args) => {
-            train_cmd::share_cores(&args);
-            print!("{}", train_cmd::run(args)?)
+            train::share_cores(&args);
+            print!("{}", train::run(args)?)
         }
-        Command::Export { command } => print!("{}", export_cmd::run(command)?),
-        Command::Eval { command } => print!("{}", eval_cmd::run(command)?),
-        Command::Calib { command } => print!("{}", calib_cmd::run(command)?),
+        Command::Export { command } => print!("{}", export::run(command)?),
+        Command::Eval { command } => print!("{}", eval::run(command)?),
+        Command::Calib { command } => print!("{}", calib::run(command)?),
         Command::Inspect { path, recover } => {
-            print!("{}", inspect_cmd::run(&path, recover.as_deref())?)
+            print!("{}", inspect::run(&path, recover.as_deref())?)
         }
         Command::Sim { command } => match command {
             SimCommand::Render {
@@ -224,9 +217,7 @@ fn run(cli: Cli) -> Result<()> {
                 station,
             } => {
                 let task = Task::from_name(&task)?;
-                for f in
-                    sim_cmd::render(sim_cmd::load_station(station.as_deref())?, task, seed, &out)?
-                {
+                for f in sim::render(load_station(station.as_deref())?, task, seed, &out)? {
                     println!("{}", f.display());
                 }
             }
@@ -238,9 +229,8 @@ fn run(cli: Cli) -> Result<()> {
         },
         Command::Model { command } => match command {
             ModelCommand::Info { preset, checkpoint } => {
-                let (cfg, trained) =
-                    model_cmd::load_config(preset.as_deref(), checkpoint.as_deref())?;
-                print!("{}", model_cmd::info(&cfg, trained)?);
+                let (cfg, trained) = model::load_config(preset.as_deref(), checkpoint.as_deref())?;
+                print!("{}", model::info(&cfg, trained)?);
             }
             ModelCommand::Init {
                 preset,
@@ -251,7 +241,7 @@ fn run(cli: Cli) -> Result<()> {
             } => {
                 print!(
                     "{}",
-                    model_cmd::init(
+                    model::init(
                         &preset,
                         seed,
                         &out,

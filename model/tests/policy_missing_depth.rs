@@ -12,7 +12,7 @@ use geomvla_model::checkpoint::random_weights;
 use geomvla_model::config::GeomVlaConfig;
 use geomvla_model::observation::Observation;
 use geomvla_model::policy::{ActionTarget, GeomVla, PolicyError, Prediction, StepWarning};
-use geomvla_model::train::TrackTarget;
+use geomvla_model::trajectory::TrackTarget;
 use nalgebra::Translation3;
 use policy_common::tiny_observation;
 

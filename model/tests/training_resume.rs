@@ -15,9 +15,8 @@ use candle_core::{Device, Tensor};
 use geomvla_model::checkpoint::{self, random_weights};
 use geomvla_model::config::GeomVlaConfig;
 use geomvla_model::policy::ActionTarget;
-use geomvla_model::train::{
-    METRICS_FILE, Sample, SampleOrigin, Stage, TrackTarget, TrainOptions, Trainer,
-};
+use geomvla_model::train::{METRICS_FILE, Sample, SampleOrigin, Stage, TrainOptions, Trainer};
+use geomvla_model::trajectory::TrackTarget;
 use nalgebra::Translation3;
 use policy_common::tiny_observation;
 

@@ -49,10 +49,13 @@ fn the_built_in_policy_is_trained_and_beats_an_untrained_one_on_unseen_layouts()
     // A held-out layout (training used seeds 0–29), recorded on the built-in station.
     let dir = tempfile::tempdir().unwrap();
     let station = geomvla_recorder::station::StationConfig::builtin_sim().unwrap();
-    let report = geomvla_app::record_cmd::record(geomvla_app::record_cmd::RecordArgs {
+    let report = geomvla_app::commands::record::record(geomvla_app::commands::record::RecordArgs {
         seed: 1000,
         fast: true,
-        ..geomvla_app::record_cmd::RecordArgs::scripted("stack_blocks", dir.path().join("session"))
+        ..geomvla_app::commands::record::RecordArgs::scripted(
+            "stack_blocks",
+            dir.path().join("session"),
+        )
     })
     .unwrap();
     let episode = dir.path().join("session").join(&report.episodes[0].file);

@@ -7,8 +7,8 @@
 
 mod gui_common;
 
-use geomvla_app::eval_cmd::{EvalCommand, EvalDataArgs, run};
-use geomvla_app::record_cmd::{RecordArgs, record};
+use geomvla_app::commands::eval::{EvalCommand, EvalDataArgs, run};
+use geomvla_app::commands::record::{RecordArgs, record};
 
 #[test]
 fn swapped_views_move_the_prediction_and_one_layout_is_refused() {

@@ -10,7 +10,7 @@
 use std::path::Path;
 
 use clap::Parser;
-use geomvla_app::train_cmd::{TrainArgs, run};
+use geomvla_app::commands::train::{TrainArgs, run};
 
 mod train_common;
 

@@ -7,7 +7,7 @@ use super::live::{LiveSlot, LiveSource};
 use super::panels::{CameraPanel, show_row};
 use super::session::CollectSession;
 use super::sim_source::CLOUD_STRIDE;
-use crate::record_cmd::{LeaderKind, RecordArgs, RobotKind};
+use crate::commands::record::{LeaderKind, RecordArgs, RobotKind};
 use geomvla_recorder::episode::{IndexEntry, Tick};
 use geomvla_recorder::lifecycle::LifecycleEvent;
 use geomvla_recorder::record::RecorderStatus;
@@ -113,7 +113,7 @@ impl CollectScreen {
         let path = |s: &str| (!s.trim().is_empty()).then(|| PathBuf::from(s.trim()));
         self.args.rig = path(&self.rig_path);
         self.args.station = path(&self.station_path);
-        let station = match crate::sim_cmd::load_station(self.args.station.as_deref()) {
+        let station = match crate::station::load_station(self.args.station.as_deref()) {
             Ok(s) => s,
             Err(e) => {
                 self.error = Some(format!("{e:#}"));

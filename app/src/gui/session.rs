@@ -1,9 +1,9 @@
 //! A recording session running behind the Collect screen: the recorder `geomvla record`
-//! builds ([`crate::record_cmd::recorder`]) on its own threads, with the screen's buttons and
+//! builds ([`crate::commands::record::recorder`]) on its own threads, with the screen's buttons and
 //! keys as one more lifecycle event source and taps for live plots and camera panels.
 
 use super::jobs::Job;
-use crate::record_cmd::{LeaderKind, RecordArgs, recorder};
+use crate::commands::record::{LeaderKind, RecordArgs, recorder};
 use crossbeam_channel::{Receiver, Sender, unbounded};
 use geomvla_recorder::devices::leader::keyboard::{KeyAction, map_key};
 use geomvla_recorder::episode::Tick;

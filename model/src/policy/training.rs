@@ -15,7 +15,7 @@ use crate::error::ModelError;
 use crate::joint::{JOINT_SCALE, JOINTS_PER_ARM, JointConditioning};
 use crate::lifting::{lift_anchors, project};
 use crate::observation::Observation;
-use crate::train::TrackTarget;
+use crate::trajectory::TrackTarget;
 
 /// The demonstrated chunk of one training sample.
 #[derive(Clone, Debug, PartialEq)]

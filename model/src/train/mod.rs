@@ -8,7 +8,7 @@ pub mod stats;
 pub mod trainer;
 
 pub use optim::{AdamW, AdamWParams, clip_global_norm, global_norm};
-pub use sample::{Sample, SampleOrigin, TrackTarget};
+pub use sample::{Sample, SampleOrigin};
 pub use schedule::LrSchedule;
 pub use stats::{StatsUpdate, action_bounds, apply_stats, displacement_stats};
 pub use trainer::{

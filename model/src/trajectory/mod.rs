@@ -11,6 +11,7 @@ pub mod context;
 pub mod decoder;
 pub mod encoder;
 pub mod geometry;
+pub mod target;
 
 use candle_core::{D, Module, Result, Tensor};
 use candle_nn::VarBuilder;
@@ -22,6 +23,7 @@ pub use context::TrajectoryContext;
 pub use decoder::TrajectoryDecoder;
 pub use encoder::TrajectoryEncoder;
 pub use geometry::{KnnGraph, WindowPlan, bilinear_sample_grid};
+pub use target::TrackTarget;
 
 use crate::flow::{euler_sample, interpolate, target_velocity};
 

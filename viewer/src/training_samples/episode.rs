@@ -6,7 +6,8 @@ use std::path::Path;
 use geomvla_model::error::ModelError;
 use geomvla_model::lifting::{LiftedGrid, lift_anchors};
 use geomvla_model::observation::Observation;
-use geomvla_model::train::{Sample, SampleOrigin, TrackTarget};
+use geomvla_model::train::{Sample, SampleOrigin};
+use geomvla_model::trajectory::TrackTarget;
 use geomvla_recorder::episode::camera_frame_id;
 
 use super::actions::ArmSeries;

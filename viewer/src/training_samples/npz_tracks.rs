@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 use candle_core::DType;
 use candle_core::npy::NpzTensors;
 use geomvla_model::lifting::LiftedGrid;
-use geomvla_model::train::TrackTarget;
+use geomvla_model::trajectory::TrackTarget;
 use nalgebra::{Isometry3, Point3};
 
 use super::data_error;

@@ -13,7 +13,7 @@
 use std::path::Path;
 
 use geomvla_model::lifting::LiftedGrid;
-use geomvla_model::train::TrackTarget;
+use geomvla_model::trajectory::TrackTarget;
 use geomvla_recorder::episode::messages::body_poses_from_msg;
 use geomvla_recorder::episode::schema::{geomvla, stamp_ns};
 use geomvla_recorder::episode::{EpisodeReader, topics};

@@ -112,7 +112,7 @@ fn open(episode: &Path, station: Option<&Path>) -> Result<(EpisodeReader, Statio
     let reader = EpisodeReader::open(episode)?;
     let (station, origin) = match station {
         Some(p) => (
-            geomvla_app::sim_cmd::load_station(Some(p))?,
+            crate::station::load_station(Some(p))?,
             p.display().to_string(),
         ),
         None => (

@@ -1,12 +1,12 @@
 //! `geomvla snapshot`: the debug view of one frame rendered headless to PNG (3D views from the
 //! fixed virtual cameras and the camera panels).
 
+use crate::gui::jobs::Progress;
+use crate::gui::sim_source::SimRollout;
+use crate::gui::source::{Annotator, FrameSource};
+use crate::gui::viewer_sources::{EpisodeFrames, RunnerPolicy};
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use geomvla_app::gui::jobs::Progress;
-use geomvla_app::gui::sim_source::SimRollout;
-use geomvla_app::gui::source::{Annotator, FrameSource};
-use geomvla_app::gui::viewer_sources::{EpisodeFrames, RunnerPolicy};
 use geomvla_recorder::sim::Task;
 use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::render3d::write_snapshots;
@@ -53,7 +53,7 @@ pub fn run(args: &SnapshotArgs) -> Result<String> {
             (Box::new(EpisodeFrames(episode)), station)
         }
         (None, Some(sim)) => {
-            let station = crate::sim_cmd::load_station(args.station.as_deref())?;
+            let station = crate::station::load_station(args.station.as_deref())?;
             let rollout = SimRollout::run(
                 &station,
                 Task::from_name(sim)?,

@@ -6,14 +6,6 @@ use geomvla_recorder::sim::{SimWorld, StationCameras, Task};
 use geomvla_recorder::station::StationConfig;
 use std::path::{Path, PathBuf};
 
-/// The station from `--station`, else the built-in simulated ALOHA2 station.
-pub fn load_station(path: Option<&Path>) -> Result<StationConfig> {
-    Ok(match path {
-        Some(p) => StationConfig::load(p)?,
-        None => StationConfig::builtin_sim()?,
-    })
-}
-
 /// Renders every camera of `task`'s layout for `seed` into `out`; returns the files written.
 pub fn render(station: StationConfig, task: Task, seed: u64, out: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;

@@ -4,11 +4,11 @@
 //! the debug view, runs the policy in closed loop on the same unseen layout, and writes camera
 //! PNGs and a summary — headless, no viewer needed.
 
+use crate::commands::record::{RecordArgs, record, report_text};
+use crate::commands::replay::replay_to;
 use crate::images::write_frame_pngs;
-use crate::record_cmd::{RecordArgs, record, report_text};
-use crate::replay_cmd::replay_to;
+use crate::policy_source::{BUILTIN_POLICY, builtin_policy};
 use anyhow::{Context, Result};
-use geomvla_app::policy_source::{BUILTIN_POLICY, builtin_policy};
 use geomvla_model::checkpoint;
 use geomvla_recorder::sim::Task;
 use geomvla_viewer::closed_loop::{RunOptions, run_sim};
@@ -124,7 +124,7 @@ pub fn run(
 
     // 5. The same policy in closed loop on the same (unseen) layout.
     let t = Instant::now();
-    let station_cfg = crate::sim_cmd::load_station(station)?;
+    let station_cfg = crate::station::load_station(station)?;
     let closed = run_sim(
         &station_cfg,
         task,

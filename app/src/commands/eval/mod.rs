@@ -2,6 +2,8 @@
 //! predicted anchor trajectories on held-out episodes with the matched and a mismatched
 //! instruction (`traj`), and replay action errors (`actions`). Each prints JSON on stdout.
 
+pub mod views;
+
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -106,7 +108,7 @@ pub fn run(command: EvalCommand) -> Result<String> {
         EvalCommand::Sim(a) => eval_sim(&a)?,
         EvalCommand::Traj(a) => eval_traj(&a)?,
         EvalCommand::Actions(a) => eval_actions(&a)?,
-        EvalCommand::Views(a) => crate::eval_views::eval_views(&a)?,
+        EvalCommand::Views(a) => views::eval_views(&a)?,
     };
     Ok(serde_json::to_string_pretty(&v)? + "\n")
 }
@@ -118,7 +120,7 @@ fn mean_of(values: impl Iterator<Item = f64>) -> Option<f64> {
 }
 
 fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
-    let station = crate::sim_cmd::load_station(a.station.as_deref())?;
+    let station = crate::station::load_station(a.station.as_deref())?;
     let task = Task::from_name(&a.task)?;
     let policy = crate::policy_source::policy_or_builtin(a.policy.as_deref())?
         .with_display_trajectories(a.rerun.is_some());

@@ -12,7 +12,7 @@ use geomvla_viewer::training_samples::{ActionSource, TrackSource};
 use nalgebra::Vector3;
 use serde_json::{Value, json};
 
-use crate::eval_cmd::EvalDataArgs;
+use crate::commands::eval::EvalDataArgs;
 use crate::train_data::samples_for;
 
 /// Where the demonstrated chunk of arm 0 ends, base frame.

@@ -17,7 +17,7 @@ use geomvla_viewer::scene::DEFAULT_CLOUD_STRIDE;
 use std::fmt::Write;
 use std::path::PathBuf;
 
-use crate::record_cmd::RobotKind;
+use crate::commands::record::RobotKind;
 
 /// `geomvla run` arguments.
 #[derive(Args, Debug)]
@@ -59,7 +59,7 @@ pub struct RunArgs {
     pub execute: Option<usize>,
     /// Temporal ensembling (ACT): query every `--execute` steps and command the weighted
     /// mean of the overlapping chunks' predictions, the `i`-th oldest weighted `exp(−M·i)`.
-    #[arg(long, value_name = "M", value_parser = geomvla_app::eval_cmd::ensemble_decay)]
+    #[arg(long, value_name = "M", value_parser = crate::commands::eval::ensemble_decay)]
     pub temporal_ensemble: Option<f64>,
     /// Rerun sink: spawn, connect[=URL], save=FILE.rrd (or FILE.rrd), serve.
     #[arg(long, default_value = "spawn")]
@@ -74,14 +74,14 @@ pub struct RunArgs {
 
 /// Runs `geomvla run`; returns the text to print.
 pub fn run(args: RunArgs) -> Result<String> {
-    let station = crate::sim_cmd::load_station(args.station.as_deref())?;
+    let station = crate::station::load_station(args.station.as_deref())?;
     let sim_task = Task::from_name(&args.task);
     let instruction = match (&args.instruction, &sim_task) {
         (Some(i), _) => i.clone(),
         (None, Ok(t)) => t.instruction().to_string(),
         (None, Err(e)) => bail!("{e}; on a real robot give --instruction"),
     };
-    let policy = geomvla_app::policy_source::policy_or_builtin(args.policy.as_deref())?;
+    let policy = crate::policy_source::policy_or_builtin(args.policy.as_deref())?;
     let mut out = String::new();
     if !policy.trained() {
         writeln!(
@@ -150,7 +150,7 @@ pub fn run(args: RunArgs) -> Result<String> {
                 bail!("--robot aloha needs an interactive terminal: Q/Esc is the emergency stop");
             }
             let rig = RigConfig::load(rig_path)?;
-            let cams = geomvla_app::camera_args::open(&args.cameras, &station, Clock::new())?;
+            let cams = crate::camera_args::open(&args.cameras, &station, Clock::new())?;
             let mut frames = LiveFrames::start(&station, cams)?;
             if let Some(ms) = args.max_frame_age_ms {
                 frames = frames.with_max_age(std::time::Duration::from_millis(ms));

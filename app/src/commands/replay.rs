@@ -91,7 +91,7 @@ pub fn run(args: ReplayArgs) -> Result<String> {
     let policy = if args.no_policy {
         None
     } else {
-        Some(geomvla_app::policy_source::policy_or_builtin(
+        Some(crate::policy_source::policy_or_builtin(
             args.policy.as_deref(),
         )?)
     };

@@ -147,7 +147,7 @@ pub fn recorder(
     status: Sender<RecorderStatus>,
     keys: Option<Receiver<u8>>,
 ) -> Result<(Recorder, bool)> {
-    let station = crate::sim_cmd::load_station(args.station.as_deref())?;
+    let station = crate::station::load_station(args.station.as_deref())?;
     let sim_task = Task::from_name(&args.task).ok();
     let rig = match &args.rig {
         Some(p) => Some(RigConfig::load(p)?),
