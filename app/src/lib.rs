@@ -3,8 +3,10 @@
 
 pub mod camera_args;
 pub mod commands;
+pub mod frames;
 pub mod gui;
 pub mod images;
+pub mod jobs;
 pub mod policy_source;
 pub mod runtime_dir;
 pub mod station;

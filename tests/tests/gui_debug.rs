@@ -8,8 +8,8 @@
 mod gui_common;
 
 use egui_kittest::kittest::Queryable;
+use geomvla_app::frames::Loaders;
 use geomvla_app::gui::debug::DebugScreen;
-use geomvla_app::gui::source::Loaders;
 use geomvla_model::checkpoint;
 use geomvla_model::config::GeomVlaConfig;
 use geomvla_recorder::sim::Task;

@@ -1,10 +1,10 @@
 //! `geomvla snapshot`: the debug view of one frame rendered headless to PNG (3D views from the
 //! fixed virtual cameras and the camera panels).
 
-use crate::gui::jobs::Progress;
-use crate::gui::sim_source::SimRollout;
-use crate::gui::source::{Annotator, FrameSource};
-use crate::gui::viewer_sources::{EpisodeFrames, RunnerPolicy};
+use crate::frames::recorded::{EpisodeFrames, RunnerPolicy};
+use crate::frames::sim::SimRollout;
+use crate::frames::{Annotator, FrameSource};
+use crate::jobs::Progress;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use geomvla_recorder::sim::Task;

@@ -3,11 +3,11 @@
 //! stop — watching the cameras, the posed follower and the joints live.
 
 use super::labelled;
-use super::live::{LiveSlot, LiveSource};
 use super::panels::{CameraPanel, show_row};
 use super::session::CollectSession;
-use super::sim_source::CLOUD_STRIDE;
 use crate::commands::record::{LeaderKind, RecordArgs, RobotKind};
+use crate::frames::live::{LiveSlot, LiveSource};
+use crate::frames::sim::CLOUD_STRIDE;
 use geomvla_recorder::episode::{IndexEntry, Tick};
 use geomvla_recorder::lifecycle::LifecycleEvent;
 use geomvla_recorder::record::RecorderStatus;

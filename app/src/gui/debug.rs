@@ -1,11 +1,11 @@
 //! The Debug screen: a frame source (a simulated rollout, an episode), optionally a policy,
 //! and what they show — the 3D view, camera panels, a timeline, layer toggles, timings.
 
-use super::jobs::Job;
 use super::labelled;
 use super::panels::{CameraPanel, show_row};
-use super::sim_source::SimRollout;
-use super::source::{Annotator, FrameSource, Loaders};
+use crate::frames::sim::SimRollout;
+use crate::frames::{Annotator, FrameSource, Loaders};
+use crate::jobs::Job;
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::calibration_overlay::CalibrationOverlay;
@@ -175,7 +175,7 @@ impl DebugScreen {
     fn start_open(
         &mut self,
         label: String,
-        work: impl FnOnce(&super::jobs::Progress) -> Result<Box<dyn FrameSource>, String>
+        work: impl FnOnce(&crate::jobs::Progress) -> Result<Box<dyn FrameSource>, String>
         + Send
         + 'static,
     ) {

@@ -2,19 +2,14 @@
 
 pub mod collect;
 pub mod debug;
-pub mod jobs;
-pub mod live;
 pub mod panels;
 pub mod session;
-pub mod sim_source;
-pub mod source;
-pub mod viewer_sources;
 
+use crate::frames::Loaders;
 use collect::CollectScreen;
 use debug::DebugScreen;
 use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::rerun_log::SinkSpec;
-use source::Loaders;
 
 /// Which screen is shown.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -108,12 +103,12 @@ pub fn run(station: StationConfig, sink: SinkSpec) -> anyhow::Result<()> {
 /// checkpoints through its policy runner, and single frames to the Rerun `sink`.
 pub fn loaders(station: &StationConfig, sink: SinkSpec) -> Loaders {
     let station = station.clone();
-    let sender = viewer_sources::RerunSender::new(sink);
+    let sender = crate::frames::recorded::RerunSender::new(sink);
     Loaders {
-        open_episode: Some(std::sync::Arc::new(viewer_sources::open_episode)),
+        open_episode: Some(std::sync::Arc::new(crate::frames::recorded::open_episode)),
         load_policy: Some(std::sync::Arc::new(move |dir| {
-            viewer_sources::RunnerPolicy::load(dir, &station)
-                .map(|p| Box::new(p) as Box<dyn source::Annotator>)
+            crate::frames::recorded::RunnerPolicy::load(dir, &station)
+                .map(|p| Box::new(p) as Box<dyn crate::frames::Annotator>)
         })),
         send_to_rerun: Some(std::sync::Arc::new(move |f| sender.send(f))),
     }

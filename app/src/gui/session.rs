@@ -2,8 +2,8 @@
 //! builds ([`crate::commands::record::recorder`]) on its own threads, with the screen's buttons and
 //! keys as one more lifecycle event source and taps for live plots and camera panels.
 
-use super::jobs::Job;
 use crate::commands::record::{LeaderKind, RecordArgs, recorder};
+use crate::jobs::Job;
 use crossbeam_channel::{Receiver, Sender, unbounded};
 use geomvla_recorder::devices::leader::keyboard::{KeyAction, map_key};
 use geomvla_recorder::episode::Tick;

@@ -11,7 +11,7 @@ use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::rerun_log::{FrameLogOptions, FrameLogger, SinkSpec, blueprint, open_sink};
 use geomvla_viewer::scene::DEFAULT_CLOUD_STRIDE;
 
-use super::source::{Annotator, FrameSource};
+use crate::frames::{Annotator, FrameSource};
 
 /// Steps of the demonstrator's future kept with each frame (the longest action chunk of the
 /// presets); a chunk is compared over the steps both have.

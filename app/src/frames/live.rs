@@ -1,7 +1,7 @@
 //! The Collect session as a frame source for the Debug screen: its latest follower pose and
 //! camera frames, lifted into a cloud, as one ever-changing frame.
 
-use super::source::FrameSource;
+use crate::frames::FrameSource;
 use geomvla_viewer::debug_frame::DebugFrame;
 use std::sync::{Arc, Mutex};
 

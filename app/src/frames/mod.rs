@@ -1,6 +1,10 @@
-//! Where the Debug screen's frames and predictions come from. The screen only knows these
-//! traits; the app plugs in the simulated station here and the viewer's episode reader and
-//! policy runner where they are available ([`Loaders`]).
+//! Where the Debug screen's and `geomvla snapshot`'s frames and predictions come from. They
+//! only know these traits; the app plugs in the simulated station ([`sim`]), recorded episodes
+//! and the policy runner ([`recorded`]) and the Collect session ([`live`]) ([`Loaders`]).
+
+pub mod live;
+pub mod recorded;
+pub mod sim;
 
 use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::debug_frame::DebugFrame;

@@ -1,8 +1,8 @@
 //! The simulated station as a frame source: a scripted demonstration of a task, kept as world
 //! states every few control steps and rendered when a frame is asked for.
 
-use super::jobs::Progress;
-use super::source::FrameSource;
+use crate::frames::FrameSource;
+use crate::jobs::Progress;
 use geomvla_recorder::sim::{SimWorld, StationCameras, Task, run_scripted};
 use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::debug_frame::{DebugFrame, EePathStep};
