@@ -21,7 +21,6 @@ mod trajectory_cache;
 pub use feature_cache::FeatureCache;
 pub use pixel_cache::PixelCache;
 pub use stem_cache::StemCache;
-pub use trajectory_cache::TrajectoryCache;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -51,7 +50,8 @@ use crate::lifting::{LiftedGrid, lift_grid};
 use crate::motion::MotionFusion;
 use crate::observation::{CameraView, Observation};
 use crate::trajectory::TrajectoryDenoiser;
-use stage::MotionStage;
+use stage::{MotionStage, TrajectoryStage};
+use trajectory_cache::TrajectoryCache;
 
 /// Errors of building or running the policy.
 #[derive(Debug, Error)]
@@ -155,7 +155,7 @@ pub struct GeomVla {
     /// Stage one's trajectory denoiser kept fixed in stage two; its part of the motion stage
     /// kept per observation by `trajectory_cache` when the VLM is frozen too.
     frozen_trajectory: bool,
-    trajectory_cache: Option<Arc<TrajectoryCache>>,
+    trajectory_cache: Option<Arc<TrajectoryCache<TrajectoryStage>>>,
 }
 
 /// Seeded standard-normal tensor (f32) drawn from `rng` in row-major order.

@@ -7,7 +7,6 @@
 
 use super::content_cache::ContentCache;
 use super::pixel_cache::content_hash;
-use super::stage::TrajectoryStage;
 use crate::observation::{CameraView, Observation};
 
 /// `(width, height, RGB hash, depth hash, calibration hash, instruction hash)`.
@@ -43,30 +42,33 @@ pub(super) fn seed(key: &Key) -> u64 {
     content_hash(&bytes)
 }
 
-/// Frozen trajectory stages by observation content.
-#[derive(Debug, Default)]
-pub struct TrajectoryCache {
-    stages: ContentCache<Key, Option<TrajectoryStage>>,
+/// Frozen trajectory stages (`S`: the policy's `TrajectoryStage`) by observation content.
+#[derive(Debug)]
+pub(super) struct TrajectoryCache<S> {
+    stages: ContentCache<Key, Option<S>>,
 }
 
-impl TrajectoryCache {
+impl<S> Default for TrajectoryCache<S> {
+    fn default() -> Self {
+        Self {
+            stages: ContentCache::default(),
+        }
+    }
+}
+
+impl<S: Clone> TrajectoryCache<S> {
     /// The stage of `key`, computed by `compute` on first sight only (`None`: no anchor had
     /// valid depth).
     pub(super) fn get_or_compute<E>(
         &self,
         key: Key,
-        compute: impl FnOnce() -> Result<Option<TrajectoryStage>, E>,
-    ) -> Result<Option<TrajectoryStage>, E> {
+        compute: impl FnOnce() -> Result<Option<S>, E>,
+    ) -> Result<Option<S>, E> {
         self.stages.get_or_compute(key, compute)
     }
 
     /// Observations held.
-    pub fn len(&self) -> usize {
+    pub(super) fn len(&self) -> usize {
         self.stages.len()
-    }
-
-    /// Whether none is held.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
     }
 }
