@@ -27,7 +27,7 @@
 //! ```
 
 mod bart;
-mod checkpoint;
+mod weights;
 mod config;
 mod conv_embed;
 mod davit;
@@ -38,7 +38,7 @@ mod projector;
 use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 
-pub use checkpoint::{
+pub use weights::{
     Florence2LoadError, encoder_tensor_names, load_encoder, load_encoder_trainable, load_tokenizer,
     seeded_random_weights, tokenize,
 };

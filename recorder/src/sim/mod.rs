@@ -1,6 +1,6 @@
 //! The simulated ALOHA2 station: a deterministic tabletop world, its tasks and scripted experts.
 
-pub mod cameras;
+pub mod station_cameras;
 pub mod expert;
 pub mod goals;
 pub mod objects;
@@ -11,7 +11,7 @@ pub mod tasks;
 pub mod tracks;
 pub mod world;
 
-pub use cameras::{SimCameraError, StationCameras};
+pub use station_cameras::{SimCameraError, StationCameras};
 pub use expert::ScriptedExpert;
 pub use objects::{ObjectRole, ObjectShape, SimObject};
 pub use rollout::{RolloutOutcome, Tick, camera_due, run_scripted};

@@ -38,9 +38,9 @@ mod colormap;
 mod fill;
 mod mesh;
 mod raster;
-mod scene;
+mod items;
 
 pub use colormap::{depth_colormap, turbo};
 pub use mesh::{Bounds, Mesh, MeshError};
 pub use raster::Rasterizer;
-pub use scene::{RenderError, RenderItem, RenderSettings};
+pub use items::{RenderError, RenderItem, RenderSettings};

@@ -6,7 +6,7 @@ use nalgebra::{Isometry3, Point3, Vector3};
 
 use super::clip::{Plane, clip_polygon};
 use super::fill::{DepthPlane, Fragment, SUBPIXEL, Target, fill_triangle};
-use super::scene::{RenderError, RenderItem, RenderSettings};
+use super::items::{RenderError, RenderItem, RenderSettings};
 use crate::station::frame::{BODY_NONE, DEPTH_INVALID, RgbdFrame};
 use crate::station::pinhole::CameraIntrinsics;
 
