@@ -8,6 +8,7 @@ pub mod gui;
 pub mod images;
 pub mod jobs;
 pub mod policy_source;
+pub mod recording;
 pub mod runtime_dir;
 pub mod station;
 pub mod train_data;

@@ -49,10 +49,10 @@ fn the_built_in_policy_is_trained_and_beats_an_untrained_one_on_unseen_layouts()
     // A held-out layout (training used seeds 0–29), recorded on the built-in station.
     let dir = tempfile::tempdir().unwrap();
     let station = geomvla_recorder::station::StationConfig::builtin_sim().unwrap();
-    let report = geomvla_app::commands::record::record(geomvla_app::commands::record::RecordArgs {
+    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
         seed: 1000,
         fast: true,
-        ..geomvla_app::commands::record::RecordArgs::scripted(
+        ..geomvla_app::recording::SessionOptions::scripted(
             "stack_blocks",
             dir.path().join("session"),
         )

@@ -8,7 +8,8 @@
 mod gui_common;
 
 use geomvla_app::commands::eval::{EvalCommand, EvalDataArgs, run};
-use geomvla_app::commands::record::{RecordArgs, record};
+use geomvla_app::commands::record::record;
+use geomvla_app::recording::SessionOptions;
 
 #[test]
 fn swapped_views_move_the_prediction_and_one_layout_is_refused() {
@@ -16,12 +17,12 @@ fn swapped_views_move_the_prediction_and_one_layout_is_refused() {
     let station = gui_common::write_small_station(dir.path());
     let session = dir.path().join("session");
     for seed in [1, 2] {
-        record(RecordArgs {
+        record(SessionOptions {
             seed,
             station: Some(station.clone()),
             episode_time: 1.0,
             fast: true,
-            ..RecordArgs::scripted("stack_blocks", session.clone())
+            ..SessionOptions::scripted("stack_blocks", session.clone())
         })
         .unwrap();
     }

@@ -9,10 +9,10 @@
 mod gui_common;
 
 use egui_kittest::kittest::Queryable;
-use geomvla_app::commands::record::{LeaderKind, RobotKind};
 use geomvla_app::frames::Loaders;
 use geomvla_app::gui::Gui;
 use geomvla_app::gui::collect::CollectScreen;
+use geomvla_app::recording::{LeaderKind, RobotKind};
 use geomvla_recorder::episode::EpisodeReader;
 use geomvla_recorder::lifecycle::LifecycleEvent;
 use gui_common::*;

@@ -182,12 +182,12 @@ fn debug_screen_with_a_tiny_model() {
 #[test]
 fn a_recorded_episode_opens_with_its_prediction_error_and_goes_to_rerun() {
     let dir = tempfile::tempdir().unwrap();
-    let report = geomvla_app::commands::record::record(geomvla_app::commands::record::RecordArgs {
+    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
         seed: 2,
         station: Some(write_small_station(dir.path())),
         episode_time: 0.4,
         fast: true,
-        ..geomvla_app::commands::record::RecordArgs::scripted(
+        ..geomvla_app::recording::SessionOptions::scripted(
             "stack_blocks",
             dir.path().join("session"),
         )

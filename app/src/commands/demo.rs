@@ -4,10 +4,11 @@
 //! the debug view, runs the policy in closed loop on the same unseen layout, and writes camera
 //! PNGs and a summary — headless, no viewer needed.
 
-use crate::commands::record::{RecordArgs, record, report_text};
+use crate::commands::record::{record, report_text};
 use crate::commands::replay::replay_to;
 use crate::images::write_frame_pngs;
 use crate::policy_source::{BUILTIN_POLICY, builtin_policy};
+use crate::recording::SessionOptions;
 use anyhow::{Context, Result};
 use geomvla_model::checkpoint;
 use geomvla_recorder::sim::Task;
@@ -45,11 +46,11 @@ pub fn run(
         std::fs::remove_dir_all(&session)
             .with_context(|| format!("clearing the previous demo session {}", session.display()))?;
     }
-    let report = record(RecordArgs {
+    let report = record(SessionOptions {
         seed,
         station: station.map(Path::to_path_buf),
         fast: true,
-        ..RecordArgs::scripted(task.name(), session.clone())
+        ..SessionOptions::scripted(task.name(), session.clone())
     })?;
     let entry = report
         .episodes

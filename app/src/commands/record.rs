@@ -1,49 +1,12 @@
 //! `geomvla record`: teleoperated or scripted demonstrations into a session directory.
 
-use anyhow::{Context, Result, bail};
-use clap::{Args, ValueEnum};
-use crossbeam_channel::{Receiver, Sender};
-use geomvla_recorder::clock::Pacing;
-use geomvla_recorder::devices::dynamixel::{DynamixelArm, RigConfig};
-use geomvla_recorder::devices::leader::gamepad::GamepadSource;
+use anyhow::Result;
+use clap::Args;
 use geomvla_recorder::devices::leader::keyboard::KeyboardSource;
-use geomvla_recorder::devices::leader::{
-    ArmLeader, CartesianLeader, Disturbance, Leader, ScriptedLeader, SweepLeader,
-};
-use geomvla_recorder::devices::robot::{ArmRobot, Robot, SimRobot};
-use geomvla_recorder::episode::WriterOptions;
-use geomvla_recorder::lifecycle::LifecycleConfig;
-use geomvla_recorder::record::{RecordOptions, Recorder, RecorderStatus, SessionReport};
-use geomvla_recorder::sim::Task;
-use geomvla_recorder::station::GripperCalibration;
-use geomvla_recorder::station::arm::Arm;
-use geomvla_recorder::teleop::ControlLoop;
+use geomvla_recorder::record::{RecorderStatus, SessionReport};
 use std::path::PathBuf;
 
-/// Which follower is recorded.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum RobotKind {
-    /// The simulated ALOHA2 station (cameras rendered).
-    Sim,
-    /// A real ALOHA2 side through its Dynamixel rig (`--rig`).
-    Aloha,
-}
-
-/// What drives the follower.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum LeaderKind {
-    /// The task's scripted expert (simulated station only).
-    Scripted,
-    /// The real ALOHA leader arm of `--rig`, torque off.
-    Aloha,
-    /// A gamepad: sticks move the tool through IK, triggers the gripper.
-    Gamepad,
-    /// The terminal keyboard (raw mode): keys move the tool through IK.
-    Keyboard,
-    /// The calibration sweep: the follower visits fixed poses with the wrist camera looking
-    /// at the table from several sides, then returns (for `geomvla calib refine`).
-    Sweep,
-}
+use crate::recording::{LeaderKind, RobotKind, SessionOptions, recorder};
 
 /// `geomvla record` arguments.
 #[derive(Args, Debug)]
@@ -103,210 +66,37 @@ pub struct RecordArgs {
     pub expert_noise_time: f64,
 }
 
-impl RecordArgs {
-    /// One episode of the scripted `task` expert on the built-in simulated station, layout seed
-    /// 0, in real time, into `out`: the command line's defaults (set fields to change them).
-    pub fn scripted(task: &str, out: PathBuf) -> Self {
+impl From<RecordArgs> for SessionOptions {
+    fn from(a: RecordArgs) -> Self {
         Self {
-            robot: RobotKind::Sim,
-            leader: LeaderKind::Scripted,
-            task: task.into(),
-            instruction: None,
-            episodes: 1,
-            out,
-            seed: 0,
-            rig: None,
-            station: None,
-            episode_time: 60.0,
-            countdown: None,
-            reset_time: None,
-            cameras: Vec::new(),
-            fast: false,
-            expert_noise: 0.0,
-            expert_noise_time: 0.5,
+            robot: a.robot,
+            leader: a.leader,
+            task: a.task,
+            instruction: a.instruction,
+            episodes: a.episodes,
+            out: a.out,
+            seed: a.seed,
+            rig: a.rig,
+            station: a.station,
+            episode_time: a.episode_time,
+            countdown: a.countdown,
+            reset_time: a.reset_time,
+            cameras: a.cameras,
+            fast: a.fast,
+            expert_noise: a.expert_noise,
+            expert_noise_time: a.expert_noise_time,
         }
     }
-}
-
-/// The instruction stored with calibration sweeps unless `--instruction` is given.
-pub const SWEEP_INSTRUCTION: &str = "calibration sweep";
-
-fn secs(s: f64, what: &str) -> Result<u64> {
-    if !(s.is_finite() && s >= 0.0) {
-        bail!("--{what} must be a non-negative number of seconds, got {s}");
-    }
-    Ok((s * 1e9) as u64)
-}
-
-/// Builds the recorder of a session (robot, leader, cameras, lifecycle) reporting progress to
-/// `status`: `geomvla record` and the GUI's Collect screen both run what this returns. With
-/// `keys`, the keyboard leader reads key presses from that channel instead of the terminal.
-/// Also returns whether lifecycle keys still need a source (every leader but the keyboard).
-pub fn recorder(
-    args: &RecordArgs,
-    status: Sender<RecorderStatus>,
-    keys: Option<Receiver<u8>>,
-) -> Result<(Recorder, bool)> {
-    let station = crate::station::load_station(args.station.as_deref())?;
-    let sim_task = Task::from_name(&args.task).ok();
-    let rig = match &args.rig {
-        Some(p) => Some(RigConfig::load(p)?),
-        None => None,
-    };
-    let need_rig = || {
-        rig.clone()
-            .with_context(|| "--robot aloha and --leader aloha need --rig <rig.toml>")
-    };
-    let scripted = args.leader == LeaderKind::Scripted;
-    if scripted && args.robot != RobotKind::Sim {
-        bail!("--leader scripted needs --robot sim (the expert plans in the simulated world)");
-    }
-    if args.expert_noise != 0.0 && !scripted {
-        bail!("--expert-noise is only for --leader scripted (it disturbs the scripted expert)");
-    }
-    let sweep = args.leader == LeaderKind::Sweep;
-    if args.fast && !(args.robot == RobotKind::Sim && (scripted || sweep)) {
-        bail!(
-            "--fast is only for --robot sim with --leader scripted or sweep (teleop runs in real time)"
-        );
-    }
-    let instruction = match (&args.instruction, sim_task) {
-        (Some(i), _) => i.clone(),
-        (None, _) if sweep => SWEEP_INSTRUCTION.to_string(),
-        (None, Some(t)) => t.instruction().to_string(),
-        (None, None) => bail!(
-            "task `{}` is not a simulated task: give --instruction",
-            args.task
-        ),
-    };
-    let arm = &station.arms[0];
-    let mut gripper = arm.gripper;
-    let robot: Box<dyn Robot> = match args.robot {
-        RobotKind::Sim => {
-            let task = sim_task.with_context(|| {
-                format!(
-                    "--robot sim needs a simulated task; `{}` is not one (see `geomvla sim tasks`)",
-                    args.task
-                )
-            })?;
-            Box::new(SimRobot::new(station.clone(), task, args.seed))
-        }
-        RobotKind::Aloha => {
-            let rig = need_rig()?;
-            gripper = GripperCalibration {
-                leader_open: rig.gripper.leader.open,
-                leader_close: rig.gripper.leader.close,
-                follower_open: rig.gripper.follower.open,
-                follower_close: rig.gripper.follower.close,
-                ..gripper
-            };
-            let follower = DynamixelArm::connect(&rig.follower)?;
-            Box::new(ArmRobot::new(
-                Box::new(follower),
-                rig.follower.limits(),
-                Some(arm.follower.clone()),
-            )?)
-        }
-    };
-    let mut keyboard_events = true;
-    let leader: Box<dyn Leader> = match args.leader {
-        LeaderKind::Scripted => {
-            let leader = ScriptedLeader::new(sim_task.expect("checked: sim robot"), gripper);
-            // Any value but 0 builds the disturbance, which refuses a negative or non-finite one.
-            Box::new(if args.expert_noise != 0.0 {
-                leader.with_disturbance(
-                    Disturbance::new(args.expert_noise, args.expert_noise_time, args.seed)
-                        .map_err(|e| anyhow::anyhow!("--expert-noise: {e}"))?,
-                )
-            } else {
-                leader
-            })
-        }
-        LeaderKind::Sweep => Box::new(SweepLeader::new(gripper)),
-        LeaderKind::Aloha => {
-            let leader: Box<dyn Arm> = Box::new(DynamixelArm::connect(&need_rig()?.leader)?);
-            Box::new(ArmLeader::new(leader)?)
-        }
-        LeaderKind::Gamepad => Box::new(CartesianLeader::new(
-            arm.follower.clone(),
-            gripper,
-            Box::new(GamepadSource::open()?),
-        )),
-        LeaderKind::Keyboard => {
-            keyboard_events = false;
-            let source = match keys {
-                Some(rx) => KeyboardSource::from_keys(rx),
-                None => KeyboardSource::terminal()?,
-            };
-            Box::new(CartesianLeader::new(
-                arm.follower.clone(),
-                gripper,
-                Box::new(source),
-            ))
-        }
-    };
-    // Scripted leaders start at once on the simulator; the sweep on a real arm gives the
-    // operator a countdown, and needs no reset (it returns to where it started).
-    let idle = if scripted || (sweep && args.robot == RobotKind::Sim) {
-        0.0
-    } else {
-        3.0
-    };
-    let lifecycle = LifecycleConfig {
-        countdown_ns: secs(args.countdown.unwrap_or(idle), "countdown")?,
-        time_limit_ns: secs(args.episode_time, "episode-time")?,
-        reset_ns: secs(
-            args.reset_time
-                .unwrap_or(if scripted || sweep { 0.0 } else { 10.0 }),
-            "reset-time",
-        )?,
-        episodes: args.episodes,
-    };
-    let control_hz = station.control_hz;
-    let station_for_cameras = station.clone();
-    let options = RecordOptions {
-        task: args.task.clone(),
-        instruction,
-        sim_task,
-        robot: match args.robot {
-            RobotKind::Sim => "aloha2-sim".into(),
-            RobotKind::Aloha => "aloha2".into(),
-        },
-        seed: args.seed,
-        lifecycle,
-        pacing: if args.fast {
-            Pacing::Simulated
-        } else {
-            Pacing::RealTime
-        },
-        writer: WriterOptions {
-            queue_capacity: 256,
-            ..WriterOptions::default()
-        },
-        write: true,
-        out: args.out.clone(),
-    };
-    let control = ControlLoop::new(robot, leader, gripper, control_hz);
-    let mut recorder = Recorder::new(station, control, options).with_status(status);
-    if args.robot == RobotKind::Sim {
-        if !args.cameras.is_empty() {
-            bail!("--camera is for --robot aloha; the simulated station renders its own cameras");
-        }
-        recorder = recorder.with_sim_cameras();
-    }
-    for camera in crate::camera_args::open(&args.cameras, &station_for_cameras, recorder.clock())? {
-        recorder = recorder.add_camera(camera);
-    }
-    Ok((recorder, keyboard_events))
 }
 
 /// Runs a recording session; returns the text to print.
 pub fn run(args: RecordArgs) -> Result<String> {
-    Ok(report_text(&record(args)?))
+    Ok(report_text(&record(args.into())?))
 }
 
-/// Runs a recording session from the command line; returns the recorder's report.
-pub fn record(args: RecordArgs) -> Result<SessionReport> {
+/// Runs a recording session (lifecycle keys from the terminal when it is interactive, status
+/// lines on stderr); returns the recorder's report.
+pub fn record(args: SessionOptions) -> Result<SessionReport> {
     let (tx, rx) = crossbeam_channel::unbounded();
     let (mut recorder, keyboard_events) = recorder(&args, tx, None)?;
     let out = args.out.display().to_string();

@@ -17,7 +17,7 @@ use geomvla_viewer::scene::DEFAULT_CLOUD_STRIDE;
 use std::fmt::Write;
 use std::path::PathBuf;
 
-use crate::commands::record::RobotKind;
+use crate::recording::RobotKind;
 
 /// `geomvla run` arguments.
 #[derive(Args, Debug)]

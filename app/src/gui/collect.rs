@@ -5,9 +5,9 @@
 use super::labelled;
 use super::panels::{CameraPanel, show_row};
 use super::session::CollectSession;
-use crate::commands::record::{LeaderKind, RecordArgs, RobotKind};
 use crate::frames::live::{LiveSlot, LiveSource};
 use crate::frames::sim::CLOUD_STRIDE;
+use crate::recording::{LeaderKind, RobotKind, SessionOptions};
 use geomvla_recorder::episode::{IndexEntry, Tick};
 use geomvla_recorder::lifecycle::LifecycleEvent;
 use geomvla_recorder::record::RecorderStatus;
@@ -28,7 +28,7 @@ const PLOT_SECONDS: f64 = 10.0;
 /// The Collect screen's state.
 pub struct CollectScreen {
     /// The session settings, as `geomvla record` takes them.
-    pub args: RecordArgs,
+    pub args: SessionOptions,
     /// Rig file typed in (robot or leader `aloha`).
     pub rig_path: String,
     /// Station file typed in (empty: the built-in simulated station).
@@ -69,9 +69,12 @@ impl CollectScreen {
             .map(|a| a.position)
             .collect();
         let mut screen = Self {
-            args: RecordArgs {
+            args: SessionOptions {
                 episodes: 3,
-                ..RecordArgs::scripted(Task::StackBlocks.name(), PathBuf::from("geomvla-session"))
+                ..SessionOptions::scripted(
+                    Task::StackBlocks.name(),
+                    PathBuf::from("geomvla-session"),
+                )
             },
             rig_path: String::new(),
             station_path: String::new(),

@@ -2,8 +2,8 @@
 //! builds ([`crate::commands::record::recorder`]) on its own threads, with the screen's buttons and
 //! keys as one more lifecycle event source and taps for live plots and camera panels.
 
-use crate::commands::record::{LeaderKind, RecordArgs, recorder};
 use crate::jobs::Job;
+use crate::recording::{LeaderKind, SessionOptions, recorder};
 use crossbeam_channel::{Receiver, Sender, unbounded};
 use geomvla_recorder::devices::leader::keyboard::{KeyAction, map_key};
 use geomvla_recorder::episode::Tick;
@@ -36,7 +36,7 @@ pub struct CollectSession {
 
 impl CollectSession {
     /// Builds the recorder for `args` and starts it.
-    pub fn start(args: &RecordArgs) -> anyhow::Result<Self> {
+    pub fn start(args: &SessionOptions) -> anyhow::Result<Self> {
         let (status_tx, status) = unbounded();
         let (keys_tx, keys_rx) = unbounded();
         let keyboard = args.leader == LeaderKind::Keyboard;
