@@ -19,8 +19,8 @@ use thiserror::Error;
 
 use crate::episode::{EpisodeError, EpisodeReader};
 use crate::sim::SimCameraError;
-use crate::sim::station_cameras::{Part, follower_link_parts, table_part};
 use crate::sim::render::{Rasterizer, RenderError, RenderItem, RenderSettings};
+use crate::sim::station_cameras::{Part, follower_link_parts, table_part};
 use crate::station::StationConfig;
 use crate::station::arm::{ARM_JOINTS, JOINTS};
 use crate::station::frame::{BODY_NONE, DEPTH_INVALID, RgbdFrame};

@@ -9,15 +9,16 @@ use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
 use mcap::Writer;
-use mcap::records::{MessageHeader, Metadata};
+use mcap::records::MessageHeader;
 use prost::{Message, Name};
 
 use super::error::EpisodeError;
+use super::mcap_file::{finish_file, write_episode_meta};
 use super::messages::{
     BODY_ID_ENCODING, BodyPose, DEPTH_ENCODING, Transform, action_msg, body_poses_msg,
     calibration_msg, ee_pose_msg, joint_states_msg, jpeg_msg, transforms_msg, u16_image_msg,
 };
-use super::meta::{EPISODE_METADATA, EpisodeMeta};
+use super::meta::EpisodeMeta;
 use super::schema::{PROTOBUF, descriptor_set, foxglove, geomvla};
 use super::tick::Tick;
 use super::topics;
@@ -257,14 +258,8 @@ pub(super) fn write_loop(
         }
     }
     if let Some(meta) = final_meta {
-        w.write_metadata(&Metadata {
-            name: EPISODE_METADATA.into(),
-            metadata: meta.to_metadata(),
-        })
-        .map_err(mcap_err)?;
+        write_episode_meta(&mut w, &meta, path)?;
     }
-    w.finish().map_err(mcap_err)?;
-    let mut inner = w.into_inner();
-    std::io::Write::flush(&mut inner).map_err(|e| EpisodeError::io(path, e))?;
+    finish_file(w, path)?;
     Ok((count, bounds))
 }

@@ -6,10 +6,11 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
+use mcap::WriteOptions;
 use mcap::records::{MessageHeader, Metadata};
-use mcap::{Attachment, WriteOptions};
 
 use super::error::EpisodeError;
+use super::mcap_file::{finish_file, write_attachments, write_episode_meta};
 use super::meta::{EPISODE_METADATA, EpisodeStatus};
 use super::reader::EpisodeReader;
 
@@ -78,16 +79,7 @@ pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
         )
         .map_err(mcap_err)?;
     }
-    for a in reader.attachments() {
-        w.attach(&Attachment {
-            log_time: 0,
-            create_time: 0,
-            name: a.name.clone(),
-            media_type: a.media_type.clone(),
-            data: a.data.as_slice().into(),
-        })
-        .map_err(mcap_err)?;
-    }
+    write_attachments(&mut w, reader.attachments(), dst)?;
 
     let mut messages = 0u64;
     let mut last_ns = 0u64;
@@ -136,14 +128,8 @@ pub fn recover(src: &Path, dst: &Path) -> Result<RecoveryReport, EpisodeError> {
     if meta.status != EpisodeStatus::Finished {
         meta.status = EpisodeStatus::Recovered;
     }
-    w.write_metadata(&Metadata {
-        name: EPISODE_METADATA.into(),
-        metadata: meta.to_metadata(),
-    })
-    .map_err(mcap_err)?;
-    w.finish().map_err(mcap_err)?;
-    let mut inner = w.into_inner();
-    std::io::Write::flush(&mut inner).map_err(|e| EpisodeError::io(dst, e))?;
+    write_episode_meta(&mut w, &meta, dst)?;
+    finish_file(w, dst)?;
 
     // A skipped byte range lost the time range its chunk header claims, where that survived;
     // else what lies between the intact chunks around it.

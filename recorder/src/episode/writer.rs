@@ -14,13 +14,13 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crossbeam_channel::{Sender, TrySendError, bounded};
-use mcap::records::Metadata;
-use mcap::{Attachment, WriteOptions};
+use mcap::WriteOptions;
 
 use super::error::EpisodeError;
 use super::health::Health;
+use super::mcap_file::{EpisodeAttachment, write_attachments, write_episode_meta};
 use super::messages::{BodyPose, Transform};
-use super::meta::{EPISODE_METADATA, EpisodeMeta, EpisodeStatus};
+use super::meta::{EpisodeMeta, EpisodeStatus};
 use super::pipeline::{Job, Out, WriteResult, encode_loop, register_channels, write_loop};
 use super::tick::Tick;
 use crate::station::frame::RgbdFrame;
@@ -54,17 +54,6 @@ impl Default for WriterOptions {
             zstd_level: 1,
         }
     }
-}
-
-/// A file to store inside the episode as an MCAP attachment (URDFs, station config).
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct EpisodeAttachment {
-    /// File name, for example `vx300s.urdf`.
-    pub name: String,
-    /// Media type, for example `application/xml` or `application/toml`.
-    pub media_type: String,
-    /// File contents.
-    pub data: Vec<u8>,
 }
 
 /// What [`EpisodeWriter::finish`] reports.
@@ -142,21 +131,8 @@ impl EpisodeWriter {
             .map_err(mcap_err)?;
 
         let channels = register_channels(&mut w, &meta).map_err(mcap_err)?;
-        for a in attachments {
-            w.attach(&Attachment {
-                log_time: 0,
-                create_time: 0,
-                name: a.name.clone(),
-                media_type: a.media_type.clone(),
-                data: a.data.as_slice().into(),
-            })
-            .map_err(mcap_err)?;
-        }
-        w.write_metadata(&Metadata {
-            name: EPISODE_METADATA.into(),
-            metadata: meta.to_metadata(),
-        })
-        .map_err(mcap_err)?;
+        write_attachments(&mut w, attachments, path)?;
+        write_episode_meta(&mut w, &meta, path)?;
         w.flush().map_err(mcap_err)?;
 
         let channels = Arc::new(channels);

@@ -12,6 +12,10 @@ pub mod registration;
 pub mod rgbd;
 pub mod sim;
 pub mod v4l2;
+mod v4l2_abi;
+mod v4l2_capture;
+mod v4l2_decode;
+mod v4l2_device;
 
 pub use rgbd::RgbdPair;
 pub use sim::{SimCamera, SnapshotBoard, WorldSnapshot};

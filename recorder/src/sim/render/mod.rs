@@ -36,11 +36,11 @@
 mod clip;
 mod colormap;
 mod fill;
+mod items;
 mod mesh;
 mod raster;
-mod items;
 
 pub use colormap::{depth_colormap, turbo};
+pub use items::{RenderError, RenderItem, RenderSettings};
 pub use mesh::{Bounds, Mesh, MeshError};
 pub use raster::Rasterizer;
-pub use items::{RenderError, RenderItem, RenderSettings};

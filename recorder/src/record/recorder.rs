@@ -1,0 +1,176 @@
+//! The [`Recorder`]: a session configured (cameras, event sources, progress reports), then run
+//! — the session directory opened, one thread per camera, the control thread, and their
+//! results joined into a [`SessionReport`].
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use crossbeam_channel::Sender;
+
+use super::control::ControlThread;
+use super::threads::{joined_camera, panic_text};
+use super::{RecordError, RecordOptions, RecorderStatus, SessionReport};
+use crate::clock::{Clock, Pacing};
+use crate::devices::cameras::{self, Camera, CameraStats, SimCamera, SnapshotBoard};
+use crate::episode::RecordingSink;
+use crate::episode::{EpisodeMeta, EpisodeStatus, Session};
+use crate::lifecycle::EventSource;
+use crate::station::StationConfig;
+use crate::teleop::ControlLoop;
+
+/// A recording session, configured then [`Recorder::run`].
+pub struct Recorder {
+    station: StationConfig,
+    control: ControlLoop,
+    options: RecordOptions,
+    cameras: Vec<Box<dyn Camera>>,
+    sim_cameras: bool,
+    events: Vec<Box<dyn EventSource>>,
+    sink: Arc<RecordingSink>,
+    status: Option<Sender<RecorderStatus>>,
+    clock: Clock,
+}
+
+impl Recorder {
+    /// A session of `control` on `station`.
+    pub fn new(station: StationConfig, control: ControlLoop, options: RecordOptions) -> Self {
+        Self {
+            station,
+            control,
+            options,
+            cameras: Vec::new(),
+            sim_cameras: false,
+            events: Vec::new(),
+            sink: Arc::new(RecordingSink::default()),
+            status: None,
+            clock: Clock::new(),
+        }
+    }
+
+    /// Renders every station camera from the simulated world (simulated robot only).
+    pub fn with_sim_cameras(mut self) -> Self {
+        self.sim_cameras = true;
+        self
+    }
+
+    /// Adds a camera with its own capture thread.
+    pub fn add_camera(mut self, camera: Box<dyn Camera>) -> Self {
+        self.cameras.push(camera);
+        self
+    }
+
+    /// Adds a source of lifecycle events (keyboard, gamepad, GUI).
+    pub fn add_events(mut self, source: Box<dyn EventSource>) -> Self {
+        self.events.push(source);
+        self
+    }
+
+    /// Sends progress to `tx`.
+    pub fn with_status(mut self, tx: Sender<RecorderStatus>) -> Self {
+        self.status = Some(tx);
+        self
+    }
+
+    /// The clock that stamps ticks (give it to real cameras).
+    pub fn clock(&self) -> Clock {
+        self.clock
+    }
+
+    /// The sink shared with the cameras (tests tap it).
+    pub fn sink(&self) -> Arc<RecordingSink> {
+        self.sink.clone()
+    }
+
+    /// Runs the session to its end: the control loop on its own thread, one thread per camera.
+    pub fn run(mut self) -> Result<SessionReport, RecordError> {
+        if self.options.pacing == Pacing::Simulated && self.control.robot.world().is_none() {
+            return Err(RecordError::Setup(
+                "simulated pacing needs the simulated station (--robot sim)".into(),
+            ));
+        }
+        let session = Session::create(&self.options.out)?;
+        let unindexed = session.unindexed()?;
+        if !unindexed.is_empty()
+            && let Some(tx) = &self.status
+        {
+            let _ = tx.send(RecorderStatus::Unindexed(unindexed));
+        }
+        self.sink
+            .set_wait_for_room(self.options.pacing == Pacing::Simulated);
+        let stop = Arc::new(AtomicBool::new(false));
+        let board = SnapshotBoard::new();
+        let mut cams = std::mem::take(&mut self.cameras);
+        if self.sim_cameras {
+            let world = self.control.robot.world().ok_or_else(|| {
+                RecordError::Setup("simulated cameras need the simulated station".into())
+            })?;
+            for i in 0..world.station.cameras.len() {
+                cams.push(Box::new(SimCamera::new(
+                    world,
+                    i,
+                    board.clone(),
+                    self.clock,
+                    self.options.pacing,
+                )));
+            }
+        }
+        let specs: Vec<_> = cams.iter().map(|c| c.spec()).collect();
+        let lockstep_cameras = if self.options.pacing == Pacing::Simulated {
+            cams.len()
+        } else {
+            0
+        };
+        let mut camera_threads = Vec::new();
+        for cam in cams {
+            let name = cam.name().to_string();
+            let handle = cameras::spawn(cam, self.sink.clone(), stop.clone())
+                .map_err(|e| RecordError::Setup(format!("camera thread: {e}")))?;
+            camera_threads.push((name, handle));
+        }
+        let meta = EpisodeMeta {
+            episode: 0,
+            task: self.options.task.clone(),
+            instruction: self.options.instruction.clone(),
+            robot: self.options.robot.clone(),
+            station: self.station.name.clone(),
+            arms: vec![self.control.robot.arm_name().to_string()],
+            cameras: specs,
+            control_hz: self.station.control_hz,
+            camera_fps: self.station.camera_hz,
+            status: EpisodeStatus::Recording,
+            success: None,
+            health: None,
+        };
+        let thread = ControlThread {
+            station: self.station,
+            control: self.control,
+            options: self.options,
+            events: self.events,
+            sink: self.sink.clone(),
+            status: self.status,
+            clock: self.clock,
+            board: board.clone(),
+            lockstep_cameras,
+            session,
+            meta,
+        };
+        let control = std::thread::Builder::new()
+            .name("control".into())
+            .spawn(move || thread.run())
+            .map_err(|e| RecordError::Setup(format!("control thread: {e}")))?;
+        let result = control.join();
+        stop.store(true, Ordering::Relaxed);
+        board.close();
+        let cameras: Vec<CameraStats> = camera_threads
+            .into_iter()
+            .map(|(camera, h)| joined_camera(camera, h.join()))
+            .collect();
+        let (session, control) = result.map_err(|e| RecordError::Thread(panic_text(&e)))??;
+        Ok(SessionReport {
+            dir: session.dir().to_path_buf(),
+            episodes: session.entries().to_vec(),
+            control,
+            cameras,
+        })
+    }
+}
