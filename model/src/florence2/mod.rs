@@ -27,26 +27,26 @@
 //! ```
 
 mod bart;
-mod weights;
 mod config;
 mod conv_embed;
 mod davit;
 mod depthwise;
 mod preprocess;
 mod projector;
+mod weights;
 
 use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 
-pub use weights::{
-    Florence2LoadError, encoder_tensor_names, load_encoder, load_encoder_trainable, load_tokenizer,
-    seeded_random_weights, tokenize,
-};
 pub use config::{BartEncoderConfig, DavitConfig, Florence2Config};
 pub use preprocess::{
     IMAGENET_MEAN, IMAGENET_STD, pixels_from_resized, preprocess_image, resize_bicubic_rgb8,
 };
 pub use projector::temporal_embedding_row;
+pub use weights::{
+    Florence2LoadError, encoder_tensor_names, load_encoder, load_encoder_trainable, load_tokenizer,
+    seeded_random_weights, tokenize,
+};
 
 /// Applies `linear` to the last axis of a tensor of any rank through one 2-D matmul: candle's
 /// `Linear` on 3-D/4-D inputs takes a broadcast batched-matmul path that is ~1.5× slower on CPU.

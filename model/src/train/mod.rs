@@ -1,7 +1,12 @@
 //! Training GeomVLA: samples, normalisation statistics, the optimiser and its schedule, and
 //! the paper's two-stage training loop.
 
+mod batches;
+mod error;
+mod metrics;
 pub mod optim;
+mod options;
+mod report;
 pub mod sample;
 pub mod schedule;
 pub mod stats;
