@@ -3,6 +3,7 @@
 use nalgebra::Isometry3;
 use prost::bytes::Bytes;
 
+use super::jpeg::encode_jpeg;
 use super::schema::{foxglove, geomvla, pose_from_foxglove, pose_to_foxglove, timestamp};
 use crate::station::arm::{JOINT_NAMES, JOINTS, JointState};
 use crate::station::pinhole::CameraIntrinsics;
@@ -243,8 +244,8 @@ pub fn intrinsics_from_msg(
     })
 }
 
-/// RGB8 pixels as a JPEG `foxglove.CompressedImage` with the given quality (1–100), 4:2:0
-/// chroma subsampling (the `jpeg-encoder` crate, AVX2 where the CPU has it).
+/// RGB8 pixels as a JPEG `foxglove.CompressedImage` with the given quality (1–100)
+/// ([`encode_jpeg`]).
 pub fn jpeg_msg(
     stamp_ns: u64,
     camera: &str,
@@ -253,15 +254,7 @@ pub fn jpeg_msg(
     height: u32,
     quality: u8,
 ) -> Result<foxglove::CompressedImage, String> {
-    let (Ok(w), Ok(h)) = (u16::try_from(width), u16::try_from(height)) else {
-        return Err(format!("{camera}: {width}×{height} is too large for JPEG"));
-    };
-    let mut data = Vec::with_capacity(rgb.len() / 8);
-    let mut encoder = jpeg_encoder::Encoder::new(&mut data, quality.clamp(1, 100));
-    encoder.set_sampling_factor(jpeg_encoder::SamplingFactor::F_2_2);
-    encoder
-        .encode(rgb, w, h, jpeg_encoder::ColorType::Rgb)
-        .map_err(|e| format!("JPEG encoding of {camera}: {e}"))?;
+    let data = encode_jpeg(camera, rgb, width, height, quality)?;
     Ok(foxglove::CompressedImage {
         timestamp: Some(timestamp(stamp_ns)),
         frame_id: camera_frame_id(camera),

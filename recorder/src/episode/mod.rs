@@ -44,6 +44,7 @@
 mod chunk_decode;
 pub mod error;
 pub mod health;
+pub mod jpeg;
 mod mcap_file;
 pub mod messages;
 pub mod meta;

@@ -2,7 +2,7 @@
 
 use std::collections::{HashMap, HashSet};
 
-use geomvla_recorder::episode::messages::jpeg_msg;
+use geomvla_recorder::episode::jpeg::encode_jpeg;
 use geomvla_recorder::station::arm::JOINT_NAMES;
 use geomvla_recorder::station::kinematics::Shape;
 use nalgebra::Isometry3;
@@ -168,10 +168,10 @@ impl FrameLogger {
             self.image_hash.insert(cam.name.clone(), hash);
             let image_path = paths::camera_image(&cam.name);
             match self.options.jpeg_quality {
-                Some(q) => match jpeg_msg(0, &cam.name, &cam.rgb, k.width, k.height, q) {
-                    Ok(msg) => rec.log(
+                Some(q) => match encode_jpeg(&cam.name, &cam.rgb, k.width, k.height, q) {
+                    Ok(jpeg) => rec.log(
                         image_path,
-                        &rerun::EncodedImage::from_file_contents(msg.data.to_vec())
+                        &rerun::EncodedImage::from_file_contents(jpeg)
                             .with_media_type(rerun::MediaType::JPEG),
                     )?,
                     Err(e) => rec.log(
