@@ -9,8 +9,8 @@ use nalgebra::Isometry3;
 use rerun::{RecordingStream, RecordingStreamResult};
 
 use super::paths;
-use crate::colormap;
 use crate::debug_frame::{ActionError, DebugFrame, EePathStep, PolicyFrame};
+use crate::palette;
 
 /// What [`FrameLogger`] writes and how.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -286,7 +286,7 @@ fn log_prediction(rec: &RecordingStream, p: &PolicyFrame) -> RecordingStreamResu
                         }
                         _ => 0.0,
                     };
-                    color(colormap::viridis(motion / 0.1))
+                    color(palette::viridis(motion / 0.1))
                 }))
                 .with_radii([0.0015]),
         )?;
@@ -294,7 +294,7 @@ fn log_prediction(rec: &RecordingStream, p: &PolicyFrame) -> RecordingStreamResu
         for t in &strips {
             for (k, q) in t.iter().enumerate().skip(1) {
                 pts.push(*q);
-                cols.push(color(colormap::future_step(k, h)));
+                cols.push(color(palette::future_step(k, h)));
             }
         }
         rec.log(
@@ -312,7 +312,7 @@ fn log_prediction(rec: &RecordingStream, p: &PolicyFrame) -> RecordingStreamResu
                 .with_colors(
                     p.token_norms
                         .iter()
-                        .map(|n| color(colormap::viridis(n / max))),
+                        .map(|n| color(palette::viridis(n / max))),
                 )
                 .with_radii([0.006]),
         )?;
@@ -351,10 +351,7 @@ fn log_ee_path(
     rec.log(
         format!("{entity}/poses"),
         &rerun::Points3D::new(path.iter().map(|s| position(&s.pose)))
-            .with_colors(
-                path.iter()
-                    .map(|s| color(colormap::gripper(s.gripper_open))),
-            )
+            .with_colors(path.iter().map(|s| color(palette::gripper(s.gripper_open))))
             .with_radii([0.005]),
     )?;
     const AXIS: f64 = 0.03;
