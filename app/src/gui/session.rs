@@ -1,5 +1,5 @@
 //! A recording session running behind the Collect screen: the recorder `geomvla record`
-//! builds ([`crate::commands::record::recorder`]) on its own threads, with the screen's buttons and
+//! builds ([`crate::recording::recorder`]) on its own threads, with the screen's buttons and
 //! keys as one more lifecycle event source and taps for live plots and camera panels.
 
 use crate::jobs::Job;

@@ -1,0 +1,146 @@
+//! The Debug screen's background work: opening a source (a simulated rollout, an episode),
+//! loading a policy, reading the current frame, and taking in what they return.
+
+use super::DebugScreen;
+use crate::frames::FrameSource;
+use crate::frames::sim::SimRollout;
+use crate::jobs::Job;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+impl DebugScreen {
+    /// Starts a simulated rollout of the chosen task and seed as the source.
+    pub fn run_sim(&mut self) {
+        let (station, task, seed) = (self.station.clone(), self.sim_task, self.sim_seed);
+        self.start_open(
+            format!("running the {} expert (seed {seed})", task.name()),
+            move |p| Ok(Box::new(SimRollout::run(&station, task, seed, p)) as Box<dyn FrameSource>),
+        );
+    }
+
+    /// Opens the typed episode file with the episode loader.
+    pub fn open_episode(&mut self) {
+        let Some(open) = self.loaders.open_episode.clone() else {
+            return;
+        };
+        let path = PathBuf::from(self.episode_path.trim());
+        self.start_open(format!("opening {}", path.display()), move |_| open(&path));
+    }
+
+    fn start_open(
+        &mut self,
+        label: String,
+        work: impl FnOnce(&crate::jobs::Progress) -> Result<Box<dyn FrameSource>, String>
+        + Send
+        + 'static,
+    ) {
+        self.error = None;
+        self.playing = false;
+        self.open_job = Some(Job::spawn(label, work));
+    }
+
+    /// Loads the typed checkpoint with the policy loader.
+    pub fn load_policy(&mut self) {
+        let Some(load) = self.loaders.load_policy.clone() else {
+            return;
+        };
+        self.error = None;
+        let path = PathBuf::from(self.checkpoint_path.trim());
+        self.policy_job = Some(Job::spawn(
+            format!("loading {}", path.display()),
+            move |_| load(&path),
+        ));
+    }
+
+    pub(super) fn poll_jobs(&mut self) {
+        if let Some(r) = self
+            .open_job
+            .as_ref()
+            .and_then(|j| j.poll(|| Err("the loader crashed".into())))
+        {
+            self.open_job = None;
+            match r {
+                Ok(source) if source.is_empty() => {
+                    self.error = Some(format!("{} has no frames", source.describe()));
+                }
+                Ok(source) => {
+                    // A frame job still running holds the old source: its result is dropped.
+                    self.attach(source, false);
+                    self.camera.reset();
+                }
+                Err(e) => self.error = Some(e),
+            }
+        }
+        if let Some(r) = self
+            .policy_job
+            .as_ref()
+            .and_then(|j| j.poll(|| Err("the loader crashed".into())))
+        {
+            self.policy_job = None;
+            match r {
+                Ok(p) => {
+                    self.policy_name = Some(p.describe());
+                    self.pending_policy = Some(p);
+                    self.shown = None;
+                }
+                Err(e) => self.error = Some(e),
+            }
+        }
+        // A policy loaded while a frame job holds the source is attached when it returns.
+        if self.pending_policy.is_some()
+            && let Some(l) = &mut self.loaded
+        {
+            l.policy = self.pending_policy.take();
+        }
+        if let Some((loaded, index, result, ms)) = self
+            .frame_job
+            .as_ref()
+            .and_then(|j| j.poll(|| (None, 0, Err("reading the frame crashed".into()), 0.0)))
+        {
+            self.frame_job = None;
+            self.loaded = loaded;
+            self.frame_ms = ms;
+            match result {
+                Ok(f) => {
+                    if self.live {
+                        self.status = None;
+                    }
+                    self.frame = Some(Arc::new(f));
+                    self.shown = Some(index);
+                    self.panels.clear();
+                    self.scene_layers = None;
+                }
+                Err(e) if self.live => {
+                    self.status = Some(e);
+                    self.shown = Some(index);
+                }
+                Err(e) => {
+                    self.error = Some(format!("frame {index}: {e}"));
+                    self.shown = Some(index);
+                    self.playing = false;
+                }
+            }
+        }
+    }
+
+    pub(super) fn request_frame(&mut self) {
+        if self.frame_job.is_some() || self.shown == Some(self.index) {
+            return;
+        }
+        let Some(mut loaded) = self.loaded.take() else {
+            return;
+        };
+        let (index, seed) = (self.index, self.policy_seed);
+        self.frame_job = Some(Job::spawn(format!("frame {index}"), move |_| {
+            let t = Instant::now();
+            let mut result = loaded.source.frame(index);
+            if let (Ok(f), Some(p)) = (&mut result, &mut loaded.policy)
+                && let Err(e) = p.annotate(f, seed)
+            {
+                result = Err(format!("policy: {e}"));
+            }
+            (Some(loaded), index, result, t.elapsed().as_secs_f64() * 1e3)
+        }));
+    }
+}

@@ -1,0 +1,164 @@
+//! The Debug screen: a frame source (a simulated rollout, an episode), optionally a policy,
+//! and what they show — the 3D view, camera panels, a timeline, layer toggles, timings.
+//!
+//! This file holds the screen's state; beside it are its background work (`jobs`: opening
+//! sources, loading policies, reading frames), what it builds from a frame (`scene`: the 3D
+//! scene and camera panels) and its drawing (`ui`).
+
+mod jobs;
+mod scene;
+mod ui;
+
+use super::panels::CameraPanel;
+use crate::frames::{Annotator, FrameSource, Loaders};
+use crate::jobs::Job;
+use geomvla_recorder::sim::Task;
+use geomvla_recorder::station::StationConfig;
+use geomvla_viewer::calibration_overlay::CalibrationOverlay;
+use geomvla_viewer::debug_frame::DebugFrame;
+use geomvla_viewer::render3d::{Layers, OrbitCamera, Scene3d};
+use std::sync::Arc;
+
+/// Frames per second while playing.
+const PLAY_FPS: f64 = 10.0;
+
+/// A source with its policy, between frame jobs.
+struct Loaded {
+    source: Box<dyn FrameSource>,
+    policy: Option<Box<dyn Annotator>>,
+}
+
+/// A frame job's result: the source back, the frame index and the frame, and how long
+/// reading it took (ms).
+type FrameResult = (Option<Loaded>, usize, Result<DebugFrame, String>, f64);
+
+/// The Debug screen's state.
+pub struct DebugScreen {
+    station: StationConfig,
+    loaders: Loaders,
+    /// Task and seed of the simulated rollout to run.
+    pub sim_task: Task,
+    pub sim_seed: u64,
+    /// Episode file and checkpoint directory typed in.
+    pub episode_path: String,
+    pub checkpoint_path: String,
+    /// Seed of policy queries.
+    pub policy_seed: u64,
+    /// Which layers the 3D view draws.
+    pub layers: Layers,
+    /// Whether the timings panel is drawn (goldens turn it off: timings vary run to run).
+    pub timings_visible: bool,
+    /// Whether the camera panels show the calibration overlay instead of the colour image.
+    pub calibration_overlay: bool,
+    /// The renderer of the overlay, for the source's station.
+    overlay: Option<CalibrationOverlay>,
+    /// The station the source's frames come from, when it says.
+    source_station: Option<StationConfig>,
+    camera: OrbitCamera,
+    open_job: Option<Job<Result<Box<dyn FrameSource>, String>>>,
+    policy_job: Option<Job<Result<Box<dyn Annotator>, String>>>,
+    pending_policy: Option<Box<dyn Annotator>>,
+    loaded: Option<Loaded>,
+    frame_job: Option<Job<FrameResult>>,
+    source_name: String,
+    policy_name: Option<String>,
+    len: usize,
+    index: usize,
+    shown: Option<usize>,
+    playing: bool,
+    last_advance: f64,
+    frame: Option<Arc<DebugFrame>>,
+    frame_ms: f64,
+    scene: Arc<Scene3d>,
+    scene_id: u64,
+    /// The layers the scene was built with; `None` when the frame changed since.
+    scene_layers: Option<Layers>,
+    scene_ms: f64,
+    panels: Vec<CameraPanel>,
+    /// Whether the source is live (its one frame is read again and again).
+    live: bool,
+    /// The last error, shown until the next action.
+    pub error: Option<String>,
+    status: Option<String>,
+}
+
+impl DebugScreen {
+    /// A screen with nothing open.
+    pub fn new(station: StationConfig, loaders: Loaders) -> Self {
+        Self {
+            station,
+            loaders,
+            sim_task: Task::StackBlocks,
+            sim_seed: 0,
+            episode_path: String::new(),
+            checkpoint_path: String::new(),
+            policy_seed: 0,
+            layers: Layers::default(),
+            timings_visible: true,
+            calibration_overlay: false,
+            overlay: None,
+            source_station: None,
+            camera: OrbitCamera::station_default(),
+            open_job: None,
+            policy_job: None,
+            pending_policy: None,
+            loaded: None,
+            frame_job: None,
+            source_name: String::new(),
+            policy_name: None,
+            len: 0,
+            index: 0,
+            shown: None,
+            playing: false,
+            last_advance: 0.0,
+            frame: None,
+            frame_ms: 0.0,
+            scene: Arc::new(Scene3d::default()),
+            scene_id: 0,
+            scene_layers: None,
+            scene_ms: 0.0,
+            panels: Vec::new(),
+            live: false,
+            error: None,
+            status: None,
+        }
+    }
+
+    /// Shows `source`, keeping the loaded policy; a `live` source is read again at the play
+    /// rate, its read errors shown as status (a live frame may not be there yet).
+    pub fn attach(&mut self, source: Box<dyn FrameSource>, live: bool) {
+        self.error = None;
+        self.playing = false;
+        self.open_job = None;
+        self.frame_job = None;
+        self.source_name = source.describe();
+        self.len = source.len();
+        self.source_station = source.station().cloned();
+        self.overlay = None;
+        let policy = self.loaded.take().and_then(|l| l.policy);
+        self.loaded = Some(Loaded { source, policy });
+        self.index = 0;
+        self.shown = None;
+        self.live = live;
+    }
+
+    /// Whether background work is running (loading, rendering a frame).
+    pub fn busy(&self) -> bool {
+        self.open_job.is_some() || self.policy_job.is_some() || self.frame_job.is_some()
+    }
+
+    /// The last status line (for example what "Send to Rerun" did).
+    pub fn status(&self) -> Option<&str> {
+        self.status.as_deref()
+    }
+
+    /// The frame on screen.
+    pub fn frame(&self) -> Option<&DebugFrame> {
+        self.frame.as_deref()
+    }
+
+    /// Moves to frame `index` (clamped).
+    pub fn seek(&mut self, index: usize) {
+        self.index = index.min(self.len.saturating_sub(1));
+    }
+}

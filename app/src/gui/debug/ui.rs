@@ -1,0 +1,270 @@
+//! Drawing the Debug screen: the source bar, the side panel (layers, policy, timings), the
+//! timeline with the camera panels, the 3D view, and the keys (space, arrows).
+
+use super::{DebugScreen, PLAY_FPS};
+use crate::gui::labelled;
+use crate::gui::panels::show_row;
+use geomvla_recorder::sim::Task;
+use geomvla_viewer::render3d::egui_view::view3d;
+
+impl DebugScreen {
+    /// Draws the screen.
+    pub fn ui(&mut self, ui: &mut egui::Ui) {
+        self.poll_jobs();
+        let now = ui.input(|i| i.time);
+        if self.playing && self.frame_job.is_none() && now - self.last_advance >= 1.0 / PLAY_FPS {
+            if self.index + 1 < self.len {
+                self.index += 1;
+            } else {
+                self.playing = false;
+            }
+            self.last_advance = now;
+        }
+        if self.live && self.frame_job.is_none() && now - self.last_advance >= 1.0 / PLAY_FPS {
+            self.shown = None;
+            self.last_advance = now;
+        }
+        self.request_frame();
+        self.rebuild_scene(ui.ctx());
+        if self.busy() || self.playing || self.live {
+            ui.ctx().request_repaint();
+        }
+        self.keys(ui);
+
+        egui::Panel::top("debug_sources").show(ui, |ui| self.sources_ui(ui));
+        egui::Panel::left("debug_side").show(ui, |ui| self.side_ui(ui));
+        egui::Panel::bottom("debug_timeline").show(ui, |ui| self.timeline_ui(ui));
+        egui::CentralPanel::default().show(ui, |ui| {
+            if self.frame.is_some() {
+                let size = ui.available_size();
+                view3d(
+                    ui,
+                    size,
+                    self.scene.clone(),
+                    self.scene_id,
+                    &mut self.camera,
+                );
+            } else {
+                ui.centered_and_justified(|ui| {
+                    ui.label("Run a simulated episode or open an episode to see it in 3D.");
+                });
+            }
+        });
+    }
+
+    fn keys(&mut self, ui: &egui::Ui) {
+        let (space, left, right) = ui.input(|i| {
+            (
+                i.key_pressed(egui::Key::Space),
+                i.key_pressed(egui::Key::ArrowLeft),
+                i.key_pressed(egui::Key::ArrowRight),
+            )
+        });
+        if ui.ctx().egui_wants_keyboard_input() {
+            return;
+        }
+        if space {
+            self.playing = !self.playing;
+        }
+        if left {
+            self.seek(self.index.saturating_sub(1));
+        }
+        if right {
+            self.seek(self.index + 1);
+        }
+    }
+
+    fn sources_ui(&mut self, ui: &mut egui::Ui) {
+        ui.horizontal(|ui| {
+            let task = &mut self.sim_task;
+            labelled(ui, "Simulated episode:", |ui| {
+                egui::ComboBox::from_id_salt("debug_task")
+                    .selected_text(task.name())
+                    .show_ui(ui, |ui| {
+                        for t in Task::ALL {
+                            ui.selectable_value(task, t, t.name());
+                        }
+                    })
+                    .response
+            });
+            labelled(ui, "seed", |ui| {
+                ui.add(egui::DragValue::new(&mut self.sim_seed))
+            });
+            if ui
+                .add_enabled(self.open_job.is_none(), egui::Button::new("Run"))
+                .clicked()
+            {
+                self.run_sim();
+            }
+        });
+        if self.loaders.open_episode.is_some() {
+            ui.horizontal(|ui| {
+                labelled(ui, "Episode:", |ui| {
+                    ui.add(
+                        egui::TextEdit::singleline(&mut self.episode_path)
+                            .hint_text("episode_000000.mcap"),
+                    )
+                });
+                if ui
+                    .add_enabled(self.open_job.is_none(), egui::Button::new("Open episode"))
+                    .clicked()
+                {
+                    self.open_episode();
+                }
+            });
+        }
+        if self.loaders.load_policy.is_some() {
+            ui.horizontal(|ui| {
+                labelled(ui, "Checkpoint:", |ui| {
+                    ui.add(
+                        egui::TextEdit::singleline(&mut self.checkpoint_path)
+                            .hint_text("checkpoint directory (empty: built-in)"),
+                    )
+                });
+                if ui
+                    .add_enabled(
+                        self.policy_job.is_none(),
+                        egui::Button::new("Load checkpoint"),
+                    )
+                    .clicked()
+                {
+                    self.load_policy();
+                }
+                let seed = labelled(ui, "policy seed", |ui| {
+                    ui.add(egui::DragValue::new(&mut self.policy_seed))
+                });
+                if seed.changed() {
+                    self.shown = None;
+                }
+            });
+        }
+        if let Some(j) = &self.open_job {
+            j.show(ui);
+        }
+        if let Some(j) = &self.policy_job {
+            j.show(ui);
+        }
+        if let Some(e) = &self.error {
+            ui.colored_label(egui::Color32::from_rgb(255, 90, 90), format!("Error: {e}"));
+        }
+        if let Some(s) = &self.status {
+            ui.label(s);
+        }
+    }
+
+    fn side_ui(&mut self, ui: &mut egui::Ui) {
+        ui.heading("Layers");
+        for (label, on) in self.layers.entries() {
+            ui.checkbox(on, label);
+        }
+        if ui
+            .checkbox(&mut self.calibration_overlay, "calibration overlay")
+            .on_hover_text(
+                "camera panels: the table and robot rendered through the station's calibration, \
+                 outlined, red where the measured depth is over 10 mm off",
+            )
+            .changed()
+        {
+            self.panels.clear();
+        }
+        ui.separator();
+        if !self.source_name.is_empty() {
+            ui.label(&self.source_name);
+        }
+        match &self.policy_name {
+            Some(p) => ui.label(format!("policy: {p}")),
+            None => ui.label("no policy loaded"),
+        };
+        if let Some(f) = &self.frame {
+            if let Some(p) = &f.prediction
+                && !p.trained
+            {
+                ui.colored_label(
+                    egui::Color32::YELLOW,
+                    "untrained weights: predictions are noise",
+                );
+            }
+            for w in f.prediction.iter().flat_map(|p| &p.warnings) {
+                ui.colored_label(egui::Color32::YELLOW, w);
+            }
+            if let Some(e) = &f.action_error {
+                ui.label(format!(
+                    "action error over {} steps:\n{:.1} mm · {:.1}° · gripper {:.2}",
+                    e.steps,
+                    e.translation_m * 1e3,
+                    e.rotation_deg,
+                    e.gripper
+                ));
+            }
+        }
+        if self.timings_visible {
+            ui.separator();
+            ui.heading("Timings");
+            let ui_ms = ui.input(|i| i.unstable_dt) as f64 * 1e3;
+            egui::Grid::new("timings").num_columns(2).show(ui, |ui| {
+                let mut row = |name: &str, ms: f64| {
+                    ui.label(name);
+                    ui.label(format!("{ms:.1} ms"));
+                    ui.end_row();
+                };
+                row("frame read", self.frame_ms);
+                if let Some(p) = self.frame.as_ref().and_then(|f| f.prediction.as_ref()) {
+                    let t = &p.timings;
+                    row("VLM + lifting", t.vlm_ms);
+                    row("trajectory denoiser", t.trajectory_ms);
+                    row("action denoiser", t.action_ms);
+                    row("display trajectories", t.display_ms);
+                    row("policy total", t.total_ms);
+                }
+                row("scene build", self.scene_ms);
+                row("UI frame", ui_ms);
+            });
+        }
+        if let Some(send) = self.loaders.send_to_rerun.clone() {
+            ui.separator();
+            if ui
+                .add_enabled(self.frame.is_some(), egui::Button::new("Send to Rerun"))
+                .clicked()
+                && let Some(f) = &self.frame
+            {
+                match send(f) {
+                    Ok(s) => self.status = Some(s),
+                    Err(e) => self.error = Some(e),
+                }
+            }
+        }
+    }
+
+    fn timeline_ui(&mut self, ui: &mut egui::Ui) {
+        ui.horizontal(|ui| {
+            let has = self.len > 0;
+            if ui.add_enabled(has, egui::Button::new("< Step")).clicked() {
+                self.seek(self.index.saturating_sub(1));
+            }
+            let play = if self.playing { "Pause" } else { "Play" };
+            if ui.add_enabled(has, egui::Button::new(play)).clicked() {
+                self.playing = !self.playing;
+            }
+            if ui.add_enabled(has, egui::Button::new("Step >")).clicked() {
+                self.seek(self.index + 1);
+            }
+            let mut i = self.index;
+            ui.add_enabled(
+                has,
+                egui::Slider::new(&mut i, 0..=self.len.saturating_sub(1)).text("frame"),
+            );
+            if i != self.index {
+                self.seek(i);
+            }
+            if let Some(f) = &self.frame {
+                ui.label(format!("t = {:.2} s · {}", f.time_s, f.instruction));
+            }
+            if self.frame_job.is_some() {
+                ui.spinner();
+            }
+        });
+        if !self.panels.is_empty() {
+            show_row(ui, &self.panels, 160.0);
+        }
+    }
+}
