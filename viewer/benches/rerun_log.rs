@@ -16,12 +16,12 @@ use std::time::{Duration, Instant};
 
 use geomvla_recorder::sim::{SimWorld, StationCameras, Task};
 use geomvla_recorder::station::StationConfig;
+use geomvla_viewer::cloud::{camera_frame, lift_cloud};
 use geomvla_viewer::debug_frame::{DebugFrame, EePathStep, PolicyFrame};
 use geomvla_viewer::rerun_log::{
     FrameLogOptions, FrameLogger, Logger, SinkSpec, blueprint, open_sink,
 };
 use geomvla_viewer::robot_pose::pose_arm;
-use geomvla_viewer::scene::{camera_frame, lift_cloud};
 use nalgebra::Isometry3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

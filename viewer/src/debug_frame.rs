@@ -9,6 +9,10 @@ use geomvla_recorder::station::pinhole::CameraIntrinsics;
 use nalgebra::Isometry3;
 use std::sync::Arc;
 
+/// Steps of the demonstrator's future kept with each recorded or simulated frame (the
+/// longest action chunk of the presets); a chunk is compared over the steps both have.
+pub const RECORDED_FUTURE_STEPS: usize = 16;
+
 /// A camera at one step: image, depth and where it is.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CameraFrame {

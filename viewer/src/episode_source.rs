@@ -9,10 +9,10 @@ use geomvla_recorder::station::StationConfig;
 use geomvla_recorder::station::kinematics::ArmModel;
 use nalgebra::Isometry3;
 
+use crate::cloud::{lift_cloud, step_cameras};
 use crate::debug_frame::{DebugFrame, EePathStep};
 use crate::error::ViewerError;
 use crate::robot_pose::{gripper_open, pose_arm};
-use crate::scene::{lift_cloud, step_cameras};
 
 /// An opened episode with all its steps in memory (frames are shared between steps).
 pub struct EpisodeSource {

@@ -9,6 +9,7 @@ pub use geomvla_recorder as recorder;
 pub mod action_error;
 pub mod calibration_overlay;
 pub mod closed_loop;
+pub mod cloud;
 pub mod debug_frame;
 pub mod episode_source;
 pub mod error;
@@ -19,7 +20,7 @@ pub mod render3d;
 pub mod replay;
 pub mod rerun_log;
 pub mod robot_pose;
-pub mod scene;
+
 pub mod training_samples;
 
 pub use error::ViewerError;

@@ -5,12 +5,12 @@
 use std::time::{Duration, Instant};
 
 use crate::action_error::action_error;
+use crate::cloud::DEFAULT_CLOUD_STRIDE;
 use crate::debug_frame::{ActionError, StageTimings};
 use crate::episode_source::EpisodeSource;
 use crate::error::ViewerError;
 use crate::policy_runner::PolicyRunner;
 use crate::rerun_log::Logger;
-use crate::scene::DEFAULT_CLOUD_STRIDE;
 
 /// How to replay.
 #[derive(Clone, Copy, Debug, PartialEq)]

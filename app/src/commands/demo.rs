@@ -13,6 +13,7 @@ use anyhow::{Context, Result};
 use geomvla_model::checkpoint;
 use geomvla_recorder::sim::Task;
 use geomvla_viewer::closed_loop::{RunOptions, run_sim};
+use geomvla_viewer::cloud::DEMO_CLOUD_STRIDE;
 use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::render3d::write_snapshots;
@@ -27,8 +28,6 @@ use std::time::Instant;
 const SAVE_EVERY_S: f64 = 1.0;
 /// Control steps the closed-loop episode may take (the scripted expert needs about 420).
 const CLOSED_LOOP_STEPS: usize = 900;
-/// Lift every n-th pixel for the demo's `.rrd` (keeps the file small).
-const DEMO_CLOUD_STRIDE: usize = 6;
 
 /// Runs the demo and returns the text summary it also writes to `out/summary.txt`.
 pub fn run(

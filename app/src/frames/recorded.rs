@@ -5,17 +5,14 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 use geomvla_recorder::station::StationConfig;
+use geomvla_viewer::cloud::DEFAULT_CLOUD_STRIDE;
 use geomvla_viewer::debug_frame::DebugFrame;
+use geomvla_viewer::debug_frame::RECORDED_FUTURE_STEPS;
 use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::rerun_log::{FrameLogOptions, FrameLogger, SinkSpec, blueprint, open_sink};
-use geomvla_viewer::scene::DEFAULT_CLOUD_STRIDE;
 
 use crate::frames::{Annotator, FrameSource};
-
-/// Steps of the demonstrator's future kept with each frame (the longest action chunk of the
-/// presets); a chunk is compared over the steps both have.
-pub const RECORDED_FUTURE_STEPS: usize = 16;
 
 /// A recorded episode as a frame source.
 pub struct EpisodeFrames(pub EpisodeSource);

@@ -5,13 +5,13 @@ use crate::frames::FrameSource;
 use crate::jobs::Progress;
 use geomvla_recorder::sim::{SimWorld, StationCameras, Task, run_scripted};
 use geomvla_recorder::station::StationConfig;
+use geomvla_viewer::cloud::SIM_GUI_CLOUD_STRIDE;
+use geomvla_viewer::debug_frame::RECORDED_FUTURE_STEPS;
 use geomvla_viewer::debug_frame::{DebugFrame, EePathStep};
-use geomvla_viewer::render3d::sim_frame::{FUTURE_STEPS, world_frame};
+use geomvla_viewer::render3d::sim_frame::world_frame;
 
 /// Control steps between two kept frames (10 Hz at the station's 50 Hz).
 pub const STEPS_PER_FRAME: usize = 5;
-/// Pixel stride of the lifted cloud (every 2nd pixel in x and y).
-pub const CLOUD_STRIDE: usize = 2;
 /// Longest demonstration run (s).
 const MAX_SECONDS: f64 = 60.0;
 
@@ -88,7 +88,7 @@ impl FrameSource for SimRollout {
             cameras,
             index as u64,
             self.task.instruction(),
-            CLOUD_STRIDE,
+            SIM_GUI_CLOUD_STRIDE,
         )
         .map_err(|e| e.to_string())?;
         f.recorded_future = self
@@ -97,7 +97,7 @@ impl FrameSource for SimRollout {
             .map(|p| {
                 p.iter()
                     .skip(step + 1)
-                    .take(FUTURE_STEPS)
+                    .take(RECORDED_FUTURE_STEPS)
                     .copied()
                     .collect()
             })

@@ -6,7 +6,6 @@ use super::labelled;
 use super::panels::{CameraPanel, show_row};
 use super::session::CollectSession;
 use crate::frames::live::{LiveSlot, LiveSource};
-use crate::frames::sim::CLOUD_STRIDE;
 use crate::recording::{LeaderKind, RobotKind, SessionOptions};
 use geomvla_recorder::episode::{IndexEntry, Tick};
 use geomvla_recorder::lifecycle::LifecycleEvent;
@@ -14,10 +13,11 @@ use geomvla_recorder::record::RecorderStatus;
 use geomvla_recorder::sim::{SimWorld, Task};
 use geomvla_recorder::station::StationConfig;
 use geomvla_recorder::station::arm::{ARM_JOINTS, JOINT_NAMES};
+use geomvla_viewer::cloud::SIM_GUI_CLOUD_STRIDE;
 use geomvla_viewer::debug_frame::{ArmPose, CameraFrame, DebugFrame};
-use geomvla_viewer::render3d::egui_view::view3d;
+use geomvla_viewer::render3d::egui_view::ScenePanel;
 use geomvla_viewer::render3d::sim_frame::lift_cloud;
-use geomvla_viewer::render3d::{Layers, OrbitCamera, Scene3d};
+use geomvla_viewer::render3d::{Layers, Scene3d};
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -51,9 +51,7 @@ pub struct CollectScreen {
     history_origin_ns: Option<u64>,
     last_tick: Option<Tick>,
     panels: Vec<CameraPanel>,
-    camera: OrbitCamera,
-    scene: Arc<Scene3d>,
-    scene_id: u64,
+    view: ScenePanel,
     arms: Vec<ArmPose>,
     cameras: Vec<CameraFrame>,
     live: LiveSlot,
@@ -89,9 +87,7 @@ impl CollectScreen {
             history_origin_ns: None,
             last_tick: None,
             panels: Vec::new(),
-            camera: OrbitCamera::station_default(),
-            scene: Arc::new(Scene3d::default()),
-            scene_id: 0,
+            view: ScenePanel::default(),
             arms: Vec::new(),
             cameras: Vec::new(),
             live: LiveSlot::default(),
@@ -298,8 +294,8 @@ impl CollectScreen {
             arms: self.arms.clone(),
             ..Default::default()
         };
-        self.scene = Arc::new(Scene3d::from_frame(&frame, &Layers::default()));
-        self.scene_id += 1;
+        self.view
+            .set_scene(Scene3d::from_frame(&frame, &Layers::default()));
     }
 
     /// The session as a frame source (its latest pose and cameras).
@@ -320,7 +316,7 @@ impl CollectScreen {
             frame,
             time_s,
             instruction,
-            cloud: lift_cloud(&self.cameras, CLOUD_STRIDE),
+            cloud: lift_cloud(&self.cameras, SIM_GUI_CLOUD_STRIDE),
             cameras: self.cameras.clone(),
             arms: self.arms.clone(),
             ..Default::default()
@@ -366,14 +362,7 @@ impl CollectScreen {
             show_row(ui, &self.panels, 160.0);
         });
         egui::CentralPanel::default().show(ui, |ui| {
-            let size = ui.available_size();
-            view3d(
-                ui,
-                size,
-                self.scene.clone(),
-                self.scene_id,
-                &mut self.camera,
-            );
+            self.view.show(ui);
         });
     }
 

@@ -17,9 +17,9 @@ use geomvla_recorder::station::arm::JointState;
 use geomvla_recorder::station::frame::RgbdFrame;
 use nalgebra::Isometry3;
 
+use crate::cloud::camera_frame;
 use crate::debug_frame::CameraFrame;
 use crate::error::ViewerError;
-use crate::scene::camera_frame;
 
 /// How long a live source waits for every camera's first frame.
 const FIRST_FRAME_WAIT: Duration = Duration::from_secs(5);
@@ -29,7 +29,7 @@ const STALE_PERIODS: f64 = 5.0;
 const MIN_MAX_AGE: Duration = Duration::from_millis(200);
 
 /// Camera frames for the robot's current state.
-pub trait FrameSource {
+pub trait CameraFeed {
     /// The cameras' current frames (station order), each placed in the world frame.
     fn frames(
         &mut self,
@@ -60,7 +60,7 @@ pub struct SimFrames {
     cams: Option<StationCameras>,
 }
 
-impl FrameSource for SimFrames {
+impl CameraFeed for SimFrames {
     fn frames(
         &mut self,
         robot: &dyn Robot,
@@ -103,7 +103,7 @@ fn lock(slot: &Slot) -> std::sync::MutexGuard<'_, Latest> {
     slot.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// Live cameras, each captured on its own thread; [`FrameSource::frames`] takes the latest,
+/// Live cameras, each captured on its own thread; [`CameraFeed::frames`] takes the latest,
 /// and refuses one older than [`Self::max_age`].
 pub struct LiveFrames {
     station: StationConfig,
@@ -181,7 +181,7 @@ impl LiveFrames {
     }
 }
 
-impl FrameSource for LiveFrames {
+impl CameraFeed for LiveFrames {
     fn frames(
         &mut self,
         _robot: &dyn Robot,

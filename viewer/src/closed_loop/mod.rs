@@ -21,14 +21,14 @@ use geomvla_recorder::lifecycle::EventSource;
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
 
+use crate::cloud::DEFAULT_CLOUD_STRIDE;
 use crate::error::ViewerError;
 use crate::policy_runner::PolicyRunner;
 use crate::rerun_log::Logger;
-use crate::scene::DEFAULT_CLOUD_STRIDE;
 pub use ensemble::TemporalEnsemble;
 pub use episode::run_episode;
 use episode::{Keys, poll};
-pub use frames::{FrameSource, LiveFrames, SimFrames, camera_pose};
+pub use frames::{CameraFeed, LiveFrames, SimFrames, camera_pose};
 pub use progress::SimProgress;
 pub use targets::joint_targets;
 
@@ -98,7 +98,7 @@ pub struct LoopRobot<'a> {
     /// The follower (arm 0 of `station`).
     pub robot: &'a mut dyn Robot,
     /// Its cameras.
-    pub frames: &'a mut dyn FrameSource,
+    pub frames: &'a mut dyn CameraFeed,
     /// Keys: `Next`, `MarkSuccess`/`MarkFailure`, `Stop` (emergency stop).
     pub events: Option<&'a mut dyn EventSource>,
     /// Real time for hardware, simulated time for the simulator.

@@ -170,6 +170,40 @@ impl egui_wgpu::CallbackTrait for View3dCallback {
     }
 }
 
+/// A screen's 3D panel: the scene it shows, a version that changes with the scene (the
+/// renderer uploads a scene once per version) and the orbit camera. The GUI's Collect and
+/// Debug screens both draw their central panel with one.
+pub struct ScenePanel {
+    scene: Arc<Scene3d>,
+    version: u64,
+    /// The panel's camera.
+    pub camera: OrbitCamera,
+}
+
+impl Default for ScenePanel {
+    fn default() -> Self {
+        Self {
+            scene: Arc::new(Scene3d::default()),
+            version: 0,
+            camera: OrbitCamera::station_default(),
+        }
+    }
+}
+
+impl ScenePanel {
+    /// Shows `scene` from the next frame on.
+    pub fn set_scene(&mut self, scene: Scene3d) {
+        self.scene = Arc::new(scene);
+        self.version += 1;
+    }
+
+    /// The 3D view filling the space left in `ui` ([`view3d`]).
+    pub fn show(&mut self, ui: &mut egui::Ui) -> egui::Response {
+        let size = ui.available_size();
+        view3d(ui, size, self.scene.clone(), self.version, &mut self.camera)
+    }
+}
+
 /// The 3D view widget filling `size` points: drag to orbit, right- or middle-drag (or
 /// shift-drag) to pan, scroll to zoom, double-click to reset the camera.
 pub fn view3d(

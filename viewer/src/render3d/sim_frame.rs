@@ -3,18 +3,15 @@
 //! The GUI's live sim view and the renderer's tests and benchmarks draw these.
 
 use super::Render3dError;
-use crate::debug_frame::{ArmPose, CameraFrame, DebugFrame, EePathStep};
+use crate::debug_frame::{ArmPose, CameraFrame, DebugFrame, EePathStep, RECORDED_FUTURE_STEPS};
 use geomvla_recorder::sim::{SimWorld, StationCameras, Task, run_scripted};
 use geomvla_recorder::station::StationConfig;
 use geomvla_recorder::station::frame::RgbdFrame;
 use std::sync::Arc;
 
-/// Steps of the recorded future stored with a sim frame.
-pub const FUTURE_STEPS: usize = 16;
-
+use crate::cloud::camera_frame;
+pub use crate::cloud::lift_cloud;
 use crate::robot_pose::gripper_open;
-use crate::scene::camera_frame;
-pub use crate::scene::lift_cloud;
 
 /// The frame of `world` as it is now: every camera rendered, the cloud lifted with
 /// `cloud_stride`, every follower posed. `frame` numbers it on the timeline.
@@ -62,7 +59,7 @@ pub fn world_frame(
 }
 
 /// Step `step` (≥ 1) of the scripted demonstration of `task` with layout `seed`, with the
-/// expert's next [`FUTURE_STEPS`] end-effector poses as the recorded future.
+/// expert's next [`RECORDED_FUTURE_STEPS`] end-effector poses as the recorded future.
 pub fn scripted_frame(
     station: &StationConfig,
     task: Task,
@@ -72,7 +69,7 @@ pub fn scripted_frame(
 ) -> Result<DebugFrame, Render3dError> {
     let mut world: Option<SimWorld> = None;
     let mut future: Vec<Vec<EePathStep>> = vec![Vec::new(); station.arms.len()];
-    let outcome = run_scripted(station, task, seed, step + FUTURE_STEPS, |tick| {
+    let outcome = run_scripted(station, task, seed, step + RECORDED_FUTURE_STEPS, |tick| {
         if tick.step == step {
             world = Some(tick.world.clone());
         } else if tick.step > step {

@@ -14,10 +14,10 @@ use super::actions::ArmSeries;
 use super::frames::camera_frames;
 use super::sim_tracks::BodyPoseTimeline;
 use super::{SampleOptions, TrackSource, data_error, npz_tracks, sim_tracks};
+use crate::cloud::step_cameras;
 use crate::episode_source::EpisodeSource;
 use crate::error::ViewerError;
 use crate::observation::camera_views;
-use crate::scene::step_cameras;
 
 /// The samples of the episode at `path` under `opts`, in frame order.
 ///

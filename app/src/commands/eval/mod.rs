@@ -147,7 +147,7 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
         max_steps: a.max_steps,
         execute: a.execute,
         ensemble: a.temporal_ensemble,
-        cloud_stride: geomvla_viewer::scene::DEFAULT_CLOUD_STRIDE,
+        cloud_stride: geomvla_viewer::cloud::DEFAULT_CLOUD_STRIDE,
     };
     let outcomes = run_sim(
         &station,

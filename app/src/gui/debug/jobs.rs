@@ -67,7 +67,7 @@ impl DebugScreen {
                 Ok(source) => {
                     // A frame job still running holds the old source: its result is dropped.
                     self.attach(source, false);
-                    self.camera.reset();
+                    self.view.camera.reset();
                 }
                 Err(e) => self.error = Some(e),
             }

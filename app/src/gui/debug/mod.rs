@@ -16,7 +16,8 @@ use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::calibration_overlay::CalibrationOverlay;
 use geomvla_viewer::debug_frame::DebugFrame;
-use geomvla_viewer::render3d::{Layers, OrbitCamera, Scene3d};
+use geomvla_viewer::render3d::Layers;
+use geomvla_viewer::render3d::egui_view::ScenePanel;
 use std::sync::Arc;
 
 /// Frames per second while playing.
@@ -54,7 +55,7 @@ pub struct DebugScreen {
     overlay: Option<CalibrationOverlay>,
     /// The station the source's frames come from, when it says.
     source_station: Option<StationConfig>,
-    camera: OrbitCamera,
+    view: ScenePanel,
     open_job: Option<Job<Result<Box<dyn FrameSource>, String>>>,
     policy_job: Option<Job<Result<Box<dyn Annotator>, String>>>,
     pending_policy: Option<Box<dyn Annotator>>,
@@ -69,8 +70,6 @@ pub struct DebugScreen {
     last_advance: f64,
     frame: Option<Arc<DebugFrame>>,
     frame_ms: f64,
-    scene: Arc<Scene3d>,
-    scene_id: u64,
     /// The layers the scene was built with; `None` when the frame changed since.
     scene_layers: Option<Layers>,
     scene_ms: f64,
@@ -98,7 +97,7 @@ impl DebugScreen {
             calibration_overlay: false,
             overlay: None,
             source_station: None,
-            camera: OrbitCamera::station_default(),
+            view: ScenePanel::default(),
             open_job: None,
             policy_job: None,
             pending_policy: None,
@@ -113,8 +112,6 @@ impl DebugScreen {
             last_advance: 0.0,
             frame: None,
             frame_ms: 0.0,
-            scene: Arc::new(Scene3d::default()),
-            scene_id: 0,
             scene_layers: None,
             scene_ms: 0.0,
             panels: Vec::new(),

@@ -6,7 +6,6 @@ use crate::gui::panels::CameraPanel;
 use geomvla_viewer::calibration_overlay::CalibrationOverlay;
 use geomvla_viewer::debug_frame::DebugFrame;
 use geomvla_viewer::render3d::Scene3d;
-use std::sync::Arc;
 use std::time::Instant;
 
 impl DebugScreen {
@@ -33,9 +32,9 @@ impl DebugScreen {
         }
         if self.scene_layers != Some(self.layers) {
             let t = Instant::now();
-            self.scene = Arc::new(Scene3d::from_frame(&frame, &self.layers));
+            self.view
+                .set_scene(Scene3d::from_frame(&frame, &self.layers));
             self.scene_ms = t.elapsed().as_secs_f64() * 1e3;
-            self.scene_id += 1;
             self.scene_layers = Some(self.layers);
         }
         self.frame = Some(frame);

@@ -5,7 +5,6 @@ use super::{DebugScreen, PLAY_FPS};
 use crate::gui::labelled;
 use crate::gui::panels::show_row;
 use geomvla_recorder::sim::Task;
-use geomvla_viewer::render3d::egui_view::view3d;
 
 impl DebugScreen {
     /// Draws the screen.
@@ -36,14 +35,7 @@ impl DebugScreen {
         egui::Panel::bottom("debug_timeline").show(ui, |ui| self.timeline_ui(ui));
         egui::CentralPanel::default().show(ui, |ui| {
             if self.frame.is_some() {
-                let size = ui.available_size();
-                view3d(
-                    ui,
-                    size,
-                    self.scene.clone(),
-                    self.scene_id,
-                    &mut self.camera,
-                );
+                self.view.show(ui);
             } else {
                 ui.centered_and_justified(|ui| {
                     ui.label("Run a simulated episode or open an episode to see it in 3D.");

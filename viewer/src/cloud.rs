@@ -9,8 +9,13 @@ use nalgebra::{Isometry3, Point3};
 use crate::debug_frame::{CameraFrame, PointCloud};
 
 /// Default pixel stride of the lifted cloud: every 3rd pixel in x and y, about 100 k points
-/// for three 640×480 cameras.
+/// for three 640×480 cameras (replay, run, eval, the Debug screen's episodes).
 pub const DEFAULT_CLOUD_STRIDE: usize = 3;
+/// The simulated station's cloud in the GUI (Collect and the Debug screen's rollouts): every
+/// 2nd pixel, drawn locally and never streamed.
+pub const SIM_GUI_CLOUD_STRIDE: usize = 2;
+/// The demo's `.rrd` cloud: every 6th pixel, to keep the file small.
+pub const DEMO_CLOUD_STRIDE: usize = 6;
 
 /// A camera frame from an RGB-D capture, its intrinsics and `T_world_cam`.
 pub fn camera_frame(
