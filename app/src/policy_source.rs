@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use candle_core::Device;
 use geomvla_model::checkpoint;
-use geomvla_viewer::policy_runner::PolicyRunner;
+use geomvla_viewer::runtime::runner::PolicyRunner;
 
 /// How the built-in policy is named where a checkpoint directory would be.
 pub const BUILTIN_POLICY: &str = "<built-in sim_stack_blocks>";

@@ -9,10 +9,10 @@
 use geomvla_app::policy_source::builtin_policy;
 use geomvla_model::checkpoint;
 use geomvla_recorder::sim::Task;
-use geomvla_viewer::closed_loop::{RunOptions, run_sim};
 use geomvla_viewer::episode_source::EpisodeSource;
-use geomvla_viewer::policy_runner::PolicyRunner;
-use geomvla_viewer::replay::{ReplayOptions, replay};
+use geomvla_viewer::runtime::closed_loop::{RunOptions, run_sim};
+use geomvla_viewer::runtime::replay::{ReplayOptions, replay};
+use geomvla_viewer::runtime::runner::PolicyRunner;
 
 /// Closed-loop successes of the built-in policy on stack_blocks layouts 1000–1004, as
 /// measured with `geomvla eval sim --episodes 20 --seed 1000` (0 of 20: the policy follows

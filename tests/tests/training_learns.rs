@@ -17,8 +17,8 @@ use geomvla_model::checkpoint::random_weights;
 use geomvla_model::config::GeomVlaConfig;
 use geomvla_model::train::{Sample, Stage, StatsUpdate, TrainOptions, Trainer, apply_stats};
 use geomvla_viewer::episode_source::EpisodeSource;
-use geomvla_viewer::policy_runner::PolicyRunner;
-use geomvla_viewer::replay::{ReplayOptions, replay};
+use geomvla_viewer::runtime::replay::{ReplayOptions, replay};
+use geomvla_viewer::runtime::runner::PolicyRunner;
 use geomvla_viewer::training_samples::{ActionSource, SampleOptions, TrackSource, episode_samples};
 
 mod train_common;

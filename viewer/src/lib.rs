@@ -8,19 +8,15 @@ pub use geomvla_recorder as recorder;
 
 pub mod action_error;
 pub mod calibration_overlay;
-pub mod closed_loop;
 pub mod cloud;
 pub mod debug_frame;
 pub mod episode_source;
 pub mod error;
-pub mod observation;
 pub mod palette;
-pub mod policy_runner;
 pub mod render3d;
-pub mod replay;
 pub mod rerun_log;
 pub mod robot_pose;
-
+pub mod runtime;
 pub mod training_samples;
 
 pub use error::ViewerError;

@@ -13,12 +13,12 @@ use geomvla_recorder::clock::Pacing;
 use geomvla_recorder::devices::robot::{Robot, SimRobot};
 use geomvla_recorder::sim::{SimWorld, Task};
 use geomvla_recorder::station::arm::{ArmError, JOINTS, JointLimits, JointState};
-use geomvla_viewer::closed_loop::{
+use geomvla_viewer::debug_frame::EePathStep;
+use geomvla_viewer::rerun_log::{FrameLogOptions, Logger, SinkSpec, blueprint, open_sink};
+use geomvla_viewer::runtime::closed_loop::{
     EpisodeOutcome, LoopRobot, RunOptions, SimFrames, joint_targets, run_episode, run_sim,
 };
-use geomvla_viewer::debug_frame::EePathStep;
-use geomvla_viewer::policy_runner::PolicyRunner;
-use geomvla_viewer::rerun_log::{FrameLogOptions, Logger, SinkSpec, blueprint, open_sink};
+use geomvla_viewer::runtime::runner::PolicyRunner;
 use nalgebra::Isometry3;
 
 #[test]

@@ -29,8 +29,10 @@ use geomvla_recorder::station::arm::{
     ARM_JOINTS, ArmError, FailSafeAction, JOINTS, JointLimits, JointState, START_POSE,
 };
 use geomvla_recorder::station::frame::RgbdFrame;
-use geomvla_viewer::closed_loop::{EpisodeOutcome, LiveFrames, LoopRobot, RunOptions, run_robot};
-use geomvla_viewer::policy_runner::PolicyRunner;
+use geomvla_viewer::runtime::closed_loop::{
+    EpisodeOutcome, LiveFrames, LoopRobot, RunOptions, run_robot,
+};
+use geomvla_viewer::runtime::runner::PolicyRunner;
 use nalgebra::Isometry3;
 
 const RIG_PATH: &str = concat!(

@@ -13,11 +13,11 @@ use std::time::Duration;
 use fixture::*;
 use geomvla_viewer::debug_frame::{DebugFrame, PolicyFrame};
 use geomvla_viewer::episode_source::EpisodeSource;
-use geomvla_viewer::policy_runner::PolicyRunner;
-use geomvla_viewer::replay::{ReplayOptions, ReplaySummary, replay};
 use geomvla_viewer::rerun_log::{
     FrameLogOptions, FrameLogger, Logger, SinkSpec, blueprint, open_sink, paths,
 };
+use geomvla_viewer::runtime::replay::{ReplayOptions, ReplaySummary, replay};
+use geomvla_viewer::runtime::runner::PolicyRunner;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use rerun::log::Chunk;
 

@@ -4,11 +4,11 @@ use anyhow::Result;
 use clap::Args;
 use geomvla_viewer::cloud::DEFAULT_CLOUD_STRIDE;
 use geomvla_viewer::episode_source::EpisodeSource;
-use geomvla_viewer::policy_runner::PolicyRunner;
-use geomvla_viewer::replay::{ReplayOptions, ReplaySummary, replay};
 use geomvla_viewer::rerun_log::{
     DEFAULT_QUEUE, FrameLogOptions, Logger, LoggerStats, SinkSpec, blueprint, open_sink,
 };
+use geomvla_viewer::runtime::replay::{ReplayOptions, ReplaySummary, replay};
+use geomvla_viewer::runtime::runner::PolicyRunner;
 use std::path::PathBuf;
 
 /// `geomvla replay` arguments.

@@ -7,12 +7,12 @@ use geomvla_recorder::devices::dynamixel::{DynamixelArm, RigConfig};
 use geomvla_recorder::devices::leader::keyboard::KeyboardSource;
 use geomvla_recorder::devices::robot::ArmRobot;
 use geomvla_recorder::sim::Task;
-use geomvla_viewer::closed_loop::{
-    EpisodeOutcome, LiveFrames, LoopRobot, RunOptions, run_robot, run_sim,
-};
 use geomvla_viewer::cloud::DEFAULT_CLOUD_STRIDE;
 use geomvla_viewer::rerun_log::{
     DEFAULT_QUEUE, FrameLogOptions, Logger, SinkSpec, blueprint, open_sink,
+};
+use geomvla_viewer::runtime::closed_loop::{
+    EpisodeOutcome, LiveFrames, LoopRobot, RunOptions, run_robot, run_sim,
 };
 use std::fmt::Write;
 use std::path::PathBuf;

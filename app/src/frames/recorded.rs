@@ -9,8 +9,8 @@ use geomvla_viewer::cloud::DEFAULT_CLOUD_STRIDE;
 use geomvla_viewer::debug_frame::DebugFrame;
 use geomvla_viewer::debug_frame::RECORDED_FUTURE_STEPS;
 use geomvla_viewer::episode_source::EpisodeSource;
-use geomvla_viewer::policy_runner::PolicyRunner;
 use geomvla_viewer::rerun_log::{FrameLogOptions, FrameLogger, SinkSpec, blueprint, open_sink};
+use geomvla_viewer::runtime::runner::PolicyRunner;
 
 use crate::frames::{Annotator, FrameSource};
 

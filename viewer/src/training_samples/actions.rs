@@ -11,7 +11,7 @@ use geomvla_recorder::station::leader_to_follower;
 
 use super::ActionSource;
 use crate::episode_source::EpisodeSource;
-use crate::observation::arm_proprio;
+use crate::runtime::policy_input::arm_proprio;
 
 /// One arm at one step: its proprioception and measured joint angles (waist … gripper).
 type ArmState = (ArmProprio, [f64; 7]);

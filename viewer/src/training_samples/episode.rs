@@ -17,7 +17,7 @@ use super::{SampleOptions, TrackSource, data_error, npz_tracks, sim_tracks};
 use crate::cloud::step_cameras;
 use crate::episode_source::EpisodeSource;
 use crate::error::ViewerError;
-use crate::observation::camera_views;
+use crate::runtime::policy_input::camera_views;
 
 /// The samples of the episode at `path` under `opts`, in frame order.
 ///

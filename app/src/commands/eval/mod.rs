@@ -11,13 +11,13 @@ use clap::{Args, Subcommand};
 use geomvla_model::policy::{Prediction, StepOptions};
 use geomvla_model::train::Sample;
 use geomvla_recorder::sim::Task;
-use geomvla_viewer::closed_loop::{EpisodeOutcome, RunOptions, run_sim};
 use geomvla_viewer::debug_frame::ActionError;
 use geomvla_viewer::episode_source::EpisodeSource;
-use geomvla_viewer::replay::{ReplayOptions, replay};
 use geomvla_viewer::rerun_log::{
     DEFAULT_QUEUE, FrameLogOptions, Logger, SinkSpec, blueprint, open_sink,
 };
+use geomvla_viewer::runtime::closed_loop::{EpisodeOutcome, RunOptions, run_sim};
+use geomvla_viewer::runtime::replay::{ReplayOptions, replay};
 use geomvla_viewer::training_samples::{ActionSource, TrackSource, session_episodes};
 use serde_json::{Value, json};
 

@@ -23,8 +23,8 @@ use geomvla_recorder::station::StationConfig;
 
 use crate::cloud::DEFAULT_CLOUD_STRIDE;
 use crate::error::ViewerError;
-use crate::policy_runner::PolicyRunner;
 use crate::rerun_log::Logger;
+use crate::runtime::runner::PolicyRunner;
 pub use ensemble::TemporalEnsemble;
 pub use episode::run_episode;
 use episode::{Keys, poll};

@@ -9,8 +9,8 @@ use crate::cloud::DEFAULT_CLOUD_STRIDE;
 use crate::debug_frame::{ActionError, StageTimings};
 use crate::episode_source::EpisodeSource;
 use crate::error::ViewerError;
-use crate::policy_runner::PolicyRunner;
 use crate::rerun_log::Logger;
+use crate::runtime::runner::PolicyRunner;
 
 /// How to replay.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -11,7 +11,7 @@ use geomvla_recorder::station::StationConfig;
 use crate::action_error::action_error;
 use crate::debug_frame::{DebugFrame, EePathStep, PolicyFrame, StageTimings};
 use crate::error::ViewerError;
-use crate::observation::observation;
+use crate::runtime::policy_input::observation;
 
 /// A GeomVLA checkpoint on the CPU.
 pub struct PolicyRunner {

@@ -15,9 +15,9 @@ use super::{EpisodeOutcome, LoopRobot, RunOptions, SimProgress, TemporalEnsemble
 use crate::cloud::lift_cloud;
 use crate::debug_frame::DebugFrame;
 use crate::error::ViewerError;
-use crate::policy_runner::PolicyRunner;
 use crate::rerun_log::Logger;
 use crate::robot_pose::pose_arm;
+use crate::runtime::runner::PolicyRunner;
 
 fn robot_err(e: impl std::fmt::Display) -> ViewerError {
     ViewerError::Robot(e.to_string())
