@@ -1,5 +1,6 @@
-//! The policy's input built from a debug frame: the checkpoint's views by name, each arm's
-//! end-effector pose and gripper openness.
+//! The policy's input: the checkpoint's views by name from the camera frames, each arm's
+//! end-effector pose and gripper openness from its joints, and the instruction. Built straight
+//! from what the cameras and the robot give ([`observation_from`]) or from a debug frame.
 
 use geomvla_model::observation::{ArmProprio, CameraView, Observation};
 use geomvla_recorder::station::{ArmConfig, StationConfig};
@@ -7,22 +8,38 @@ use geomvla_recorder::station::{ArmConfig, StationConfig};
 use crate::debug_frame::{CameraFrame, DebugFrame};
 use crate::robot_pose::gripper_open;
 
-/// The observation of `frame` for a model that expects `views` (in its order) and `arms`
-/// arms. Missing views or arms are an error listing what the frame has.
-pub fn observation(
-    frame: &DebugFrame,
+/// One arm's follower joints (waist … wrist_rotate, gripper joint) under its station name.
+#[derive(Clone, Copy, Debug)]
+pub struct ArmJoints<'a> {
+    pub name: &'a str,
+    pub joints: &'a [f64; 7],
+}
+
+/// What the policy is asked on: camera frames (placed in the world frame), the arms' joints
+/// and the instruction.
+#[derive(Clone, Copy, Debug)]
+pub struct PolicyInput<'a> {
+    pub cameras: &'a [CameraFrame],
+    pub arms: &'a [ArmJoints<'a>],
+    pub instruction: &'a str,
+}
+
+/// The observation of `input` for a model that expects `views` (in its order) and `arms`
+/// arms. Missing views or arms are an error listing what there is.
+pub fn observation_from(
+    input: PolicyInput<'_>,
     station: &StationConfig,
     views: &[String],
     arms: usize,
 ) -> Result<Observation, String> {
-    let views = camera_views(&frame.cameras, views)?;
-    if frame.arms.len() < arms {
+    let views = camera_views(input.cameras, views)?;
+    if input.arms.len() < arms {
         return Err(format!(
             "the model controls {arms} arm(s); this frame has {}",
-            frame.arms.len()
+            input.arms.len()
         ));
     }
-    let proprio = frame.arms[..arms]
+    let proprio = input.arms[..arms]
         .iter()
         .map(|a| {
             let cfg = station
@@ -30,14 +47,37 @@ pub fn observation(
                 .iter()
                 .find(|c| c.name == a.name)
                 .ok_or_else(|| format!("arm `{}` is not in station `{}`", a.name, station.name))?;
-            Ok(arm_proprio(cfg, &a.joints))
+            Ok(arm_proprio(cfg, a.joints))
         })
         .collect::<Result<Vec<_>, String>>()?;
     Ok(Observation {
         views,
         proprio,
-        instruction: frame.instruction.clone(),
+        instruction: input.instruction.to_string(),
     })
+}
+
+/// [`observation_from`] on what `frame` holds: its cameras, its arms' joints, its instruction.
+pub fn observation(
+    frame: &DebugFrame,
+    station: &StationConfig,
+    views: &[String],
+    arms: usize,
+) -> Result<Observation, String> {
+    let joints: Vec<ArmJoints> = frame
+        .arms
+        .iter()
+        .map(|a| ArmJoints {
+            name: &a.name,
+            joints: &a.joints,
+        })
+        .collect();
+    let input = PolicyInput {
+        cameras: &frame.cameras,
+        arms: &joints,
+        instruction: &frame.instruction,
+    };
+    observation_from(input, station, views, arms)
 }
 
 /// The model's camera views `views` (in that order) picked by name from `cameras`, depth in

@@ -5,13 +5,14 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 use geomvla_model::checkpoint::{self, Checkpoint};
+use geomvla_model::observation::Observation;
 use geomvla_model::policy::{Prediction, StepOptions};
 use geomvla_recorder::station::StationConfig;
 
+use super::policy_input::{PolicyInput, observation, observation_from};
 use crate::action_error::action_error;
 use crate::debug_frame::{DebugFrame, EePathStep, PolicyFrame, StageTimings};
 use crate::error::ViewerError;
-use crate::runtime::policy_input::observation;
 
 /// A GeomVLA checkpoint on the CPU.
 pub struct PolicyRunner {
@@ -75,15 +76,42 @@ impl PolicyRunner {
         seed: u64,
     ) -> Result<(Prediction, PolicyFrame), ViewerError> {
         let cfg = &self.checkpoint.config;
-        let policy_err = |message: String| ViewerError::Policy {
+        let obs = observation(frame, station, &cfg.views, cfg.action.arms)
+            .map_err(|m| self.policy_err(m))?;
+        self.query_observation(&obs, seed)
+    }
+
+    /// One policy query on camera frames and arm joints as the robot gives them (no debug
+    /// frame needed), with flow noise from `seed`.
+    pub fn query_input(
+        &self,
+        input: PolicyInput<'_>,
+        station: &StationConfig,
+        seed: u64,
+    ) -> Result<(Prediction, PolicyFrame), ViewerError> {
+        let cfg = &self.checkpoint.config;
+        let obs = observation_from(input, station, &cfg.views, cfg.action.arms)
+            .map_err(|m| self.policy_err(m))?;
+        self.query_observation(&obs, seed)
+    }
+
+    fn policy_err(&self, message: String) -> ViewerError {
+        ViewerError::Policy {
             checkpoint: self.checkpoint.dir.clone(),
             message,
-        };
-        let obs = observation(frame, station, &cfg.views, cfg.action.arms).map_err(policy_err)?;
+        }
+    }
+
+    fn query_observation(
+        &self,
+        obs: &Observation,
+        seed: u64,
+    ) -> Result<(Prediction, PolicyFrame), ViewerError> {
+        let policy_err = |message: String| self.policy_err(message);
         let prediction = self
             .checkpoint
             .model
-            .step_with(&obs, seed, self.options)
+            .step_with(obs, seed, self.options)
             .map_err(|e| policy_err(e.to_string()))?;
         let policy = self.policy_frame(&prediction);
         Ok((prediction, policy))

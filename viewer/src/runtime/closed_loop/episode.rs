@@ -13,10 +13,11 @@ use geomvla_recorder::station::arm::JointState;
 use super::targets::finite_targets;
 use super::{EpisodeOutcome, LoopRobot, RunOptions, SimProgress, TemporalEnsemble};
 use crate::cloud::lift_cloud;
-use crate::debug_frame::DebugFrame;
+use crate::debug_frame::{CameraFrame, DebugFrame};
 use crate::error::ViewerError;
 use crate::rerun_log::Logger;
 use crate::robot_pose::pose_arm;
+use crate::runtime::policy_input::{ArmJoints, PolicyInput};
 use crate::runtime::runner::PolicyRunner;
 
 fn robot_err(e: impl std::fmt::Display) -> ViewerError {
@@ -96,25 +97,35 @@ pub fn run_episode(
                 return Err(e);
             }
         };
-        let cloud = lift_cloud(&cameras, options.cloud_stride);
-        let mut frame = DebugFrame {
+        // The policy reads the camera frames as they came; the debug frame (and its lifted
+        // cloud) is built only for a logger, after the query.
+        let input = PolicyInput {
+            cameras: &cameras,
+            arms: &[ArmJoints {
+                name: &arm.name,
+                joints: &state.position,
+            }],
+            instruction,
+        };
+        let t = Instant::now();
+        let query = policy.query_input(input, station, seed ^ ((out.steps as u64) << 20));
+        let logged = |cameras: Vec<CameraFrame>| DebugFrame {
             frame: *frame_no,
             time_s: time(*frame_no),
             instruction: instruction.to_string(),
+            cloud: lift_cloud(&cameras, options.cloud_stride),
             cameras,
-            cloud,
             arms: vec![pose_arm(arm, &model, &state.position)],
             ..DebugFrame::default()
         };
-        let t = Instant::now();
-        let policy_frame = match policy.query(&frame, station, seed ^ ((out.steps as u64) << 20)) {
+        let policy_frame = match query {
             Ok((_, p)) => p,
             // An observation the policy cannot use (e.g. no view with valid depth) ends this
             // episode as a failure; the run goes on with the next one.
             Err(e @ ViewerError::Policy { .. }) => {
                 out.aborted = Some(e.to_string());
                 if let Some(l) = logger {
-                    l.submit(frame);
+                    l.submit(logged(cameras));
                 }
                 break;
             }
@@ -133,9 +144,11 @@ pub fn run_episode(
         if let Some(e) = ensemble.as_mut() {
             e.push(out.steps, chunk.clone());
         }
-        frame.prediction = Some(policy_frame);
         if let Some(l) = logger {
-            l.submit(frame);
+            l.submit(DebugFrame {
+                prediction: Some(policy_frame),
+                ..logged(cameras)
+            });
         }
         // The query's time is not the control loop's lateness: a fresh ticker per chunk.
         let mut ticker = Ticker::new(Clock::new(), hz, r.pacing);
