@@ -315,3 +315,89 @@ fn a_cycle_through_three_modules_and_a_use_group_is_found() {
     write("b/mod.rs", "pub mod x;\npub mod y;\n");
     assert_eq!(cycles(&import_graph(src)), vec![vec!["b/x", "b/y"]]);
 }
+
+/// The dependency names a `Cargo.toml` declares in `section` (`dependencies`, …), with `-` as
+/// `_` (the name code uses).
+fn declared(manifest: &str, section: &str) -> Vec<String> {
+    let mut inside = false;
+    let mut out = Vec::new();
+    for line in manifest.lines() {
+        let line = line.trim();
+        if line.starts_with('[') {
+            inside = line == format!("[{section}]");
+        } else if inside && let Some((name, _)) = line.split_once('=') {
+            // `name = "1"`, `name = { … }` or `name.workspace = true`.
+            let name = name.trim().split('.').next().unwrap_or_default();
+            if !name.is_empty() && !name.starts_with('#') {
+                out.push(name.replace('-', "_"));
+            }
+        }
+    }
+    out
+}
+
+/// The `.rs` files under `dirs`, with the modules they pull in from elsewhere by
+/// `#[path = "…"]` (a test fixture shared between crates), recursively.
+fn code_files(dirs: &[PathBuf]) -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    for d in dirs.iter().filter(|d| d.is_dir()) {
+        rust_files(d, &mut files);
+    }
+    let mut i = 0;
+    while i < files.len() {
+        let text = std::fs::read_to_string(&files[i]).unwrap_or_default();
+        let base = files[i].parent().expect("a file's folder").to_path_buf();
+        for (at, _) in text.match_indices("#[path = \"") {
+            let rest = &text[at + 10..];
+            let Some(end) = rest.find('"') else { continue };
+            let target = base.join(&rest[..end]);
+            let mut more = Vec::new();
+            match target.file_name().is_some_and(|n| n == "mod.rs") {
+                true => rust_files(target.parent().expect("mod.rs has a folder"), &mut more),
+                false => more.push(target),
+            }
+            for f in more {
+                if f.is_file() && !files.contains(&f) {
+                    files.push(f);
+                }
+            }
+        }
+        i += 1;
+    }
+    files
+}
+
+fn sources_mention(files: &[PathBuf], name: &str) -> bool {
+    files.iter().any(|f| {
+        let text = std::fs::read_to_string(f).unwrap_or_default();
+        text.match_indices(name).any(|(i, _)| {
+            let before = text[..i].chars().next_back();
+            let after = text[i + name.len()..].chars().next();
+            !before.is_some_and(is_ident) && !after.is_some_and(is_ident)
+        })
+    })
+}
+
+/// No crate declares a dependency its code does not name (what `cargo machete` checks).
+#[test]
+fn every_declared_dependency_is_used() {
+    let mut unused = Vec::new();
+    for krate in ["assets", "recorder", "model", "viewer", "app", "tests"] {
+        let dir = workspace().join(krate);
+        let manifest = std::fs::read_to_string(dir.join("Cargo.toml")).expect("Cargo.toml");
+        let lib = [dir.join("src")];
+        let all = ["src", "tests", "benches", "examples"].map(|d| dir.join(d));
+        for (section, dirs) in [("dependencies", &lib[..]), ("dev-dependencies", &all[..])] {
+            let files = code_files(dirs);
+            for name in declared(&manifest, section) {
+                if !sources_mention(&files, &name) {
+                    unused.push(format!("{krate}: [{section}] {name}"));
+                }
+            }
+        }
+    }
+    assert!(
+        unused.is_empty(),
+        "declared but never named in code: {unused:?}"
+    );
+}
