@@ -7,11 +7,11 @@
 //! tokens; the 3D action denoiser Euler-samples the action chunk. The trajectories shown to the
 //! user are fully denoised separately (`display_ms`).
 
+mod arbitrary_frame;
 mod condition;
 mod content_cache;
 mod error;
 mod feature_cache;
-mod frame;
 mod params;
 mod pixel_cache;
 mod prediction;
@@ -23,9 +23,9 @@ mod training;
 mod trajectory_cache;
 mod vlm;
 
+pub use arbitrary_frame::{arbitrary_frame, transform_observation};
 pub use error::PolicyError;
 pub use feature_cache::FeatureCache;
-pub use frame::{arbitrary_frame, transform_observation};
 pub use params::parameter_counts;
 pub use pixel_cache::PixelCache;
 pub use prediction::{ActionStep, Prediction, SceneToken, StepTimings, StepWarning};

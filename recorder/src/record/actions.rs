@@ -1,7 +1,7 @@
 //! What the control thread does on each [`LifecycleAction`]: prepare the scene, open an
 //! episode's writer, finish it in the background, discard it, or stop the session.
 
-use super::control::{ControlThread, Episodes};
+use super::control_thread::{ControlThread, Episodes};
 use super::{RecordError, RecorderStatus};
 use crate::episode::{EpisodeAttachment, EpisodeWriter};
 use crate::lifecycle::{Lifecycle, LifecycleAction};

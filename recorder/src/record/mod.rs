@@ -29,10 +29,10 @@ use crate::sim::Task;
 use crate::teleop::{ControlReport, TeleopError};
 
 mod actions;
-mod control;
+mod control_thread;
 mod recorder;
 mod threads;
-mod world;
+mod world_log;
 
 pub use recorder::Recorder;
 pub use threads::joined_camera;

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use crossbeam_channel::Sender;
 
-use super::control::ControlThread;
+use super::control_thread::ControlThread;
 use super::threads::{joined_camera, panic_text};
 use super::{RecordError, RecordOptions, RecorderStatus, SessionReport};
 use crate::clock::{Clock, Pacing};

@@ -5,8 +5,8 @@
 //! sources, loading policies, reading frames), what it builds from a frame (`scene`: the 3D
 //! scene and camera panels) and its drawing (`ui`).
 
-mod jobs;
-mod scene;
+mod loading;
+mod rebuild;
 mod ui;
 
 use super::panels::CameraPanel;

@@ -9,9 +9,9 @@
 //! step (`targets`), the progress of a simulated episode (`progress`), temporal ensembling
 //! ([`ensemble`]) and the camera frames ([`frames`]).
 
+pub mod camera_feed;
 pub mod ensemble;
 mod episode;
-pub mod frames;
 mod progress;
 mod targets;
 
@@ -25,10 +25,10 @@ use crate::cloud::DEFAULT_CLOUD_STRIDE;
 use crate::error::ViewerError;
 use crate::rerun_log::Logger;
 use crate::runtime::runner::PolicyRunner;
+pub use camera_feed::{CameraFeed, LiveFrames, SimFrames, camera_pose};
 pub use ensemble::TemporalEnsemble;
 pub use episode::run_episode;
 use episode::{Keys, poll};
-pub use frames::{CameraFeed, LiveFrames, SimFrames, camera_pose};
 pub use progress::SimProgress;
 pub use targets::joint_targets;
 

@@ -2,7 +2,7 @@
 //! bases in the station frame), the body poses, and the snapshot the simulated cameras render
 //! (in lockstep when the pacing is simulated).
 
-use super::control::ControlThread;
+use super::control_thread::ControlThread;
 use super::{BASE_FRAME, RecordError};
 use crate::devices::cameras::WorldSnapshot;
 use crate::episode::{BodyPose, Transform, arm_base_frame_id, camera_frame_id};
