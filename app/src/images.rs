@@ -1,7 +1,7 @@
 //! Writing camera frames as PNG files a person can look at.
 
 use anyhow::{Context, Result};
-use geomvla_recorder::sim::render::depth_colormap;
+use geomvla_recorder::sim::raster::depth_colormap;
 use geomvla_recorder::station::frame::RgbdFrame;
 use std::path::{Path, PathBuf};
 

@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use geomvla_recorder::sim::render::{Mesh, Rasterizer, RenderItem, RenderSettings, depth_colormap};
+use geomvla_recorder::sim::raster::{Mesh, Rasterizer, RenderItem, RenderSettings, depth_colormap};
 use geomvla_recorder::station::frame::RgbdFrame;
 use geomvla_recorder::station::pinhole::CameraIntrinsics;
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};

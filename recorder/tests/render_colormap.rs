@@ -3,7 +3,7 @@
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
 
-use geomvla_recorder::sim::render::{depth_colormap, turbo};
+use geomvla_recorder::sim::raster::{depth_colormap, turbo};
 
 #[test]
 fn endpoints_clamping_and_invalid_pixels() {

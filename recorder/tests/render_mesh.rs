@@ -5,7 +5,7 @@
 
 use std::collections::HashMap;
 
-use geomvla_recorder::sim::render::{Mesh, MeshError};
+use geomvla_recorder::sim::raster::{Mesh, MeshError};
 use nalgebra::{Point3, Vector3};
 
 /// Volume by the divergence theorem; positive only if every face is wound outward.

@@ -4,7 +4,7 @@
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
 
-use geomvla_recorder::sim::render::{Mesh, Rasterizer, RenderItem, RenderSettings};
+use geomvla_recorder::sim::raster::{Mesh, Rasterizer, RenderItem, RenderSettings};
 use geomvla_recorder::station::frame::RgbdFrame;
 use geomvla_recorder::station::pinhole::CameraIntrinsics;
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};

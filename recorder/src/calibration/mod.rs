@@ -19,7 +19,7 @@ use thiserror::Error;
 
 use crate::episode::{EpisodeError, EpisodeReader};
 use crate::sim::SimCameraError;
-use crate::sim::render::{Rasterizer, RenderError, RenderItem, RenderSettings};
+use crate::sim::raster::{Rasterizer, RenderError, RenderItem, RenderSettings};
 use crate::sim::station_cameras::{Part, follower_link_parts, table_part};
 use crate::station::StationConfig;
 use crate::station::arm::{ARM_JOINTS, JOINTS};

@@ -3,7 +3,7 @@
 pub mod expert;
 pub mod goals;
 pub mod objects;
-pub mod render;
+pub mod raster;
 pub mod rollout;
 pub mod settle;
 pub mod station_cameras;

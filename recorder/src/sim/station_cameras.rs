@@ -3,7 +3,7 @@
 
 use super::objects::ObjectShape;
 use super::world::{ARM_BODY_BASE, OBJECT_BODY_BASE, SimWorld, TABLE_BODY_ID};
-use crate::sim::render::{Mesh, MeshError, Rasterizer, RenderError, RenderItem, RenderSettings};
+use crate::sim::raster::{Mesh, MeshError, Rasterizer, RenderError, RenderItem, RenderSettings};
 use crate::station::frame::RgbdFrame;
 use crate::station::kinematics::Shape;
 use crate::station::{StationConfig, TableConfig};

@@ -2,7 +2,7 @@
 //! triangles in the world frame, one list per kind, built on the CPU.
 
 use crate::debug_frame::{DebugFrame, EePathStep};
-use geomvla_recorder::sim::render::{Mesh, turbo};
+use geomvla_recorder::sim::raster::{Mesh, turbo};
 use geomvla_recorder::station::kinematics::Shape;
 use nalgebra::{Isometry3, Point3, Vector3};
 

@@ -7,7 +7,7 @@ use super::gpu::Gpu;
 use super::offscreen::OffscreenRenderer;
 use super::scene::{Layers, Scene3d};
 use crate::debug_frame::{CameraFrame, DebugFrame};
-use geomvla_recorder::sim::render::depth_colormap;
+use geomvla_recorder::sim::raster::depth_colormap;
 use std::path::{Path, PathBuf};
 
 /// Size of the 3D snapshot images.

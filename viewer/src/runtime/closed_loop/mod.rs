@@ -7,7 +7,7 @@
 //! This file holds a run's settings and outcome and the runs of many episodes ([`run_sim`],
 //! [`run_robot`]); beside it are one episode's loop (`episode`), the joint targets of a chunk
 //! step (`targets`), the progress of a simulated episode (`progress`), temporal ensembling
-//! ([`ensemble`]) and the camera frames ([`frames`]).
+//! ([`ensemble`]) and the camera frames ([`camera_feed`]).
 
 pub mod camera_feed;
 pub mod ensemble;

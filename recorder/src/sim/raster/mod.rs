@@ -7,7 +7,7 @@
 //!
 //! ```
 //! use geomvla_recorder::station::pinhole::CameraIntrinsics;
-//! use geomvla_recorder::sim::render::{Mesh, Rasterizer, RenderItem};
+//! use geomvla_recorder::sim::raster::{Mesh, Rasterizer, RenderItem};
 //! use nalgebra::{Isometry3, Vector3};
 //!
 //! let cup = Mesh::cup(0.04, 0.1, 0.004, 32).unwrap();
@@ -38,9 +38,9 @@ mod colormap;
 mod fill;
 mod items;
 mod mesh;
-mod raster;
+mod rasterizer;
 
 pub use colormap::{depth_colormap, turbo};
 pub use items::{RenderError, RenderItem, RenderSettings};
 pub use mesh::{Bounds, Mesh, MeshError};
-pub use raster::Rasterizer;
+pub use rasterizer::Rasterizer;
