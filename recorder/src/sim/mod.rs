@@ -13,7 +13,7 @@ pub mod world;
 
 pub use expert::ScriptedExpert;
 pub use objects::{ObjectRole, ObjectShape, SimObject};
-pub use rollout::{RolloutOutcome, Tick, camera_due, run_scripted};
+pub use rollout::{RolloutOutcome, RolloutTick, camera_due, run_scripted};
 pub use station_cameras::{SimCameraError, StationCameras};
 pub use tasks::{Task, UnknownTask};
 pub use world::{BodyPose, SimWorld};

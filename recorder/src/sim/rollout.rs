@@ -21,7 +21,7 @@ pub struct RolloutOutcome {
 }
 
 /// One control tick as seen by a recorder: leader targets and the follower command sent.
-pub struct Tick<'a> {
+pub struct RolloutTick<'a> {
     pub world: &'a SimWorld,
     pub step: usize,
     pub leader: [f64; JOINTS],
@@ -35,7 +35,7 @@ pub fn run_scripted(
     task: Task,
     seed: u64,
     max_steps: usize,
-    mut on_tick: impl FnMut(&Tick),
+    mut on_tick: impl FnMut(&RolloutTick),
 ) -> RolloutOutcome {
     let mut world = SimWorld::new(station.clone(), task.layout(seed));
     let mut expert = ScriptedExpert::new(task, &world, 0);
@@ -49,7 +49,7 @@ pub fn run_scripted(
         world.command(0, &follower_command);
         world.step();
         steps += 1;
-        on_tick(&Tick {
+        on_tick(&RolloutTick {
             world: &world,
             step: steps,
             leader,
