@@ -67,30 +67,9 @@ fn bench(
         enc.encode_image(&px)?.sum_all()?.to_scalar::<f32>()?;
         let wall = t.elapsed();
         profile::enable(false);
-        print_profile(wall);
+        print!("{}", profile::report_table(wall));
     }
     Ok(())
-}
-
-/// The profile of one run beside its wall time.
-fn print_profile(wall: std::time::Duration) {
-    let rows = profile::report();
-    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
-    let counted: f64 = rows.iter().map(|r| ms(r.1)).sum();
-    println!("  profile of one run ({:.1} ms wall):", ms(wall));
-    for (kind, d, calls) in &rows {
-        println!(
-            "    {kind:30} {:9.1} ms {:5.1} %  {calls:5} calls",
-            ms(*d),
-            100.0 * ms(*d) / ms(wall)
-        );
-    }
-    let other = ms(wall) - counted;
-    println!(
-        "    {:30} {other:9.1} ms {:5.1} %",
-        "other (outside the kinds above)",
-        100.0 * other / ms(wall)
-    );
 }
 
 fn main() -> candle_core::Result<()> {

@@ -1,7 +1,8 @@
 //! `GeomVla::step` latency split into VLM / trajectory field / action policy (+ the display-only
 //! full trajectory denoising), for the tiny and real-world presets on random weights.
 //!
-//! Run: `cargo bench --profile dev -p geomvla-model --bench step`
+//! Run: `cargo bench --profile dev -p geomvla-model --bench step` (`-- --profile` adds the
+//! per-operation-kind profile of one step per preset: matmul, attention, layer norm, …).
 //! Env: `GEOMVLA_BENCH_PRESETS` (comma list, default `tiny,real_world`),
 //! `GEOMVLA_BENCH_RUNS` (timed runs per preset; default 10 for tiny, 2 for the others).
 //! Timed runs of the paper-size presets skip the display-only trajectory denoising (its cost
@@ -22,6 +23,7 @@ use geomvla_model::checkpoint::random_weights;
 use geomvla_model::config::GeomVlaConfig;
 use geomvla_model::observation::Observation;
 use geomvla_model::policy::{StepOptions, StepTimings, parameter_counts};
+use geomvla_model::profile;
 use nalgebra::Point3;
 use policy_common::{look_at, view};
 
@@ -64,6 +66,7 @@ fn main() {
     let presets =
         std::env::var("GEOMVLA_BENCH_PRESETS").unwrap_or_else(|_| "tiny,real_world".into());
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let profiled = std::env::args().any(|a| a == "--profile");
     println!("GeomVla::step on CPU ({threads} threads available), random weights");
     for preset in presets.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let cfg = GeomVlaConfig::preset(preset).expect("preset");
@@ -117,5 +120,14 @@ fn main() {
              policy step {:.1} ms | display denoising {:.1} ms | total {:.1} ms",
             m.vlm_ms, m.trajectory_ms, m.action_ms, policy, m.display_ms, m.total_ms
         );
+        if profiled {
+            profile::reset();
+            profile::enable(true);
+            let t = Instant::now();
+            model.step_with(&obs, 0, options).expect("step");
+            let wall = t.elapsed();
+            profile::enable(false);
+            print!("{}", profile::report_table(wall));
+        }
     }
 }

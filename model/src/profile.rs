@@ -1,6 +1,7 @@
 //! A per-operation-kind profile of the CPU forward pass: wall time and calls per kind
 //! (matmul, depthwise conv, layer norm, softmax, copies, …), off unless [`enable`]d, so the
-//! benchmarks can say where a step's time goes (`--bench florence2_vision -- --profile`).
+//! benchmarks can say where a step's time goes (`--bench florence2_vision -- --profile`,
+//! `--bench step -- --profile`).
 //!
 //! Kinds are timed at the call sites of the ops they name, exclusive of nested kinds; a run's
 //! time outside every kind is what [`report`]'s caller measures around it minus the sum.
@@ -39,6 +40,29 @@ pub fn report() -> Vec<(&'static str, Duration, u64)> {
         .unwrap_or_default();
     rows.sort_by_key(|r| std::cmp::Reverse(r.1));
     rows
+}
+
+/// [`report`] as a table beside the `wall` time of the run it covers, with the time outside
+/// every kind as its last row.
+pub fn report_table(wall: Duration) -> String {
+    let rows = report();
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    let counted: f64 = rows.iter().map(|r| ms(r.1)).sum();
+    let mut out = format!("  profile of one run ({:.1} ms wall):\n", ms(wall));
+    for (kind, d, calls) in &rows {
+        out += &format!(
+            "    {kind:30} {:9.1} ms {:5.1} %  {calls:5} calls\n",
+            ms(*d),
+            100.0 * ms(*d) / ms(wall)
+        );
+    }
+    let other = ms(wall) - counted;
+    out += &format!(
+        "    {:30} {other:9.1} ms {:5.1} %\n",
+        "other (outside the kinds above)",
+        100.0 * other / ms(wall)
+    );
+    out
 }
 
 /// Runs `f`, charging its time (less that of nested kinds) to `kind` when profiling is on.
