@@ -13,10 +13,13 @@ use geomvla_recorder::clock::Pacing;
 use geomvla_recorder::devices::robot::{Robot, SimRobot};
 use geomvla_recorder::sim::{SimWorld, Task};
 use geomvla_recorder::station::arm::{ArmError, JOINTS, JointLimits, JointState};
+use geomvla_viewer::cloud::step_cameras;
 use geomvla_viewer::debug_frame::EePathStep;
+use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::rerun_log::{FrameLogOptions, Logger, SinkSpec, blueprint, open_sink};
 use geomvla_viewer::runtime::closed_loop::{
-    EpisodeOutcome, LoopRobot, RunOptions, SimFrames, joint_targets, run_episode, run_sim,
+    CameraFeed, EpisodeOutcome, LoopRobot, RunOptions, SimFrames, joint_targets, run_episode,
+    run_sim,
 };
 use geomvla_viewer::runtime::runner::PolicyRunner;
 use nalgebra::Isometry3;
@@ -377,4 +380,36 @@ fn demonstrated_chunks_executed_in_closed_loop_succeed() {
         successes += usize::from(task.success(&world));
     }
     assert_eq!(successes, seeds.len());
+}
+
+/// The simulated closed loop shows a policy the images an episode stores: at the first step
+/// of a recorded layout its camera frames are the recording's, colour byte for byte (through
+/// the writer's JPEG codec) and depth exactly. The raw renders are not.
+#[test]
+fn the_closed_loop_sees_the_cameras_as_an_episode_records_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let episode = record_episode(dir.path(), 0.3);
+    let source = EpisodeSource::open(&episode).unwrap();
+    let recorded = step_cameras(source.step(0)).unwrap();
+    // The fixture records layout seed 3.
+    let mut robot = SimRobot::new(source.station().clone(), Task::StackBlocks, 3);
+    let state = robot.read().unwrap();
+    assert_eq!(state.position, source.step(0).arms[0].follower.position);
+    let seen = SimFrames::default().frames(&robot, &state).unwrap();
+    let raw = SimFrames::raw().frames(&robot, &state).unwrap();
+    assert_eq!(seen.len(), recorded.len());
+    for ((r, s), w) in recorded.iter().zip(&seen).zip(&raw) {
+        assert_eq!(r.name, s.name);
+        assert!(
+            r.rgb == s.rgb,
+            "{}: colour differs from the recording",
+            r.name
+        );
+        assert!(r.depth_mm == s.depth_mm, "{}: depth differs", r.name);
+        assert!(
+            r.rgb != w.rgb,
+            "{}: the raw render is already the recording",
+            r.name
+        );
+    }
 }

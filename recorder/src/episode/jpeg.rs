@@ -1,6 +1,10 @@
 //! JPEG encoding of colour images: the one encoder behind the episode files'
 //! `foxglove.CompressedImage` messages and the Rerun stream's camera images.
 
+/// The JPEG quality the episode writer stores colour images at by default
+/// ([`super::WriterOptions`]).
+pub const RECORDED_JPEG_QUALITY: u8 = 90;
+
 /// RGB8 pixels of `camera` (`width × height`) as JPEG with the given quality (1–100), 4:2:0
 /// chroma subsampling (the `jpeg-encoder` crate, AVX2 where the CPU has it).
 pub fn encode_jpeg(
@@ -20,4 +24,21 @@ pub fn encode_jpeg(
         .encode(rgb, w, h, jpeg_encoder::ColorType::Rgb)
         .map_err(|e| format!("JPEG encoding of {camera}: {e}"))?;
     Ok(data)
+}
+
+/// `rgb` as an episode stores and reads it back: encoded by [`encode_jpeg`] at `quality`,
+/// decoded by the episode reader's decoder. A simulated camera's frames pass through this so
+/// a policy sees in closed loop the same JPEG artefacts it was trained on.
+pub fn jpeg_round_trip(
+    camera: &str,
+    rgb: &[u8],
+    width: u32,
+    height: u32,
+    quality: u8,
+) -> Result<Vec<u8>, String> {
+    let data = encode_jpeg(camera, rgb, width, height, quality)?;
+    let img = image::load_from_memory_with_format(&data, image::ImageFormat::Jpeg)
+        .map_err(|e| format!("JPEG decoding of {camera}: {e}"))?
+        .to_rgb8();
+    Ok(img.into_raw())
 }

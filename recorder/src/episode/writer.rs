@@ -46,7 +46,7 @@ pub struct WriterOptions {
 impl Default for WriterOptions {
     fn default() -> Self {
         Self {
-            jpeg_quality: 90,
+            jpeg_quality: super::jpeg::RECORDED_JPEG_QUALITY,
             queue_capacity: 64,
             encoder_threads: 2,
             chunk_interval: Duration::from_millis(500),

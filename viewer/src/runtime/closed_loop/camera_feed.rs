@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use geomvla_recorder::devices::cameras::Camera;
 use geomvla_recorder::devices::robot::Robot;
+use geomvla_recorder::episode::jpeg::{RECORDED_JPEG_QUALITY, jpeg_round_trip};
 use geomvla_recorder::sim::StationCameras;
 use geomvla_recorder::station::StationConfig;
 use geomvla_recorder::station::arm::JointState;
@@ -54,10 +55,33 @@ pub fn camera_pose(
     })
 }
 
-/// The simulated station's cameras, rendered on demand from the robot's world.
-#[derive(Default)]
+/// The simulated station's cameras, rendered on demand from the robot's world. Colour passes
+/// through the episode writer's JPEG codec at [`RECORDED_JPEG_QUALITY`] by default, so a
+/// policy trained on recorded episodes sees the images it was trained on (a policy trained on
+/// them moved its chunk's endpoint by centimetres between a raw render and the same render
+/// as recorded).
 pub struct SimFrames {
     cams: Option<StationCameras>,
+    jpeg_quality: Option<u8>,
+}
+
+impl Default for SimFrames {
+    fn default() -> Self {
+        Self {
+            cams: None,
+            jpeg_quality: Some(RECORDED_JPEG_QUALITY),
+        }
+    }
+}
+
+impl SimFrames {
+    /// The renders as they are, without the JPEG round trip.
+    pub fn raw() -> Self {
+        Self {
+            cams: None,
+            jpeg_quality: None,
+        }
+    }
 }
 
 impl CameraFeed for SimFrames {
@@ -80,7 +104,11 @@ impl CameraFeed for SimFrames {
             .iter()
             .enumerate()
             .map(|(c, cfg)| {
-                let f = cams.render(world, c).map_err(sim)?;
+                let mut f = cams.render(world, c).map_err(sim)?;
+                if let Some(q) = self.jpeg_quality {
+                    f.color = jpeg_round_trip(&f.camera, &f.color, f.width, f.height, q)
+                        .map_err(ViewerError::Sim)?;
+                }
                 Ok(camera_frame(&f, cfg.intrinsics, world.camera_pose(c)))
             })
             .collect()
