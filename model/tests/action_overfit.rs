@@ -69,6 +69,7 @@ fn overfitting_one_chunk_learns_every_step() {
         proprio_noise_m: 0.0,
         frozen_vision_stages: 0,
         frozen_trajectory: false,
+        feature_noise: 0.0,
     };
     let mut trainer = Trainer::new(cfg, &init, options, false, &Device::Cpu).unwrap();
     let samples = [sample];

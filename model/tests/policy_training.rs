@@ -295,3 +295,39 @@ fn a_frozen_trajectory_denoiser_is_kept_per_observation_and_gets_no_gradient() {
     assert_eq!(cached.trajectory_cache_len(), 3);
     assert_eq!(rerun.trajectory_cache_len(), 0);
 }
+
+/// Feature noise is a training-only regulariser: it changes the action loss (the same way
+/// for the same seed, another way for another), leaves it as it was at 0, and never reaches
+/// a policy step.
+#[test]
+fn feature_noise_changes_the_action_loss_per_seed_and_never_the_step() {
+    let cfg = GeomVlaConfig::preset("tiny").unwrap();
+    let vm = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    let plain = GeomVla::new(&cfg, vb).unwrap();
+    let noisy = plain.clone().with_feature_noise(0.5);
+    let off = plain.clone().with_feature_noise(0.0);
+    let obs = tiny_observation();
+    let target = straight_chunk(
+        obs.proprio[0].ee_pose_base,
+        cfg.action.horizon,
+        [0.01, 0.0, 0.0],
+        |_| true,
+    );
+    let loss = |m: &GeomVla, seed| {
+        m.action_loss(&obs, &target, seed)
+            .unwrap()
+            .total
+            .to_scalar::<f32>()
+            .unwrap()
+    };
+    assert_eq!(loss(&off, 1), loss(&plain, 1));
+    assert_ne!(loss(&noisy, 1), loss(&plain, 1));
+    assert_eq!(loss(&noisy, 1), loss(&noisy, 1));
+    assert_ne!(
+        loss(&noisy, 2) - loss(&plain, 2),
+        loss(&noisy, 1) - loss(&plain, 1)
+    );
+    let chunk = |m: &GeomVla| m.step(&obs, 5).unwrap().actions;
+    assert_eq!(chunk(&noisy), chunk(&plain));
+}

@@ -74,6 +74,7 @@ fn options(stage: Stage, steps: usize) -> TrainOptions {
         proprio_noise_m: 0.005,
         frozen_vision_stages: 0,
         frozen_trajectory: false,
+        feature_noise: 0.0,
     }
 }
 

@@ -83,6 +83,7 @@ fn stage_two_on_one_episode_learns_its_actions() {
         proprio_noise_m: 0.0,
         frozen_vision_stages: 0,
         frozen_trajectory: false,
+        feature_noise: 0.0,
     };
     let mut trainer = Trainer::new(cfg, &init, options, false, &Device::Cpu).unwrap();
     let before = mean_loss(&trainer, &samples);

@@ -12,6 +12,7 @@ mod condition;
 mod content_cache;
 mod error;
 mod feature_cache;
+mod feature_noise;
 mod params;
 mod pixel_cache;
 mod prediction;
@@ -76,6 +77,9 @@ pub struct GeomVla {
     /// kept per observation by `trajectory_cache` when the VLM is frozen too.
     frozen_trajectory: bool,
     trajectory_cache: Option<Arc<TrajectoryCache<TrajectoryStage>>>,
+    /// Training only: relative standard deviation of the noise on the action denoiser's scene
+    /// tokens in [`GeomVla::action_loss`] (0: none).
+    feature_noise: f64,
 }
 
 /// Seeded standard-normal tensor (f32) drawn from `rng` in row-major order.
@@ -145,6 +149,7 @@ impl GeomVla {
             feature_cache: None,
             frozen_trajectory: false,
             trajectory_cache: None,
+            feature_noise: 0.0,
         })
     }
 
@@ -183,6 +188,15 @@ impl GeomVla {
     pub fn with_frozen_trajectory(mut self, frozen: bool) -> Self {
         self.frozen_trajectory = frozen;
         self.trajectory_cache = frozen.then(|| Arc::new(TrajectoryCache::default()));
+        self
+    }
+
+    /// Training only: [`GeomVla::action_loss`] adds Gaussian noise to the scene tokens the
+    /// action denoiser reads, `sigma` times each token's standard deviation over its channels,
+    /// drawn from the sample's seed on a stream of its own. 0 (the default): none. Inference
+    /// ([`GeomVla::step`]) never adds it.
+    pub fn with_feature_noise(mut self, sigma: f64) -> Self {
+        self.feature_noise = sigma;
         self
     }
 

@@ -8,6 +8,7 @@ use nalgebra::Isometry3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use super::feature_noise::feature_noise;
 use super::{GeomVla, PolicyError, StepTimings, arbitrary_frame, normal, transform_observation};
 use crate::action::{ActionConditioning, ActionLoss};
 use crate::config::Ablation;
@@ -80,8 +81,9 @@ impl GeomVla {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut timings = StepTimings::default();
         let c = self.condition(&obs, &mut rng, &mut timings)?;
+        let scene = feature_noise(&c.scene_mot, self.feature_noise, seed)?;
         let actx = self.action.prepare(ActionConditioning {
-            scene: &c.scene_mot,
+            scene: &scene,
             scene_positions: &c.scene_positions,
             scene_valid: Some(&c.scene_valid),
             language: &c.language,
@@ -118,7 +120,7 @@ impl GeomVla {
                 .velocity(&noise, &Tensor::zeros(1, DType::F32, dev)?, &actx)?;
             let first = self.one_step_action(first, &actx)?;
             let jctx = joint.prepare(JointConditioning {
-                scene: &c.scene_mot,
+                scene: &scene,
                 scene_positions: &c.scene_positions,
                 scene_valid: Some(&c.scene_valid),
                 language: &c.language,

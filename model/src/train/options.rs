@@ -95,6 +95,13 @@ pub struct TrainOptions {
     /// denoiser train. `false` (the default): the paper's stage two.
     #[serde(default)]
     pub frozen_trajectory: bool,
+    /// Stage two only: Gaussian noise of this standard deviation, relative to each scene
+    /// token's own spread over its channels, added to the scene tokens the action denoiser
+    /// reads, drawn afresh every step (`GeomVla::with_feature_noise`). It keeps the policy
+    /// from keying its chunk on feature details a camera's noise or JPEG changes. 0 (the
+    /// default): none.
+    #[serde(default)]
+    pub feature_noise: f64,
 }
 
 impl TrainOptions {
@@ -123,6 +130,12 @@ impl TrainOptions {
             return Err(TrainError::Options(format!(
                 "proprioception noise {} m must be zero or positive",
                 self.proprio_noise_m
+            )));
+        }
+        if !(self.feature_noise.is_finite() && self.feature_noise >= 0.0) {
+            return Err(TrainError::Options(format!(
+                "feature noise {} must be zero or positive",
+                self.feature_noise
             )));
         }
         if self.frozen_trajectory && self.stage == Stage::Trajectory {
@@ -161,6 +174,7 @@ mod tests {
             proprio_noise_m: 0.0,
             frozen_vision_stages,
             frozen_trajectory: false,
+            feature_noise: 0.0,
         }
     }
 

@@ -83,7 +83,8 @@ impl Trainer {
             VarBuilder::from_varmap(&varmap, candle_core::DType::F32, device),
         )?
         .with_frozen_vlm(options.freeze_vlm)
-        .with_frozen_trajectory(options.frozen_trajectory);
+        .with_frozen_trajectory(options.frozen_trajectory)
+        .with_feature_noise(options.feature_noise);
         // A frozen VLM's tokens are kept whole, so its resized pixels are needed only once;
         // with fixed first DaViT stages their output is kept instead; a VLM trained whole
         // re-encodes every step from the kept pixels.

@@ -119,6 +119,11 @@ pub struct TrainArgs {
     /// recorded, so the policy learns to steer back to the demonstration
     #[arg(long, default_value_t = 0.0)]
     pub proprio_noise: f64,
+    /// Stage two: Gaussian noise on the scene tokens the action denoiser reads, as a fraction
+    /// of each token's spread over its channels, drawn afresh every step, so the chunk cannot
+    /// hang on feature details that camera noise or JPEG change
+    #[arg(long, default_value_t = 0.0)]
+    pub feature_noise: f64,
     #[arg(long, default_value_t = 0.01)]
     pub weight_decay: f64,
     /// Global gradient-norm bound (0: off).

@@ -133,6 +133,7 @@ pub fn run(args: TrainArgs) -> Result<String> {
             proprio_noise_m: args.proprio_noise,
             frozen_vision_stages: args.vlm_frozen_stages,
             frozen_trajectory,
+            feature_noise: args.feature_noise,
         };
         let weights = weights.load(&cfg)?;
         let trainer = Trainer::new(cfg, &weights, options, pretrained_vlm, &device)?;
