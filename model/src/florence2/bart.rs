@@ -8,7 +8,7 @@ use candle_nn::{Embedding, Init, Linear, VarBuilder, linear};
 use super::config::BartEncoderConfig;
 use super::linear_flat;
 use crate::layers::{
-    LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention, split_heads,
+    LayerNorm, gelu_erf, layer_norm, merge_heads, scaled_dot_product_attention, split_heads,
 };
 
 /// BART's learned positions are stored with two extra leading rows.
@@ -57,7 +57,7 @@ impl EncoderLayer {
         let attn = scaled_dot_product_attention(&q, &k, &v, bias, (hd as f64).powf(-0.5))?;
         let x = (x + linear_flat(&self.out_proj, &merge_heads(&attn)?)?)?;
         let x = self.self_attn_layer_norm.forward(&x)?;
-        let ffn = linear_flat(&self.fc2, &linear_flat(&self.fc1, &x)?.gelu_erf()?)?;
+        let ffn = linear_flat(&self.fc2, &gelu_erf(&linear_flat(&self.fc1, &x)?)?)?;
         self.final_layer_norm.forward(&(x + ffn)?)
     }
 }

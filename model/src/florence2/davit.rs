@@ -12,7 +12,7 @@ use super::config::DavitConfig;
 use super::conv_embed::conv2d_channel_last;
 use super::depthwise::DepthwiseConv;
 use super::linear_flat;
-use crate::layers::{LayerNorm, layer_norm, merge_heads, scaled_dot_product_attention};
+use crate::layers::{LayerNorm, gelu_erf, layer_norm, merge_heads, scaled_dot_product_attention};
 use crate::profile::time;
 
 /// Profile kind of the layout copies (padding, window partition and merge, head splits).
@@ -37,7 +37,7 @@ impl Mlp {
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let hidden = linear_flat(&self.fc1, x)?;
-        let hidden = time("gelu", || hidden.gelu_erf())?;
+        let hidden = time("gelu", || gelu_erf(&hidden))?;
         linear_flat(&self.fc2, &hidden)
     }
 }
