@@ -5,13 +5,15 @@
 //! `microsoft/Florence-2-*` checkpoints (`convs.{i}.proj`, `blocks.{i}.{j}.spatial_block
 //! .window_attn.fn.qkv`, …). Every op here has a backward pass in candle 0.11.
 
-use candle_core::{Module, Result, Tensor};
+use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 
 use super::config::DavitConfig;
 use super::conv_embed::conv2d_channel_last;
 use super::depthwise::DepthwiseConv;
 use super::linear_flat;
+use super::window_attention::fused_window_attention;
+use crate::layers::fast_path::untracked_f32_cpu;
 use crate::layers::{LayerNorm, gelu_erf, layer_norm, merge_heads, scaled_dot_product_attention};
 use crate::profile::time;
 
@@ -63,8 +65,33 @@ impl WindowAttention {
         })
     }
 
-    /// `(B, H, W, C)` → `(B, H, W, C)`.
+    /// `(B, H, W, C)` → `(B, H, W, C)`: the fused kernel where nothing needs a gradient,
+    /// the composed ops otherwise.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if untracked_f32_cpu(&[x, self.qkv.weight(), self.proj.weight()]) {
+            self.forward_fused(x)
+        } else {
+            self.forward_composed(x)
+        }
+    }
+
+    /// `qkv` on the unpadded grid, then [`fused_window_attention`] and the projection.
+    fn forward_fused(&self, x: &Tensor) -> Result<Tensor> {
+        let c3 = 3 * x.dim(3)?;
+        let bias = match self.qkv.bias() {
+            Some(b) => b.clone(),
+            None => Tensor::zeros(c3, DType::F32, x.device())?,
+        };
+        let qkv = linear_flat(&self.qkv, x)?;
+        let out = time("window attention", || {
+            fused_window_attention(&qkv, &bias, self.window, self.heads)
+        })?;
+        linear_flat(&self.proj, &out)
+    }
+
+    /// Pad, partition into windows, attend per window and head, merge (what the reference
+    /// does; differentiable).
+    fn forward_composed(&self, x: &Tensor) -> Result<Tensor> {
         let (b, h, w, c) = x.dims4()?;
         let ws = self.window;
         let pad_b = (ws - h % ws) % ws;
@@ -379,6 +406,50 @@ mod tests {
         let grads = out.sqr()?.sum_all()?.backward()?;
         let g = grads.get(x.as_tensor()).expect("input gradient");
         assert!(g.abs()?.sum_all()?.to_scalar::<f32>()? > 1e-4);
+        Ok(())
+    }
+
+    /// The fused kernel gives the composed path's output on grids the window does not divide
+    /// (padded tokens attend as the reference's zero-padded ones do), over two images and
+    /// several heads, with and without a `qkv` bias.
+    #[test]
+    fn the_fused_window_attention_matches_the_composed_ops() -> Result<()> {
+        let dev = Device::Cpu;
+        for (h, w, window, heads, bias) in
+            [(9, 11, 4, 3, true), (7, 7, 7, 2, true), (5, 6, 3, 1, false)]
+        {
+            let c = 6 * heads;
+            let weights = |rows: usize, cols: usize, seed: f64| {
+                Tensor::arange(0f32, (rows * cols) as f32, &dev)?
+                    .reshape((rows, cols))?
+                    .affine(0.37, seed)?
+                    .sin()?
+                    .affine(0.4, 0.0)
+            };
+            let qkv_b = bias
+                .then(|| weights(1, 3 * c, 0.3))
+                .transpose()?
+                .map(|b| b.squeeze(0))
+                .transpose()?;
+            let attn = WindowAttention {
+                qkv: Linear::new(weights(3 * c, c, 0.1)?, qkv_b),
+                proj: Linear::new(weights(c, c, 0.7)?, Some(weights(1, c, 0.9)?.squeeze(0)?)),
+                heads,
+                window,
+            };
+            let x = Tensor::randn(0f32, 1.0, (2, h, w, c), &dev)?;
+            let want = attn.forward_composed(&x)?;
+            let got = attn.forward_fused(&x)?;
+            let err = (&got - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(
+                err < 1e-5,
+                "{h}×{w}, window {window}, {heads} heads: {err:e}"
+            );
+            // A tracked input takes the composed path.
+            let v = Var::from_tensor(&x)?;
+            let g = attn.forward(v.as_tensor())?.sum_all()?.backward()?;
+            assert!(g.get(v.as_tensor()).is_some());
+        }
         Ok(())
     }
 }

@@ -34,6 +34,7 @@ mod depthwise;
 mod preprocess;
 mod projector;
 mod weights;
+mod window_attention;
 
 use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
