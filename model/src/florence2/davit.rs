@@ -8,6 +8,7 @@
 use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 
+use super::channel_attention::fused_channel_attention;
 use super::config::DavitConfig;
 use super::conv_embed::conv2d_channel_last;
 use super::depthwise::DepthwiseConv;
@@ -148,8 +149,22 @@ impl ChannelAttention {
         })
     }
 
-    /// `(B, N, C)` → `(B, N, C)`.
+    /// `(B, N, C)` → `(B, N, C)`: the fused kernel where nothing needs a gradient, the
+    /// composed ops otherwise.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if untracked_f32_cpu(&[x, self.qkv.weight(), self.proj.weight()]) {
+            let qkv = linear_flat(&self.qkv, x)?;
+            let out = time("channel attention", || {
+                fused_channel_attention(&qkv, self.groups)
+            })?;
+            linear_flat(&self.proj, &out)
+        } else {
+            self.forward_composed(x)
+        }
+    }
+
+    /// Permute to `(3, B, G, C/G, N)`, attend, permute back (differentiable).
+    fn forward_composed(&self, x: &Tensor) -> Result<Tensor> {
         let (b, n, c) = x.dims3()?;
         let g = self.groups;
         // (3, B, G, C/G, N): channels are the "tokens", spatial positions the features.
@@ -446,6 +461,39 @@ mod tests {
                 "{h}×{w}, window {window}, {heads} heads: {err:e}"
             );
             // A tracked input takes the composed path.
+            let v = Var::from_tensor(&x)?;
+            let g = attn.forward(v.as_tensor())?.sum_all()?.backward()?;
+            assert!(g.get(v.as_tensor()).is_some());
+        }
+        Ok(())
+    }
+
+    /// The fused channel attention gives the composed path's output over two images, with
+    /// one and several groups.
+    #[test]
+    fn the_fused_channel_attention_matches_the_composed_ops() -> Result<()> {
+        let dev = Device::Cpu;
+        for (n, c, groups) in [(13, 12, 3), (20, 8, 1), (49, 32, 4)] {
+            let w = |rows: usize, cols: usize, seed: f64| {
+                Tensor::arange(0f32, (rows * cols) as f32, &dev)?
+                    .reshape((rows, cols))?
+                    .affine(0.29, seed)?
+                    .cos()?
+                    .affine(0.3, 0.0)
+            };
+            let attn = ChannelAttention {
+                qkv: Linear::new(w(3 * c, c, 0.2)?, Some(w(1, 3 * c, 0.5)?.squeeze(0)?)),
+                proj: Linear::new(w(c, c, 0.4)?, None),
+                groups,
+            };
+            let x = Tensor::randn(0f32, 1.0, (2, n, c), &dev)?;
+            let want = attn.forward_composed(&x)?;
+            let got = attn.forward(&x)?;
+            let err = (&got - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(
+                err < 1e-5,
+                "{n} tokens, {c} channels, {groups} groups: {err:e}"
+            );
             let v = Var::from_tensor(&x)?;
             let g = attn.forward(v.as_tensor())?.sum_all()?.backward()?;
             assert!(g.get(v.as_tensor()).is_some());

@@ -27,6 +27,7 @@
 //! ```
 
 mod bart;
+mod channel_attention;
 mod config;
 mod conv_embed;
 mod davit;

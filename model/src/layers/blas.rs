@@ -107,6 +107,94 @@ fn sgemm_t(
     Ok(())
 }
 
+/// A row-major matrix inside a slice: `rows × cols` from `offset`, rows `ld` apart.
+#[derive(Clone, Copy, Debug)]
+pub struct Strided {
+    pub offset: usize,
+    pub rows: usize,
+    pub cols: usize,
+    pub ld: usize,
+}
+
+impl Strided {
+    /// Whether every element lies inside a slice of `len` (and `ld` covers a row).
+    fn fits(&self, len: usize) -> bool {
+        self.ld >= self.cols.max(1)
+            && (self.rows == 0
+                || self.cols == 0
+                || self
+                    .offset
+                    .checked_add((self.rows - 1) * self.ld + self.cols)
+                    .is_some_and(|end| end <= len))
+    }
+}
+
+/// `out = alpha · op(a) · op(b) + beta · out` on matrices inside slices ([`Strided`]; `op` the
+/// transpose where asked, so `a` is stored `m×k` or `k×m`, `b` `k×n` or `n×k`, `out` `m×n`).
+/// Lets a kernel multiply sub-blocks of a larger tensor (one head's or group's channels)
+/// without copying them out.
+#[allow(clippy::too_many_arguments)]
+pub fn sgemm_strided(
+    a: &[f32],
+    am: Strided,
+    a_transposed: bool,
+    b: &[f32],
+    bm: Strided,
+    b_transposed: bool,
+    out: &mut [f32],
+    om: Strided,
+    alpha: f32,
+    beta: f32,
+) -> Result<()> {
+    let (m, k) = if a_transposed {
+        (am.cols, am.rows)
+    } else {
+        (am.rows, am.cols)
+    };
+    let (kb, n) = if b_transposed {
+        (bm.cols, bm.rows)
+    } else {
+        (bm.rows, bm.cols)
+    };
+    if k != kb || om.rows != m || om.cols != n {
+        candle_core::bail!("blas: ({m}×{k}) · ({kb}×{n}) into {}×{}", om.rows, om.cols)
+    }
+    if !(am.fits(a.len()) && bm.fits(b.len()) && om.fits(out.len())) {
+        candle_core::bail!("blas: a strided operand runs past its buffer")
+    }
+    if m == 0 || n == 0 {
+        return Ok(());
+    }
+    let dim = |v: usize| {
+        c_int::try_from(v)
+            .map_err(|_| candle_core::Error::Msg(format!("blas: dimension {v} too large")))
+    };
+    // SAFETY: each operand's elements (offset + r·ld + c for r < rows, c < cols) lie inside
+    // its slice (`fits`, checked above), and sgemm reads exactly those of `a` and `b` and
+    // writes exactly those of `out` for these dimensions, transpositions and leading
+    // dimensions; `out` is a unique borrow, so nothing else touches it while sgemm writes.
+    // With k = 0 sgemm only scales `out` by beta.
+    unsafe {
+        cblas_sgemm(
+            ROW_MAJOR,
+            if a_transposed { TRANS } else { NO_TRANS },
+            if b_transposed { TRANS } else { NO_TRANS },
+            dim(m)?,
+            dim(n)?,
+            dim(k)?,
+            alpha,
+            a.as_ptr().add(am.offset),
+            dim(am.ld)?,
+            b.as_ptr().add(bm.offset),
+            dim(bm.ld)?,
+            beta,
+            out.as_mut_ptr().add(om.offset),
+            dim(om.ld)?,
+        )
+    }
+    Ok(())
+}
+
 /// The contiguous f32 data of a CPU storage and its 2-D shape.
 fn matrix<'a>(s: &'a CpuStorage, l: &Layout) -> Result<(&'a [f32], usize, usize)> {
     let (r, c) = l.shape().dims2()?;
@@ -447,6 +535,72 @@ mod tests {
         let x = Tensor::randn(0f32, 1.0, (2, 4), &dev)?;
         let grads = linear(&x, w.as_tensor(), None)?.sum_all()?.backward()?;
         assert!(grads.get(w.as_tensor()).is_some());
+        Ok(())
+    }
+
+    /// A product of sub-blocks read in place equals the product of the copied-out blocks,
+    /// transposed or not; an operand that runs past its buffer is refused before sgemm runs.
+    #[test]
+    fn strided_products_read_sub_blocks_in_place_and_refuse_overruns() -> Result<()> {
+        // A 5×9 buffer; a = rows 1..5, cols 2..5 (4×3), b = rows 0..3, cols 6..8 (3×2) stored
+        // at ld 9.
+        let buf: Vec<f32> = (0..45).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
+        let at = |r: usize, c: usize| buf[r * 9 + c];
+        let a = Strided {
+            offset: 9 + 2,
+            rows: 4,
+            cols: 3,
+            ld: 9,
+        };
+        let b = Strided {
+            offset: 6,
+            rows: 3,
+            cols: 2,
+            ld: 9,
+        };
+        let mut out = vec![1f32; 4 * 2];
+        let om = Strided {
+            offset: 0,
+            rows: 4,
+            cols: 2,
+            ld: 2,
+        };
+        sgemm_strided(&buf, a, false, &buf, b, false, &mut out, om, 2.0, 0.5)?;
+        for i in 0..4 {
+            for j in 0..2 {
+                let dot: f32 = (0..3).map(|k| at(1 + i, 2 + k) * at(k, 6 + j)).sum();
+                assert_eq!(out[i * 2 + j], 2.0 * dot + 0.5);
+            }
+        }
+        // aᵀ (3×4) · a (4×3).
+        let mut gram = vec![0f32; 9];
+        let gm = Strided {
+            offset: 0,
+            rows: 3,
+            cols: 3,
+            ld: 3,
+        };
+        sgemm_strided(&buf, a, true, &buf, a, false, &mut gram, gm, 1.0, 0.0)?;
+        for i in 0..3 {
+            for j in 0..3 {
+                let dot: f32 = (0..4).map(|k| at(1 + k, 2 + i) * at(1 + k, 2 + j)).sum();
+                assert_eq!(gram[i * 3 + j], dot);
+            }
+        }
+        let past = Strided {
+            offset: 9 + 2,
+            rows: 5,
+            cols: 3,
+            ld: 9,
+        };
+        let mut five = vec![0f32; 10];
+        let fm = Strided {
+            offset: 0,
+            rows: 5,
+            cols: 2,
+            ld: 2,
+        };
+        assert!(sgemm_strided(&buf, past, false, &buf, b, false, &mut five, fm, 1.0, 0.0).is_err());
         Ok(())
     }
 }
