@@ -71,12 +71,14 @@ impl CustomOp2 for FusedWindowAttention {
     }
 }
 
-/// A task's reusable buffers: one window's tokens of one head, and a score row.
+/// A task's reusable buffers: one window's queries, keys, values and outputs, one head's keys
+/// transposed, and a score row.
 struct Scratch {
     q: Vec<f32>,
     k: Vec<f32>,
     v: Vec<f32>,
     o: Vec<f32>,
+    kt: Vec<f32>,
     p: Vec<f32>,
 }
 
@@ -87,6 +89,7 @@ impl Scratch {
             k: vec![0.0; n * c],
             v: vec![0.0; n * c],
             o: vec![0.0; n * c],
+            kt: vec![0.0; n * c],
             p: vec![0.0; n],
         }
     }
@@ -123,26 +126,33 @@ impl FusedWindowAttention {
         }
         for head in 0..self.heads {
             let ch = head * hd..(head + 1) * hd;
-            for i in 0..n {
-                let qi = &s.q[i * c..][ch.clone()];
-                let mut max = f32::NEG_INFINITY;
-                for j in 0..n {
-                    let kj = &s.k[j * c..][ch.clone()];
-                    let dot: f32 = qi.iter().zip(kj).map(|(a, b)| a * b).sum();
-                    let score = dot * scale;
-                    s.p[j] = score;
-                    max = max.max(score);
+            // This head's keys transposed, (hd, n): a query's scores are then axpys over the
+            // keys, which vectorise, where dot products of length hd would not.
+            for j in 0..n {
+                for (d, &v) in s.k[j * c..][ch.clone()].iter().enumerate() {
+                    s.kt[d * n + j] = v;
                 }
+            }
+            for i in 0..n {
+                let p = &mut s.p[..n];
+                p.fill(0.0);
+                for (d, &qd) in s.q[i * c..][ch.clone()].iter().enumerate() {
+                    let qd = qd * scale;
+                    for (p, &k) in p.iter_mut().zip(&s.kt[d * n..(d + 1) * n]) {
+                        *p += qd * k;
+                    }
+                }
+                let max = p.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
                 let mut sum = 0f32;
-                for p in &mut s.p[..n] {
+                for p in p.iter_mut() {
                     *p = (*p - max).exp();
                     sum += *p;
                 }
                 let inv = 1.0 / sum;
                 let oi = &mut s.o[i * c..][ch.clone()];
                 oi.fill(0.0);
-                for j in 0..n {
-                    let pj = s.p[j] * inv;
+                for (j, &pj) in s.p[..n].iter().enumerate() {
+                    let pj = pj * inv;
                     for (o, v) in oi.iter_mut().zip(&s.v[j * c..][ch.clone()]) {
                         *o += pj * v;
                     }
