@@ -51,24 +51,18 @@ mod tests {
         let diff = (&noisy - tokens.as_tensor()).unwrap().squeeze(0).unwrap();
         let x = tokens.as_tensor().squeeze(0).unwrap();
         let centred = x.broadcast_sub(&x.mean_keepdim(1).unwrap()).unwrap();
-        let spread: Vec<f32> = centred
-            .sqr()
-            .unwrap()
-            .mean(1)
-            .unwrap()
-            .sqrt()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
-        let noise: Vec<f32> = diff
-            .sqr()
-            .unwrap()
-            .mean(1)
-            .unwrap()
-            .sqrt()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
+        // Per token, the root mean square over its channels.
+        let rms = |t: &Tensor| -> Vec<f32> {
+            t.sqr()
+                .unwrap()
+                .mean(1)
+                .unwrap()
+                .sqrt()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        };
+        let (spread, noise) = (rms(&centred), rms(&diff));
         for k in 0..n {
             let ratio = noise[k] / spread[k];
             assert!(
