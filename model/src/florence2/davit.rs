@@ -3,7 +3,8 @@
 //!
 //! Tokens stay channel-last, `(B, H, W, C)`, between blocks. Weight names follow the original
 //! `microsoft/Florence-2-*` checkpoints (`convs.{i}.proj`, `blocks.{i}.{j}.spatial_block
-//! .window_attn.fn.qkv`, …). Every op here has a backward pass in candle 0.11.
+//! .window_attn.fn.qkv`, …). Every op here has a backward pass in candle 0.11, except the
+//! fused attention kernels, which run only where nothing tracks a gradient.
 
 use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
@@ -17,6 +18,15 @@ use super::window_attention::fused_window_attention;
 use crate::layers::fast_path::untracked_f32_cpu;
 use crate::layers::{LayerNorm, gelu_erf, layer_norm, merge_heads, scaled_dot_product_attention};
 use crate::profile::time;
+
+/// Whether `x` and both layers' weights and biases track no gradient (f32 on the CPU): the
+/// fused attention kernels, which have no backward pass, may run.
+fn untracked(x: &Tensor, qkv: &Linear, proj: &Linear) -> bool {
+    let mut ts = vec![x, qkv.weight(), proj.weight()];
+    ts.extend(qkv.bias());
+    ts.extend(proj.bias());
+    untracked_f32_cpu(&ts)
+}
 
 /// Profile kind of the layout copies (padding, window partition and merge, head splits).
 const COPIES: &str = "copies (pad, windows, heads)";
@@ -69,7 +79,7 @@ impl WindowAttention {
     /// `(B, H, W, C)` → `(B, H, W, C)`: the fused kernel where nothing needs a gradient,
     /// the composed ops otherwise.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if untracked_f32_cpu(&[x, self.qkv.weight(), self.proj.weight()]) {
+        if untracked(x, &self.qkv, &self.proj) {
             self.forward_fused(x)
         } else {
             self.forward_composed(x)
@@ -152,7 +162,7 @@ impl ChannelAttention {
     /// `(B, N, C)` → `(B, N, C)`: the fused kernel where nothing needs a gradient, the
     /// composed ops otherwise.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if untracked_f32_cpu(&[x, self.qkv.weight(), self.proj.weight()]) {
+        if untracked(x, &self.qkv, &self.proj) {
             let qkv = linear_flat(&self.qkv, x)?;
             let out = time("channel attention", || {
                 fused_channel_attention(&qkv, self.groups)
