@@ -27,8 +27,9 @@ pub fn encode_jpeg(
 }
 
 /// `rgb` as an episode stores and reads it back: encoded by [`encode_jpeg`] at `quality`,
-/// decoded by the episode reader's decoder. A simulated camera's frames pass through this so
-/// a policy sees in closed loop the same JPEG artefacts it was trained on.
+/// decoded by the episode reader's decoder ([`super::messages::decode_rgb8`]). A simulated
+/// camera's frames pass through this so a policy sees in closed loop the same JPEG artefacts
+/// it was trained on.
 pub fn jpeg_round_trip(
     camera: &str,
     rgb: &[u8],
@@ -37,8 +38,7 @@ pub fn jpeg_round_trip(
     quality: u8,
 ) -> Result<Vec<u8>, String> {
     let data = encode_jpeg(camera, rgb, width, height, quality)?;
-    let img = image::load_from_memory_with_format(&data, image::ImageFormat::Jpeg)
-        .map_err(|e| format!("JPEG decoding of {camera}: {e}"))?
-        .to_rgb8();
-    Ok(img.into_raw())
+    let (_, _, pixels) = super::messages::decode_rgb8(&data)
+        .map_err(|e| format!("JPEG decoding of {camera}: {e}"))?;
+    Ok(pixels)
 }

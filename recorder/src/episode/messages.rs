@@ -265,9 +265,12 @@ pub fn jpeg_msg(
 
 /// Decodes a compressed image (JPEG or PNG) to RGB8 pixels with its size.
 pub fn decode_color(msg: &foxglove::CompressedImage) -> Result<(u32, u32, Vec<u8>), String> {
-    let img = image::load_from_memory(&msg.data)
-        .map_err(|e| format!("{} image does not decode: {e}", msg.format))?
-        .to_rgb8();
+    decode_rgb8(&msg.data).map_err(|e| format!("{} image does not decode: {e}", msg.format))
+}
+
+/// The episode reader's image decoder: JPEG or PNG bytes to RGB8 pixels with their size.
+pub fn decode_rgb8(data: &[u8]) -> Result<(u32, u32, Vec<u8>), image::ImageError> {
+    let img = image::load_from_memory(data)?.to_rgb8();
     Ok((img.width(), img.height(), img.into_raw()))
 }
 
