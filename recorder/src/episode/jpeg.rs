@@ -1,5 +1,6 @@
 //! JPEG encoding of colour images: the one encoder behind the episode files'
-//! `foxglove.CompressedImage` messages and the Rerun stream's camera images.
+//! `foxglove.CompressedImage` messages and the Rerun stream's camera images, and the one
+//! decoder the episode reader reads them back with.
 
 /// The JPEG quality the episode writer stores colour images at by default
 /// ([`super::WriterOptions`]).
@@ -27,7 +28,7 @@ pub fn encode_jpeg(
 }
 
 /// `rgb` as an episode stores and reads it back: encoded by [`encode_jpeg`] at `quality`,
-/// decoded by the episode reader's decoder ([`super::messages::decode_rgb8`]). A simulated
+/// decoded by the episode reader's decoder ([`decode_rgb8`]). A simulated
 /// camera's frames pass through this so a policy sees in closed loop the same JPEG artefacts
 /// it was trained on.
 pub fn jpeg_round_trip(
@@ -38,7 +39,13 @@ pub fn jpeg_round_trip(
     quality: u8,
 ) -> Result<Vec<u8>, String> {
     let data = encode_jpeg(camera, rgb, width, height, quality)?;
-    let (_, _, pixels) = super::messages::decode_rgb8(&data)
-        .map_err(|e| format!("JPEG decoding of {camera}: {e}"))?;
+    let (_, _, pixels) =
+        decode_rgb8(&data).map_err(|e| format!("JPEG decoding of {camera}: {e}"))?;
     Ok(pixels)
+}
+
+/// The episode reader's image decoder: JPEG (or PNG) bytes to RGB8 pixels with their size.
+pub fn decode_rgb8(data: &[u8]) -> Result<(u32, u32, Vec<u8>), image::ImageError> {
+    let img = image::load_from_memory(data)?.to_rgb8();
+    Ok((img.width(), img.height(), img.into_raw()))
 }

@@ -3,7 +3,7 @@
 use nalgebra::Isometry3;
 use prost::bytes::Bytes;
 
-use super::jpeg::encode_jpeg;
+use super::jpeg::{decode_rgb8, encode_jpeg};
 use super::schema::{foxglove, geomvla, pose_from_foxglove, pose_to_foxglove, timestamp};
 use crate::station::arm::{JOINT_NAMES, JOINTS, JointState};
 use crate::station::pinhole::CameraIntrinsics;
@@ -266,12 +266,6 @@ pub fn jpeg_msg(
 /// Decodes a compressed image (JPEG or PNG) to RGB8 pixels with its size.
 pub fn decode_color(msg: &foxglove::CompressedImage) -> Result<(u32, u32, Vec<u8>), String> {
     decode_rgb8(&msg.data).map_err(|e| format!("{} image does not decode: {e}", msg.format))
-}
-
-/// The episode reader's image decoder: JPEG or PNG bytes to RGB8 pixels with their size.
-pub fn decode_rgb8(data: &[u8]) -> Result<(u32, u32, Vec<u8>), image::ImageError> {
-    let img = image::load_from_memory(data)?.to_rgb8();
-    Ok((img.width(), img.height(), img.into_raw()))
 }
 
 /// u16 pixels as a `foxglove.RawImage` with the given encoding (little-endian, packed rows).
