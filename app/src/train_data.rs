@@ -27,6 +27,7 @@ pub fn sample_options(
         frame_stride,
         tracks,
         actions,
+        patch_grid: Some(cfg.florence2.patch_grid()),
     }
 }
 

@@ -471,7 +471,11 @@ fn assemble(
         ))
     })?;
     let read = read.lock().expect("read lock");
-    let unused: Vec<&String> = names.difference(&read).collect();
+    // The semantic stage's classifier is saved with its checkpoint; the policy never reads it.
+    let unused: Vec<&String> = names
+        .difference(&read)
+        .filter(|n| !n.starts_with("semantic."))
+        .collect();
     if let Some(first) = unused.first() {
         return Err(weights_err(format!(
             "{} tensor(s) are not part of the `{preset}` configuration in {CONFIG_FILE}, e.g. {first}",

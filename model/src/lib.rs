@@ -16,5 +16,6 @@ pub mod policy;
 pub mod profile;
 pub mod rope3d;
 pub mod rotation;
+pub mod semantic;
 pub mod train;
 pub mod trajectory;

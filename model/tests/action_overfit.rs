@@ -51,6 +51,7 @@ fn overfitting_one_chunk_learns_every_step() {
             joints: vec![joints.clone()],
         },
         tracks: None,
+        patch_labels: None,
     };
     let (_, init) = random_weights(&cfg, 5, &Device::Cpu).unwrap();
     let options = TrainOptions {

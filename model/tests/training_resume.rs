@@ -1,5 +1,6 @@
 //! Training checkpoints resume exactly: N steps, a save, a resume and N more steps give the
-//! same weights and AdamW moments as 2N steps in one run (both stages), and a saved
+//! same weights and AdamW moments as 2N steps in one run (both stages and the semantic
+//! stage), and a saved
 //! checkpoint loads as a trained policy; and any number of worker threads gives the weights of
 //! one.
 
@@ -14,7 +15,9 @@ use std::sync::atomic::AtomicBool;
 use candle_core::{Device, Tensor};
 use geomvla_model::checkpoint::{self, random_weights};
 use geomvla_model::config::GeomVlaConfig;
+use geomvla_model::observation::Observation;
 use geomvla_model::policy::ActionTarget;
+use geomvla_model::semantic::{PatchClass, PatchLabels, cell_fractions};
 use geomvla_model::train::{METRICS_FILE, Sample, SampleOrigin, Stage, TrainOptions, Trainer};
 use geomvla_model::trajectory::TrackTarget;
 use nalgebra::Translation3;
@@ -50,10 +53,37 @@ fn samples(cfg: &GeomVlaConfig) -> Vec<Sample> {
                         .collect(),
                     mask: (0..n * h).map(|j| (j % 5 != 0) as u8 as f32).collect(),
                 }),
+                patch_labels: Some(patch_labels(&obs, cfg.florence2.patch_grid(), i)),
                 observation: obs,
             }
         })
         .collect()
+}
+
+/// Synthetic semantic targets: table below the horizon, a block whose place depends on `i`.
+fn patch_labels(obs: &Observation, grid: usize, i: usize) -> PatchLabels {
+    let views = obs
+        .views
+        .iter()
+        .map(|v| {
+            let (w, h) = (v.width as usize, v.height as usize);
+            let classes: Vec<u8> = (0..w * h)
+                .map(|p| {
+                    let (x, y) = (p % w, p / w);
+                    if y < h / 3 {
+                        PatchClass::Nothing
+                    } else if (x / 8 + i) % 4 == 0 && y > h / 2 {
+                        PatchClass::Object(0)
+                    } else {
+                        PatchClass::Table
+                    }
+                    .index() as u8
+                })
+                .collect();
+            cell_fractions(&classes, w, h, grid)
+        })
+        .collect();
+    PatchLabels { grid, views }
 }
 
 fn options(stage: Stage, steps: usize) -> TrainOptions {
@@ -98,7 +128,7 @@ fn n_steps_and_a_resume_equal_2n_steps_in_one_run() {
     let (_, init) = random_weights(&cfg, 3, &Device::Cpu).unwrap();
     let stop = AtomicBool::new(false);
     let prov = BTreeMap::new();
-    for stage in [Stage::Trajectory, Stage::Policy] {
+    for stage in [Stage::Trajectory, Stage::Policy, Stage::Semantic] {
         let dir = tempfile::tempdir().unwrap();
         // 2N = 4 steps in one run.
         let mut one =
@@ -131,8 +161,14 @@ fn n_steps_and_a_resume_equal_2n_steps_in_one_run() {
                     a != b
                 })
         };
-        assert!(moved("trajectory."), "{stage:?}");
+        assert_eq!(moved("trajectory."), stage != Stage::Semantic, "{stage:?}");
         assert_eq!(moved("action."), stage == Stage::Policy, "{stage:?}");
+        assert!(moved("florence2."), "{stage:?}");
+        assert_eq!(
+            after.keys().any(|k| k.starts_with("semantic.")),
+            stage == Stage::Semantic,
+            "{stage:?}"
+        );
         // The metrics of the resumed run hold every step once.
         let csv = std::fs::read_to_string(split.join(METRICS_FILE)).unwrap();
         let steps: Vec<&str> = csv
@@ -159,7 +195,7 @@ fn worker_threads_give_the_same_weights_as_one() {
     let cfg = GeomVlaConfig::preset("tiny").unwrap();
     let data = samples(&cfg);
     let (_, init) = random_weights(&cfg, 5, &Device::Cpu).unwrap();
-    for stage in [Stage::Trajectory, Stage::Policy] {
+    for stage in [Stage::Trajectory, Stage::Policy, Stage::Semantic] {
         let run = |workers: usize| {
             let mut t = Trainer::new(cfg.clone(), &init, options(stage, 3), false, &Device::Cpu)
                 .unwrap()

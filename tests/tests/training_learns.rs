@@ -3,7 +3,8 @@
 //! of one recorded simulator episode, lowers its action loss at least 10× and replays that
 //! episode within 10 mm of what the demonstrator did, under half the error of holding still.
 //! (A policy that ignores its observation cannot: the chunk of a model that learned only the
-//! average motion is further from the demonstration than not moving at all.)
+//! average motion is further from the demonstration than not moving at all.) And the semantic
+//! stage teaches Florence-2's tokens which patches show the block.
 
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
@@ -15,6 +16,7 @@ use candle_core::Device;
 use geomvla_model::action::ActionMode;
 use geomvla_model::checkpoint::random_weights;
 use geomvla_model::config::GeomVlaConfig;
+use geomvla_model::semantic::{PatchClass, SEMANTIC_CLASSES, SemanticHead};
 use geomvla_model::train::{Sample, Stage, StatsUpdate, TrainOptions, Trainer, apply_stats};
 use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::runtime::replay::{ReplayOptions, replay};
@@ -25,6 +27,26 @@ mod train_common;
 
 /// Steps of the seeded run.
 const STEPS: usize = 800;
+
+/// `cfg`'s views and chunk, every `frame_stride`-th frame, the follower's actions, no tracks.
+fn sample_options(
+    cfg: &GeomVlaConfig,
+    frame_stride: usize,
+    patch_grid: Option<usize>,
+) -> SampleOptions {
+    SampleOptions {
+        views: cfg.views.clone(),
+        arms: 1,
+        action_horizon: cfg.action.horizon,
+        anchor_grid: cfg.trajectory.anchor_grid,
+        track_horizon: cfg.trajectory.horizon,
+        track_stride: 3,
+        frame_stride,
+        tracks: TrackSource::None,
+        actions: ActionSource::Follower,
+        patch_grid,
+    }
+}
 
 fn mean_loss(trainer: &Trainer, samples: &[Sample]) -> f64 {
     samples
@@ -52,17 +74,7 @@ fn stage_two_on_one_episode_learns_its_actions() {
     let mut cfg = GeomVlaConfig::preset("tiny").unwrap();
     cfg.action = GeomVlaConfig::preset("sim").unwrap().action;
     assert_eq!(cfg.action.mode, ActionMode::CurrentRelative);
-    let opts = SampleOptions {
-        views: cfg.views.clone(),
-        arms: 1,
-        action_horizon: cfg.action.horizon,
-        anchor_grid: cfg.trajectory.anchor_grid,
-        track_horizon: cfg.trajectory.horizon,
-        track_stride: 3,
-        frame_stride: 1,
-        tracks: TrackSource::None,
-        actions: ActionSource::Follower,
-    };
+    let opts = sample_options(&cfg, 1, None);
     let samples = episode_samples(&episode, &opts).unwrap();
     assert!(samples.len() > 40, "{} samples", samples.len());
     apply_stats(&mut cfg, &samples, StatsUpdate::All);
@@ -127,4 +139,97 @@ fn stage_two_on_one_episode_learns_its_actions() {
     eprintln!("{said}");
     assert!(e.translation_m < 0.010, "{said}");
     assert!(e.translation_m < 0.5 * still.translation_m, "{said}");
+}
+
+/// The semantic stage teaches Florence-2's patch tokens where the block is: after a seeded run
+/// on one episode's body-id labels, the classifier gives the red block's class several times
+/// the probability in the cells that show it than in those that do not (the zero-initialised
+/// head starts at the same probability everywhere), and its cross-entropy halves.
+#[test]
+fn the_semantic_stage_learns_which_patches_show_the_block() {
+    let dir = tempfile::tempdir().unwrap();
+    let episode = train_common::record_small_episode(dir.path(), 2);
+    let cfg = GeomVlaConfig::preset("tiny").unwrap();
+    let grid = cfg.florence2.patch_grid();
+    let opts = sample_options(&cfg, 2, Some(grid));
+    let samples = episode_samples(&episode, &opts).unwrap();
+    let (_, init) = random_weights(&cfg, 0, &Device::Cpu).unwrap();
+    let options = TrainOptions {
+        stage: Stage::Semantic,
+        steps: 150,
+        batch_size: 2,
+        grad_accum: 1,
+        lr: 5e-3,
+        warmup: 10,
+        lr_floor: 0.1,
+        weight_decay: 0.0,
+        clip_norm: 1.0,
+        seed: 0,
+        checkpoint_every: 0,
+        freeze_vlm: false,
+        proprio_noise_m: 0.0,
+        frozen_vision_stages: 0,
+        frozen_trajectory: false,
+        feature_noise: 0.0,
+    };
+    let mut trainer = Trainer::new(cfg.clone(), &init, options, false, &Device::Cpu).unwrap();
+    // (cross-entropy, P(red block) in cells showing it, P(red block) elsewhere), over the episode.
+    let measure = |trainer: &Trainer| {
+        let w = trainer.tensors();
+        let head = SemanticHead::from_tensors(
+            w["semantic.weight"].clone(),
+            w["semantic.bias"].clone(),
+            cfg.florence2.hidden_size(),
+        )
+        .unwrap();
+        let (mut ce, mut on, mut off) = (0.0, Vec::new(), Vec::new());
+        for s in &samples {
+            let labels = s.patch_labels.as_ref().unwrap();
+            let l = trainer
+                .model()
+                .semantic_loss(&s.observation, labels, &head)
+                .unwrap();
+            ce += l.total.to_scalar::<f32>().unwrap() as f64 / samples.len() as f64;
+            let logits = trainer
+                .model()
+                .semantic_logits(&s.observation, &head)
+                .unwrap();
+            let logits = logits.to_vec3::<f32>().unwrap();
+            for (v, target) in labels.views.iter().enumerate() {
+                let target = target.as_ref().unwrap();
+                for (cell, l) in logits[v].iter().enumerate() {
+                    let shown = target[cell * SEMANTIC_CLASSES + PatchClass::Object(0).index()];
+                    let z: f64 = l.iter().map(|&x| (x as f64).exp()).sum();
+                    let red = (l[PatchClass::Object(0).index()] as f64).exp() / z;
+                    if shown > 0.05 {
+                        on.push(red);
+                    } else if shown == 0.0 {
+                        off.push(red);
+                    }
+                }
+            }
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        assert!(!on.is_empty(), "no cell shows the block");
+        (ce, mean(&on), mean(&off))
+    };
+    let before = measure(&trainer);
+    trainer
+        .run(
+            &samples,
+            &dir.path().join("semantic"),
+            &BTreeMap::new(),
+            &AtomicBool::new(false),
+            |_| {},
+        )
+        .unwrap();
+    let after = measure(&trainer);
+    let said = format!(
+        "cross-entropy {:.3} → {:.3}; P(red block) where shown / elsewhere {:.3}/{:.3} → {:.3}/{:.3}",
+        before.0, after.0, before.1, before.2, after.1, after.2
+    );
+    eprintln!("{said}");
+    assert!((before.1 - before.2).abs() < 1e-6, "{said}");
+    assert!(after.0 * 2.0 <= before.0, "{said}");
+    assert!(after.1 >= 3.0 * after.2, "{said}");
 }

@@ -1,6 +1,7 @@
 //! The tracks of training samples: simulator tracks follow the recorded body poses, masks drop
 //! what cannot be tracked, and SpatialTrackerV2 pseudo-labels land in the base frame (bad
-//! label files are named).
+//! label files are named); and the patch labels the semantic stage learns from, read from the
+//! same body-id images.
 
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
@@ -12,10 +13,11 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use fixture::*;
-use geomvla_model::lifting::lift_anchors;
+use geomvla_model::lifting::{lift_anchors, project};
 use geomvla_model::observation::CameraView;
+use geomvla_model::semantic::{PatchClass, SEMANTIC_CLASSES};
 use geomvla_recorder::sim::BodyPose;
-use geomvla_recorder::sim::world::TABLE_BODY_ID;
+use geomvla_recorder::sim::world::{OBJECT_BODY_BASE, TABLE_BODY_ID};
 use geomvla_recorder::station::CameraMount;
 use geomvla_recorder::station::frame::BODY_NONE;
 use geomvla_viewer::training_samples::npz_tracks::{label_path, read_labels, tracker_tracks};
@@ -305,4 +307,71 @@ fn episode_pseudo_labels_are_mapped_with_the_front_camera() {
     std::fs::remove_file(label_path(dir.path(), episode(), frames[1])).unwrap();
     let e = episode_samples(episode(), &opts).unwrap_err().to_string();
     assert!(e.contains("frame_000025_result.npz"), "{e}");
+}
+
+/// Patch labels count each cell of every view's body-id image (object pixels summed over the
+/// cells equal those in the image), and the red block's recorded pose projects into a front
+/// cell that the labels say shows it.
+#[test]
+fn patch_labels_count_the_body_id_images_and_find_the_block() {
+    let grid = 8;
+    let k = SEMANTIC_CLASSES;
+    let opts = SampleOptions {
+        patch_grid: Some(grid),
+        ..options(TrackSource::None)
+    };
+    let samples = episode_samples(episode(), &opts).unwrap();
+    let rec = recorded();
+    let red = OBJECT_BODY_BASE;
+    for sample in [&samples[0], &samples[samples.len() / 2]] {
+        let t = sample.origin.frame;
+        let labels = sample.patch_labels.as_ref().unwrap();
+        assert_eq!((labels.grid, labels.views.len()), (grid, 3));
+        for (view, fractions) in sample.observation.views.iter().zip(&labels.views) {
+            let f = fractions.as_ref().unwrap();
+            assert_eq!(f.len(), grid * grid * k);
+            let frame = &rec.steps[rec.front[t]]
+                .frames
+                .iter()
+                .find(|f| f.frame.camera == view.name)
+                .unwrap()
+                .frame;
+            let (w, h) = (frame.width as usize, frame.height as usize);
+            assert_eq!((w % grid, h % grid), (0, 0), "cells of equal area");
+            let area = (w / grid * h / grid) as f64;
+            for (class, is) in [
+                (
+                    PatchClass::Object(0),
+                    Box::new(|id: u16| id == red) as Box<dyn Fn(u16) -> bool>,
+                ),
+                (PatchClass::Table, Box::new(|id| id == TABLE_BODY_ID)),
+                (PatchClass::Nothing, Box::new(|id| id == BODY_NONE)),
+            ] {
+                let pixels = frame.body_id.iter().filter(|&&id| is(id)).count() as f64;
+                let counted: f64 = (0..grid * grid)
+                    .map(|c| f[c * k + class.index()] as f64 * area)
+                    .sum();
+                assert!(
+                    (counted - pixels).abs() < 1e-3 * pixels.max(1.0),
+                    "{} frame {t} {class:?}: {counted} vs {pixels} pixels",
+                    view.name
+                );
+            }
+        }
+        // The block's centre, where the recorded pose puts it, is in a front cell showing it.
+        let front = &sample.observation.views[0];
+        let centre = rec.body_pose(t, red) * Point3::origin();
+        let [u, v, _] = project(front, &centre).unwrap();
+        let (col, row) = (
+            (u + 0.5) as usize * grid / front.width as usize,
+            (v + 0.5) as usize * grid / front.height as usize,
+        );
+        let shown = labels.views[0].as_ref().unwrap()[(row * grid + col) * k + 3];
+        assert!(
+            shown > 0.0,
+            "frame {t}: cell ({row}, {col}) shows no red block"
+        );
+    }
+    // Without a patch grid there are no labels.
+    assert!(sim_samples().iter().all(|s| s.patch_labels.is_none()));
 }

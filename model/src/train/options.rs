@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use super::error::TrainError;
 use super::schedule::LrSchedule;
 
-/// The paper's two training stages.
+/// The paper's two training stages, and the semantic stage before them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Stage {
@@ -15,6 +15,10 @@ pub enum Stage {
     Trajectory,
     /// Stage two: action denoiser + trajectory denoiser + VLM with the action loss only.
     Policy,
+    /// Not in the paper: Florence-2 and a patch classifier with the semantic loss on the
+    /// simulator's body-id images ([`crate::semantic`]), a stand-in for the pretrained weights
+    /// this machine lacks. With the VLM frozen only the classifier trains (a linear probe).
+    Semantic,
 }
 
 impl Stage {
@@ -23,6 +27,7 @@ impl Stage {
         match self {
             Stage::Trajectory => "traj",
             Stage::Policy => "policy",
+            Stage::Semantic => "semantic",
         }
     }
 
@@ -46,6 +51,7 @@ impl Stage {
         match self {
             Stage::Trajectory => name.starts_with("trajectory.") || name.starts_with("florence2."),
             Stage::Policy => true,
+            Stage::Semantic => name.starts_with("florence2.") || name.starts_with("semantic."),
         }
     }
 }
@@ -138,10 +144,11 @@ impl TrainOptions {
                 self.feature_noise
             )));
         }
-        if self.frozen_trajectory && self.stage == Stage::Trajectory {
-            return Err(TrainError::Options(
-                "a frozen trajectory denoiser is for stage two: stage one trains it".into(),
-            ));
+        if self.frozen_trajectory && self.stage != Stage::Policy {
+            return Err(TrainError::Options(format!(
+                "a frozen trajectory denoiser is for stage two, not the `{}` stage",
+                self.stage.name()
+            )));
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return Err(TrainError::Options(format!(
@@ -229,5 +236,20 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("stage two"), "{e}");
+    }
+
+    #[test]
+    fn the_semantic_stage_trains_florence2_and_its_classifier_only() {
+        let s = Stage::Semantic;
+        let trained = options(s, false, 1);
+        assert!(s.trains("semantic.weight", &trained));
+        assert!(s.trains("florence2.image_projection", &trained));
+        assert!(!s.trains("florence2.vision_tower.convs.0.proj.weight", &trained));
+        assert!(!s.trains("action.head.weight", &trained));
+        assert!(!s.trains("trajectory.decoder.0.attn.q.weight", &trained));
+        // Frozen VLM: the classifier alone, a linear probe of the tokens.
+        let probe = options(s, true, 0);
+        assert!(s.trains("semantic.bias", &probe));
+        assert!(!s.trains("florence2.image_projection", &probe));
     }
 }

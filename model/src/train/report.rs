@@ -25,7 +25,8 @@ pub struct StepReport {
     pub lr: f64,
     /// Mean loss over the step's samples.
     pub loss: f64,
-    /// Mean flow-matching term (the whole loss in stage one).
+    /// Mean flow-matching term (the whole loss in stage one); in the semantic stage, its
+    /// cross-entropy.
     pub flow: f64,
     /// Mean gripper BCE (stage two; 0 in stage one).
     pub bce: f64,

@@ -1,8 +1,9 @@
 //! One training sample: what the policy saw at a camera frame, what the demonstrator did over
-//! the next `H` control steps, and where the front view's anchors went.
+//! the next `H` control steps, where the front view's anchors went, and what each patch shows.
 
 use crate::observation::Observation;
 use crate::policy::ActionTarget;
+use crate::semantic::PatchLabels;
 use crate::trajectory::TrackTarget;
 
 /// Where a sample came from, for splits, logs and error messages.
@@ -25,4 +26,7 @@ pub struct Sample {
     pub action: ActionTarget,
     /// The anchors' future tracks (`None` when the episode has no track source).
     pub tracks: Option<TrackTarget>,
+    /// What each view's patches show (`None` when the episode has no body-id images): the
+    /// targets of the semantic stage.
+    pub patch_labels: Option<PatchLabels>,
 }

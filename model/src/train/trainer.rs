@@ -36,6 +36,7 @@ use super::optim::{AdamW, AdamWParams, clip_global_norm};
 use super::sample::Sample;
 use crate::config::GeomVlaConfig;
 use crate::policy::{GeomVla, PolicyError};
+use crate::semantic::SemanticHead;
 
 /// One slot of a step: its loss, loss terms, scaled gradients and timings.
 struct SlotResult {
@@ -51,6 +52,8 @@ pub struct Trainer {
     cfg: GeomVlaConfig,
     varmap: VarMap,
     model: GeomVla,
+    /// The patch classifier of the semantic stage (`None` in the paper's two stages).
+    semantic: Option<SemanticHead>,
     optimizer: AdamW,
     options: TrainOptions,
     step: usize,
@@ -61,7 +64,8 @@ pub struct Trainer {
 impl Trainer {
     /// A run of `cfg` starting from `init` (tensors by name; every variable of the model must
     /// be there with its shape), e.g. a seeded random initialisation or a stage-one
-    /// checkpoint's weights.
+    /// checkpoint's weights. The semantic stage's classifier starts at zero where `init` has
+    /// none.
     pub fn new(
         cfg: GeomVlaConfig,
         init: &HashMap<String, Tensor>,
@@ -85,6 +89,13 @@ impl Trainer {
         .with_frozen_vlm(options.freeze_vlm)
         .with_frozen_trajectory(options.frozen_trajectory)
         .with_feature_noise(options.feature_noise);
+        let semantic = match options.stage {
+            Stage::Semantic => Some(SemanticHead::new(
+                cfg.florence2.hidden_size(),
+                VarBuilder::from_varmap(&varmap, candle_core::DType::F32, device).pp("semantic"),
+            )?),
+            _ => None,
+        };
         // A frozen VLM's tokens are kept whole, so its resized pixels are needed only once;
         // with fixed first DaViT stages their output is kept instead; a VLM trained whole
         // re-encodes every step from the kept pixels.
@@ -98,6 +109,9 @@ impl Trainer {
         {
             let data = varmap.data().lock().expect("varmap lock");
             for (name, var) in data.iter() {
+                if name.starts_with("semantic.") && !init.contains_key(name) {
+                    continue;
+                }
                 let t = init.get(name).ok_or_else(|| {
                     TrainError::Data(format!("the initial weights have no tensor `{name}`"))
                 })?;
@@ -123,6 +137,7 @@ impl Trainer {
             cfg,
             varmap,
             model,
+            semantic,
             optimizer,
             options,
             step: 0,
@@ -212,6 +227,24 @@ impl Trainer {
                     None => 0.0,
                 };
                 Ok((l.total, [flow, bce, joint]))
+            }
+            Stage::Semantic => {
+                let labels = s.patch_labels.as_ref().ok_or_else(|| {
+                    TrainError::Data(format!(
+                        "{} frame {} has no patch labels for the semantic stage (it needs the \
+                         body-id images of simulated episodes)",
+                        s.origin.episode, s.origin.frame
+                    ))
+                })?;
+                let head = self.semantic.as_ref().ok_or_else(|| {
+                    TrainError::Options("the semantic stage was built without its head".into())
+                })?;
+                let l = self
+                    .model
+                    .semantic_loss(&s.observation, labels, head)
+                    .map_err(refused)?;
+                let v = l.total.to_scalar::<f32>()? as f64;
+                Ok((l.total, [v, 0.0, 0.0]))
             }
         }
     }

@@ -12,6 +12,7 @@ use geomvla_recorder::episode::camera_frame_id;
 
 use super::actions::ArmSeries;
 use super::frames::camera_frames;
+use super::patch_labels::step_patch_labels;
 use super::sim_tracks::BodyPoseTimeline;
 use super::{SampleOptions, TrackSource, data_error, npz_tracks, sim_tracks};
 use crate::cloud::step_cameras;
@@ -29,6 +30,8 @@ use crate::runtime::policy_input::camera_views;
 ///   leader's at `i ..= i+H_a−1` (holding the last step past the end), grippers binarised
 ///   (see `ArmSeries::target`).
 /// - Tracks: per `opts.tracks` ([`sim_tracks`], [`npz_tracks`]).
+/// - Patch labels: with `opts.patch_grid`, from the views' body-id images where the episode
+///   has them ([`super::patch_labels`]).
 ///
 /// A view without valid depth at a frame is kept as it is (the policy leaves it out of that
 /// step, in training as at inference); a front frame without any gives fully masked tracks.
@@ -114,6 +117,9 @@ pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>,
                 None => untracked(),
             }),
         };
+        let patch_labels = opts
+            .patch_grid
+            .and_then(|g| step_patch_labels(step, &opts.views, g));
         samples.push(Sample {
             origin: SampleOrigin {
                 episode: episode.clone(),
@@ -122,6 +128,7 @@ pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>,
             action: arms.target(i, opts.action_horizon),
             observation,
             tracks,
+            patch_labels,
         });
     }
     Ok(samples)

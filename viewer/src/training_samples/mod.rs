@@ -15,6 +15,7 @@
 //!     frame_stride: 1,
 //!     tracks: TrackSource::Simulator,
 //!     actions: ActionSource::Follower,
+//!     patch_grid: Some(12),
 //! };
 //! let episodes = session_episodes(&["/data/sessions/today".into()])?;
 //! let samples = load_samples(&episodes, &opts, 4)?;
@@ -31,6 +32,7 @@ mod episode;
 mod frames;
 mod load;
 pub mod npz_tracks;
+pub mod patch_labels;
 pub mod sim_tracks;
 
 pub use episode::episode_samples;
@@ -87,6 +89,10 @@ pub struct SampleOptions {
     pub tracks: TrackSource,
     /// Where the action chunk comes from.
     pub actions: ActionSource,
+    /// With `Some(G)`, each view with body-id images (the simulated cameras) gets its
+    /// `G × G` scene-token cells' class fractions, the semantic stage's targets
+    /// (`Sample::patch_labels`); `None`: no labels.
+    pub patch_grid: Option<usize>,
 }
 
 impl SampleOptions {
@@ -101,6 +107,9 @@ impl SampleOptions {
         }
         if self.frame_stride == 0 {
             return bad("frame_stride is 0");
+        }
+        if self.patch_grid == Some(0) {
+            return bad("patch_grid is 0");
         }
         if self.tracks != TrackSource::None {
             if self.anchor_grid == 0 {

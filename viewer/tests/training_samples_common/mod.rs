@@ -52,6 +52,7 @@ pub fn options(tracks: TrackSource) -> SampleOptions {
         frame_stride: FRAME_STRIDE,
         tracks,
         actions: ActionSource::Follower,
+        patch_grid: None,
     }
 }
 

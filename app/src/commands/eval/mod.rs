@@ -1,13 +1,17 @@
 //! `geomvla eval`: closed-loop success on seeded simulated layouts (`sim`), 3D error of the
 //! predicted anchor trajectories on held-out episodes with the matched and a mismatched
-//! instruction (`traj`), and replay action errors (`actions`). Each prints JSON on stdout.
+//! instruction (`traj`), replay action errors (`actions`), whether the policy reads its views
+//! (`views`) and what a semantic-stage checkpoint's tokens name (`semantic`). Each prints JSON
+//! on stdout.
 
+pub mod semantic;
 pub mod views;
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
+use geomvla_model::config::GeomVlaConfig;
 use geomvla_model::policy::{Prediction, StepOptions};
 use geomvla_model::train::Sample;
 use geomvla_recorder::sim::Task;
@@ -39,6 +43,9 @@ pub enum EvalCommand {
     /// same sample index: how far the chunk's endpoint moves, against how far the
     /// demonstrations differ.
     Views(EvalDataArgs),
+    /// What a semantic-stage checkpoint's patch tokens name on held-out simulated episodes:
+    /// its classifier's cross-entropy and object recall against the body-id images.
+    Semantic(EvalDataArgs),
 }
 
 /// `geomvla eval sim`.
@@ -109,8 +116,22 @@ pub fn run(command: EvalCommand) -> Result<String> {
         EvalCommand::Traj(a) => eval_traj(&a)?,
         EvalCommand::Actions(a) => eval_actions(&a)?,
         EvalCommand::Views(a) => views::eval_views(&a)?,
+        EvalCommand::Semantic(a) => semantic::eval_semantic(&a)?,
     };
     Ok(serde_json::to_string_pretty(&v)? + "\n")
+}
+
+/// The held-out samples of `a.data` for `cfg`: every `a.frame_stride`-th front frame, the
+/// follower's actions, no tracks.
+fn held_out_samples(cfg: &GeomVlaConfig, a: &EvalDataArgs) -> Result<Vec<Sample>> {
+    samples_for(
+        cfg,
+        &a.data,
+        a.frame_stride,
+        TrackSource::None,
+        ActionSource::Follower,
+        2,
+    )
 }
 
 /// Mean of `values`; `None` when there are none.

@@ -8,12 +8,10 @@
 use anyhow::{Context, Result, bail};
 use geomvla_model::policy::Prediction;
 use geomvla_model::train::Sample;
-use geomvla_viewer::training_samples::{ActionSource, TrackSource};
 use nalgebra::Vector3;
 use serde_json::{Value, json};
 
-use crate::commands::eval::EvalDataArgs;
-use crate::train_data::samples_for;
+use crate::commands::eval::{EvalDataArgs, held_out_samples};
 
 /// Where the demonstrated chunk of arm 0 ends, base frame.
 fn endpoint(poses: &[nalgebra::Isometry3<f64>]) -> Option<Vector3<f64>> {
@@ -32,14 +30,7 @@ fn predicted_endpoint(p: &Prediction) -> Option<Vector3<f64>> {
 pub fn eval_views(a: &EvalDataArgs) -> Result<Value> {
     let policy = crate::policy_source::policy_or_builtin(a.policy.as_deref())?;
     let ckpt = policy.checkpoint();
-    let samples = samples_for(
-        &ckpt.config,
-        &a.data,
-        a.frame_stride,
-        TrackSource::None,
-        ActionSource::Follower,
-        2,
-    )?;
+    let samples = held_out_samples(&ckpt.config, a)?;
     let mut episodes: Vec<Vec<&Sample>> = Vec::new();
     for s in &samples {
         match episodes.last_mut() {

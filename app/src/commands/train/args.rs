@@ -13,6 +13,9 @@ pub enum StageArg {
     Traj,
     /// Stage two: the whole policy with the action loss.
     Policy,
+    /// Before stage one (not in the paper): Florence-2 learns what each patch shows from the
+    /// simulator's body-id images, a stand-in for pretrained weights.
+    Semantic,
 }
 
 /// `--vlm`: what happens to Florence-2.

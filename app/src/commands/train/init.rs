@@ -15,7 +15,7 @@ use geomvla_viewer::training_samples::TrackSource;
 use super::{TracksArg, TrainArgs};
 
 pub(super) fn track_source(args: &TrainArgs, stage: Stage) -> Result<TrackSource> {
-    if stage == Stage::Policy {
+    if stage != Stage::Trajectory {
         return Ok(TrackSource::None);
     }
     Ok(match args.tracks {

@@ -66,7 +66,8 @@ pub fn run(args: TrainArgs) -> Result<String> {
         let stage = match args.stage {
             Some(StageArg::Traj) => Stage::Trajectory,
             Some(StageArg::Policy) => Stage::Policy,
-            None => bail!("give --stage traj or --stage policy (or --resume)"),
+            Some(StageArg::Semantic) => Stage::Semantic,
+            None => bail!("give --stage traj, policy or semantic (or --resume)"),
         };
         if args.out.join(TRAINING_FILE).exists() {
             bail!(
@@ -82,8 +83,8 @@ pub fn run(args: TrainArgs) -> Result<String> {
         }
         let frozen_trajectory = args.trajectory == TrajectoryArg::Frozen;
         if frozen_trajectory {
-            let why = if stage == Stage::Trajectory {
-                Some("stage one trains it".to_string())
+            let why = if stage != Stage::Policy {
+                Some(format!("the `{}` stage does not train it", stage.name()))
             } else if !cfg.ablation.uses_trajectory() {
                 Some(format!("the `{}` ablation has none", cfg.ablation.name()))
             } else if args.init.is_none() {
@@ -111,12 +112,25 @@ pub fn run(args: TrainArgs) -> Result<String> {
             args.actions.into(),
             args.threads,
         )?;
-        let which = match (stage, &args.init) {
-            (Stage::Policy, Some(_)) => StatsUpdate::ActionOnly,
-            _ => StatsUpdate::All,
-        };
-        let said = apply_stats(&mut cfg, &samples, which);
-        writeln!(out, "statistics of the training split: {said}")?;
+        if stage == Stage::Semantic {
+            let labelled = samples.iter().filter(|s| s.patch_labels.is_some()).count();
+            if let Some(s) = samples.iter().find(|s| s.patch_labels.is_none()) {
+                bail!(
+                    "{} frame {}: no view has body-id images, which the semantic stage learns \
+                     from (simulated episodes record them; {labelled} of {} samples have them)",
+                    s.origin.episode,
+                    s.origin.frame,
+                    samples.len()
+                );
+            }
+        } else {
+            let which = match (stage, &args.init) {
+                (Stage::Policy, Some(_)) => StatsUpdate::ActionOnly,
+                _ => StatsUpdate::All,
+            };
+            let said = apply_stats(&mut cfg, &samples, which);
+            writeln!(out, "statistics of the training split: {said}")?;
+        }
         let options = TrainOptions {
             stage,
             steps: args.steps,

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::Result;
-use geomvla_model::train::{Sample, StepReport, Trainer};
+use geomvla_model::train::{Sample, Stage, StepReport, Trainer};
 
 use super::TrainArgs;
 use super::threads::workers;
@@ -112,8 +112,14 @@ pub(super) fn finish(
         let per_step = t0.elapsed().as_secs_f64() / done.max(1) as f64;
         let eta = per_step * (total - r.step) as f64;
         eprint!(
-            "\rstep {}/{total}  loss {:.4} (flow {:.4}, bce {:.4})  lr {:.2e}  |g| {:.2}  {:.2} samples/s  ETA {:.0} s   ",
-            r.step, r.loss, r.flow, r.bce, r.lr, r.grad_norm, r.samples_per_s, eta
+            "\rstep {}/{total}  loss {:.4}{}  lr {:.2e}  |g| {:.2}  {:.2} samples/s  ETA {:.0} s   ",
+            r.step,
+            r.loss,
+            loss_terms(o.stage, r),
+            r.lr,
+            r.grad_norm,
+            r.samples_per_s,
+            eta
         );
         let _ = std::io::stderr().flush();
         if let Some(rec) = &rerun {
@@ -144,12 +150,11 @@ pub(super) fn finish(
         let t = r.times;
         writeln!(
             text,
-            "step {}/{}: loss {:.4} (flow {:.4}, bce {:.4}); last step {:.2} samples/s — data {:.0} ms, forward {:.0} ms, backward {:.0} ms, optimizer {:.0} ms",
+            "step {}/{}: loss {:.4}{}; last step {:.2} samples/s — data {:.0} ms, forward {:.0} ms, backward {:.0} ms, optimizer {:.0} ms",
             r.step,
             total,
             r.loss,
-            r.flow,
-            r.bce,
+            loss_terms(o.stage, &r),
             r.samples_per_s,
             t.data_ms,
             t.forward_ms,
@@ -166,4 +171,12 @@ pub(super) fn finish(
         args.out.join(geomvla_model::train::METRICS_FILE).display()
     )?;
     Ok(text)
+}
+
+/// The loss terms a progress line shows: the semantic stage has one, its cross-entropy.
+fn loss_terms(stage: Stage, r: &StepReport) -> String {
+    match stage {
+        Stage::Semantic => " (cross-entropy)".into(),
+        _ => format!(" (flow {:.4}, bce {:.4})", r.flow, r.bce),
+    }
 }
