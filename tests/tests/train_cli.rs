@@ -2,7 +2,7 @@
 //! looks like a finished checkpoint: an empty session directory, episodes without a view the
 //! preset needs, `--init` from another preset or from a w/o-motion checkpoint for the full
 //! model, `--fine-patches` on an `--init` checkpoint, `--trajectory frozen` without a stage-one
-//! run, a corrupt SpatialTrackerV2 `.npz`.
+//! run or in the semantic stage, a corrupt SpatialTrackerV2 `.npz`.
 
 // A failed unwrap is this test or benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
@@ -153,6 +153,25 @@ fn bad_training_input_is_named_and_writes_no_checkpoint() {
     ]);
     assert!(
         e.contains("--trajectory frozen") && e.contains("--init"),
+        "{e}"
+    );
+    no_checkpoint(&out);
+
+    // The semantic stage trains no trajectory denoiser to keep.
+    let e = train(&[
+        "--stage",
+        "semantic",
+        "--preset",
+        "tiny",
+        "--trajectory",
+        "frozen",
+        "--data",
+        s,
+        "--out",
+        o,
+    ]);
+    assert!(
+        e.contains("--trajectory frozen") && e.contains("`semantic` stage"),
         "{e}"
     );
     no_checkpoint(&out);
