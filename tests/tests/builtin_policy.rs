@@ -15,8 +15,8 @@ use geomvla_viewer::runtime::replay::{ReplayOptions, replay};
 use geomvla_viewer::runtime::runner::PolicyRunner;
 
 /// Closed-loop successes of the built-in policy on stack_blocks layouts 1000–1004, as
-/// measured with `geomvla eval sim --episodes 20 --seed 1000` (0 of 20: the policy follows
-/// the demonstrations to within about 5 cm per chunk, not the 1 cm a block needs).
+/// measured with `geomvla eval sim --episodes 10 --seed 1000` (0 of 10: it steers to a block,
+/// its closest approach 6.3 cm on average, and held one for 694 steps once, but stacks none).
 const CLOSED_LOOP_SUCCESSES: usize = 0;
 
 fn replay_error_mm(source: &EpisodeSource, policy: &PolicyRunner) -> f64 {
@@ -46,7 +46,7 @@ fn the_built_in_policy_is_trained_and_beats_an_untrained_one_on_unseen_layouts()
         (400, 15)
     );
 
-    // A held-out layout (training used seeds 0–29), recorded on the built-in station.
+    // A held-out layout (training used seeds 0–74), recorded on the built-in station.
     let dir = tempfile::tempdir().unwrap();
     let station = geomvla_recorder::station::StationConfig::builtin_sim().unwrap();
     let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
