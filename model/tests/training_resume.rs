@@ -72,7 +72,7 @@ fn patch_labels(obs: &Observation, grid: usize, i: usize) -> PatchLabels {
                     let (x, y) = (p % w, p / w);
                     if y < h / 3 {
                         PatchClass::Nothing
-                    } else if (x / 8 + i) % 4 == 0 && y > h / 2 {
+                    } else if (x / 8 + i).is_multiple_of(4) && y > h / 2 {
                         PatchClass::Object(0)
                     } else {
                         PatchClass::Table
