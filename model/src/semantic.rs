@@ -14,13 +14,15 @@
 //! then one class per task object in the layout's order (object 0, the first the task names,
 //! is class 3), the last object class shared by every later object.
 
-use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_core::{D, Device, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use crate::layers::Linear;
 
 /// Classes of a patch: nothing, table, arm, and [`OBJECT_CLASSES`] object classes.
-pub const SEMANTIC_CLASSES: usize = 3 + OBJECT_CLASSES;
+pub const SEMANTIC_CLASSES: usize = FIRST_OBJECT_CLASS + OBJECT_CLASSES;
+/// Index of the first object class (object 0); the classes before it are nothing, table, arm.
+pub const FIRST_OBJECT_CLASS: usize = 3;
 /// Task objects with a class of their own (the last one is shared by every later object).
 pub const OBJECT_CLASSES: usize = 5;
 /// Extra weight of a cell per unit of its area showing task objects: a block covers a few
@@ -47,7 +49,7 @@ impl PatchClass {
             PatchClass::Nothing => 0,
             PatchClass::Table => 1,
             PatchClass::Arm => 2,
-            PatchClass::Object(i) => 3 + i.min(OBJECT_CLASSES - 1),
+            PatchClass::Object(i) => FIRST_OBJECT_CLASS + i.min(OBJECT_CLASSES - 1),
         }
     }
 }
@@ -156,8 +158,10 @@ impl SemanticHead {
 pub fn semantic_loss(logits: &Tensor, targets: &Tensor) -> Result<Tensor> {
     let logp = candle_nn::ops::log_softmax(logits, D::Minus1)?;
     let ce = (targets * logp)?.sum(D::Minus1)?.neg()?;
-    let objects = targets.narrow(1, 3, OBJECT_CLASSES)?.sum(D::Minus1)?;
-    let weights = ((objects * OBJECT_WEIGHT)? + 1.0)?.to_dtype(DType::F32)?;
+    let objects = targets
+        .narrow(1, FIRST_OBJECT_CLASS, OBJECT_CLASSES)?
+        .sum(D::Minus1)?;
+    let weights = ((objects * OBJECT_WEIGHT)? + 1.0)?;
     (ce * &weights)?.sum_all()? / weights.sum_all()?.to_scalar::<f32>()? as f64
 }
 
@@ -169,7 +173,7 @@ pub fn object_hits(logits: &Tensor, targets: &Tensor) -> Result<(usize, usize)> 
     Ok(predicted
         .iter()
         .zip(&truth)
-        .filter(|(_, t)| **t >= 3)
+        .filter(|(_, t)| **t as usize >= FIRST_OBJECT_CLASS)
         .fold((0, 0), |(hits, cells), (p, t)| {
             (hits + usize::from(p == t), cells + 1)
         }))
@@ -178,6 +182,7 @@ pub fn object_hits(logits: &Tensor, targets: &Tensor) -> Result<(usize, usize)> 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use candle_core::DType;
 
     #[test]
     fn cell_fractions_count_each_cells_pixels() {

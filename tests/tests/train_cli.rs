@@ -138,43 +138,24 @@ fn bad_training_input_is_named_and_writes_no_checkpoint() {
     );
     no_checkpoint(&out);
 
-    // A frozen trajectory denoiser with none from stage one to keep.
-    let e = train(&[
-        "--stage",
-        "policy",
-        "--preset",
-        "tiny",
-        "--trajectory",
-        "frozen",
-        "--data",
-        s,
-        "--out",
-        o,
-    ]);
-    assert!(
-        e.contains("--trajectory frozen") && e.contains("--init"),
-        "{e}"
-    );
-    no_checkpoint(&out);
-
-    // The semantic stage trains no trajectory denoiser to keep.
-    let e = train(&[
-        "--stage",
-        "semantic",
-        "--preset",
-        "tiny",
-        "--trajectory",
-        "frozen",
-        "--data",
-        s,
-        "--out",
-        o,
-    ]);
-    assert!(
-        e.contains("--trajectory frozen") && e.contains("`semantic` stage"),
-        "{e}"
-    );
-    no_checkpoint(&out);
+    // A frozen trajectory denoiser with none from stage one to keep, or in the semantic
+    // stage, which trains none.
+    for (stage, why) in [("policy", "--init"), ("semantic", "`semantic` stage")] {
+        let e = train(&[
+            "--stage",
+            stage,
+            "--preset",
+            "tiny",
+            "--trajectory",
+            "frozen",
+            "--data",
+            s,
+            "--out",
+            o,
+        ]);
+        assert!(e.contains("--trajectory frozen") && e.contains(why), "{e}");
+        no_checkpoint(&out);
+    }
 
     // A corrupt pseudo-label file.
     let labels = tmp.path().join("labels");

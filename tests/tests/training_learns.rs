@@ -48,6 +48,28 @@ fn sample_options(
     }
 }
 
+/// The seeded stage-two run of the action test: `STEPS` steps of 4 samples, Florence-2 frozen.
+fn stage_two_options() -> TrainOptions {
+    TrainOptions {
+        stage: Stage::Policy,
+        steps: STEPS,
+        batch_size: 4,
+        grad_accum: 1,
+        lr: 2e-3,
+        warmup: 50,
+        lr_floor: 0.05,
+        weight_decay: 0.0,
+        clip_norm: 1.0,
+        seed: 0,
+        checkpoint_every: 0,
+        freeze_vlm: true,
+        proprio_noise_m: 0.0,
+        frozen_vision_stages: 0,
+        frozen_trajectory: false,
+        feature_noise: 0.0,
+    }
+}
+
 fn mean_loss(trainer: &Trainer, samples: &[Sample]) -> f64 {
     samples
         .iter()
@@ -79,24 +101,7 @@ fn stage_two_on_one_episode_learns_its_actions() {
     assert!(samples.len() > 40, "{} samples", samples.len());
     apply_stats(&mut cfg, &samples, StatsUpdate::All);
     let (_, init) = random_weights(&cfg, 0, &Device::Cpu).unwrap();
-    let options = TrainOptions {
-        stage: Stage::Policy,
-        steps: STEPS,
-        batch_size: 4,
-        grad_accum: 1,
-        lr: 2e-3,
-        warmup: 50,
-        lr_floor: 0.05,
-        weight_decay: 0.0,
-        clip_norm: 1.0,
-        seed: 0,
-        checkpoint_every: 0,
-        freeze_vlm: true,
-        proprio_noise_m: 0.0,
-        frozen_vision_stages: 0,
-        frozen_trajectory: false,
-        feature_noise: 0.0,
-    };
+    let options = stage_two_options();
     let mut trainer = Trainer::new(cfg, &init, options, false, &Device::Cpu).unwrap();
     let before = mean_loss(&trainer, &samples);
     let ckpt = dir.path().join("trained");
@@ -158,19 +163,11 @@ fn the_semantic_stage_learns_which_patches_show_the_block() {
         stage: Stage::Semantic,
         steps: 150,
         batch_size: 2,
-        grad_accum: 1,
         lr: 5e-3,
         warmup: 10,
         lr_floor: 0.1,
-        weight_decay: 0.0,
-        clip_norm: 1.0,
-        seed: 0,
-        checkpoint_every: 0,
         freeze_vlm: false,
-        proprio_noise_m: 0.0,
-        frozen_vision_stages: 0,
-        frozen_trajectory: false,
-        feature_noise: 0.0,
+        ..stage_two_options()
     };
     let mut trainer = Trainer::new(cfg.clone(), &init, options, false, &Device::Cpu).unwrap();
     // (cross-entropy, P(red block) in cells showing it, P(red block) elsewhere), over the episode.

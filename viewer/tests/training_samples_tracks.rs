@@ -366,7 +366,8 @@ fn patch_labels_count_the_body_id_images_and_find_the_block() {
             (u + 0.5) as usize * grid / front.width as usize,
             (v + 0.5) as usize * grid / front.height as usize,
         );
-        let shown = labels.views[0].as_ref().unwrap()[(row * grid + col) * k + 3];
+        let shown = labels.views[0].as_ref().unwrap()
+            [(row * grid + col) * k + PatchClass::Object(0).index()];
         assert!(
             shown > 0.0,
             "frame {t}: cell ({row}, {col}) shows no red block"

@@ -39,7 +39,6 @@ impl GeomVla {
         labels: &PatchLabels,
         head: &SemanticHead,
     ) -> Result<SemanticLoss, PolicyError> {
-        self.check(obs)?;
         let grid = self.florence.config().patch_grid();
         if labels.grid != grid {
             return Err(PolicyError::Target(format!(
