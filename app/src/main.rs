@@ -151,6 +151,7 @@ enum SimCommand {
 
 fn main() -> std::process::ExitCode {
     runtime_dir::ensure();
+    geomvla_model::allocator::reuse_freed_tensor_memory();
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

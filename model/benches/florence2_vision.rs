@@ -73,6 +73,7 @@ fn bench(
 }
 
 fn main() -> candle_core::Result<()> {
+    geomvla_model::allocator::reuse_freed_tensor_memory();
     println!(
         "Florence-2 vision tower (encode_image), batch 1, candle CPU, {} threads",
         candle_core::utils::get_num_threads()

@@ -63,6 +63,7 @@ fn mean(xs: &[StepTimings]) -> StepTimings {
 }
 
 fn main() {
+    geomvla_model::allocator::reuse_freed_tensor_memory();
     let presets =
         std::env::var("GEOMVLA_BENCH_PRESETS").unwrap_or_else(|_| "tiny,real_world".into());
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());

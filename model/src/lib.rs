@@ -1,6 +1,7 @@
 //! geomvla-model: GeomVLA (Florence-2 + 3D scene trajectory denoiser + 3D action denoiser) in candle.
 
 pub mod action;
+pub mod allocator;
 pub mod checkpoint;
 pub mod config;
 pub mod error;

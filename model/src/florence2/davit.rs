@@ -16,7 +16,9 @@ use super::depthwise::DepthwiseConv;
 use super::linear_flat;
 use super::window_attention::fused_window_attention;
 use crate::layers::fast_path::untracked_f32_cpu;
-use crate::layers::{LayerNorm, gelu_erf, layer_norm, merge_heads, scaled_dot_product_attention};
+use crate::layers::{
+    LayerNorm, layer_norm, linear_gelu, linear_residual, merge_heads, scaled_dot_product_attention,
+};
 use crate::profile::time;
 
 /// Whether `x` and both layers' weights and biases track no gradient (f32 on the CPU): the
@@ -47,11 +49,12 @@ impl Mlp {
     }
 }
 
-impl Module for Mlp {
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let hidden = linear_flat(&self.fc1, x)?;
-        let hidden = time("gelu", || gelu_erf(&hidden))?;
-        linear_flat(&self.fc2, &hidden)
+impl Mlp {
+    /// `residual + fc2(gelu(fc1(x)))`: the GELU and the add fused into the linears where
+    /// nothing needs a gradient ([`linear_gelu`], [`linear_residual`]).
+    fn forward_residual(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
+        let hidden = linear_gelu(x, self.fc1.weight(), self.fc1.bias())?;
+        linear_residual(&hidden, self.fc2.weight(), self.fc2.bias(), residual)
     }
 }
 
@@ -76,18 +79,20 @@ impl WindowAttention {
         })
     }
 
-    /// `(B, H, W, C)` → `(B, H, W, C)`: the fused kernel where nothing needs a gradient,
-    /// the composed ops otherwise.
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    /// `residual + attn(x)`, `(B, H, W, C)`: the fused kernel where nothing needs a
+    /// gradient, the composed ops otherwise.
+    fn forward_residual(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
         if untracked(x, &self.qkv, &self.proj) {
-            self.forward_fused(x)
+            self.forward_fused(x, residual)
         } else {
-            self.forward_composed(x)
+            let y = self.forward_composed(x)?;
+            time("residual adds", || residual + y)
         }
     }
 
-    /// `qkv` on the unpadded grid, then [`fused_window_attention`] and the projection.
-    fn forward_fused(&self, x: &Tensor) -> Result<Tensor> {
+    /// `qkv` on the unpadded grid, then [`fused_window_attention`] and the projection with
+    /// the residual added in.
+    fn forward_fused(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
         let c3 = 3 * x.dim(3)?;
         let bias = match self.qkv.bias() {
             Some(b) => b.clone(),
@@ -97,7 +102,7 @@ impl WindowAttention {
         let out = time("window attention", || {
             fused_window_attention(&qkv, &bias, self.window, self.heads)
         })?;
-        linear_flat(&self.proj, &out)
+        linear_residual(&out, self.proj.weight(), self.proj.bias(), residual)
     }
 
     /// Pad, partition into windows, attend per window and head, merge (what the reference
@@ -159,17 +164,18 @@ impl ChannelAttention {
         })
     }
 
-    /// `(B, N, C)` → `(B, N, C)`: the fused kernel where nothing needs a gradient, the
-    /// composed ops otherwise.
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    /// `residual + attn(x)`, `(B, N, C)`: the fused kernel (the projection adding the
+    /// residual) where nothing needs a gradient, the composed ops otherwise.
+    fn forward_residual(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
         if untracked(x, &self.qkv, &self.proj) {
             let qkv = linear_flat(&self.qkv, x)?;
             let out = time("channel attention", || {
                 fused_channel_attention(&qkv, self.groups)
             })?;
-            linear_flat(&self.proj, &out)
+            linear_residual(&out, self.proj.weight(), self.proj.bias(), residual)
         } else {
-            self.forward_composed(x)
+            let y = self.forward_composed(x)?;
+            time("residual adds", || residual + y)
         }
     }
 
@@ -252,21 +258,21 @@ impl DavitBlock {
         })
     }
 
-    /// `(B, H, W, C)` → `(B, H, W, C)`.
+    /// `(B, H, W, C)` → `(B, H, W, C)`. Where nothing needs a gradient each residual add is
+    /// fused into the op before it (the depthwise kernel, the attention's and the MLP's last
+    /// linear).
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (b, h, w, c) = x.dims4()?;
-        let add = |a: &Tensor, b: Tensor| time("residual adds", || a + b);
-        let x = add(x, self.conv1.forward(x)?)?;
+        let x = self.conv1.forward_residual(x)?;
         let normed = self.norm1.forward(&x)?;
-        let mixed = match &self.mixer {
-            Mixer::Window(a) => a.forward(&normed)?,
+        let x = match &self.mixer {
+            Mixer::Window(a) => a.forward_residual(&normed, &x)?,
             Mixer::Channel(a) => a
-                .forward(&normed.reshape((b, h * w, c))?)?
+                .forward_residual(&normed.reshape((b, h * w, c))?, &x.reshape((b, h * w, c))?)?
                 .reshape((b, h, w, c))?,
         };
-        let x = add(&x, mixed)?;
-        let x = add(&x, self.conv2.forward(&x)?)?;
-        add(&x, self.ffn.forward(&self.norm2.forward(&x)?)?)
+        let x = self.conv2.forward_residual(&x)?;
+        self.ffn.forward_residual(&self.norm2.forward(&x)?, &x)
     }
 }
 
@@ -407,13 +413,13 @@ mod tests {
                 .reshape((1, 4, 4, 4))?
                 .cos()?,
         )?;
-        let out = attn.forward(x.as_tensor())?;
+        let out = attn.forward_composed(x.as_tensor())?;
         // Changing a token in the top-left window leaves the bottom-right window unchanged.
         let bumped = x.as_tensor().slice_assign(
             &[0..1, 0..1, 0..1, 0..4],
             &Tensor::full(5f32, (1, 1, 1, 4), &dev)?,
         )?;
-        let out2 = attn.forward(&bumped)?;
+        let out2 = attn.forward_composed(&bumped)?;
         let br = |t: &Tensor| {
             t.narrow(1, 2, 2)?
                 .narrow(2, 2, 2)?
@@ -463,8 +469,9 @@ mod tests {
                 window,
             };
             let x = Tensor::randn(0f32, 1.0, (2, h, w, c), &dev)?;
-            let want = attn.forward_composed(&x)?;
-            let got = attn.forward_fused(&x)?;
+            let residual = Tensor::randn(0f32, 1.0, (2, h, w, c), &dev)?;
+            let want = (&residual + attn.forward_composed(&x)?)?;
+            let got = attn.forward_fused(&x, &residual)?;
             let err = (&got - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
             assert!(
                 err < 1e-5,
@@ -472,7 +479,10 @@ mod tests {
             );
             // A tracked input takes the composed path.
             let v = Var::from_tensor(&x)?;
-            let g = attn.forward(v.as_tensor())?.sum_all()?.backward()?;
+            let g = attn
+                .forward_residual(v.as_tensor(), &residual)?
+                .sum_all()?
+                .backward()?;
             assert!(g.get(v.as_tensor()).is_some());
         }
         Ok(())
@@ -497,15 +507,19 @@ mod tests {
                 groups,
             };
             let x = Tensor::randn(0f32, 1.0, (2, n, c), &dev)?;
-            let want = attn.forward_composed(&x)?;
-            let got = attn.forward(&x)?;
+            let residual = Tensor::randn(0f32, 1.0, (2, n, c), &dev)?;
+            let want = (&residual + attn.forward_composed(&x)?)?;
+            let got = attn.forward_residual(&x, &residual)?;
             let err = (&got - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
             assert!(
                 err < 1e-5,
                 "{n} tokens, {c} channels, {groups} groups: {err:e}"
             );
             let v = Var::from_tensor(&x)?;
-            let g = attn.forward(v.as_tensor())?.sum_all()?.backward()?;
+            let g = attn
+                .forward_residual(v.as_tensor(), &residual)?
+                .sum_all()?
+                .backward()?;
             assert!(g.get(v.as_tensor()).is_some());
         }
         Ok(())

@@ -76,14 +76,30 @@ impl DepthwiseConv {
         Ok(acc)
     }
 
+    /// `x + conv(x)` (DaViT's residual around its position encoding): one pass of the direct
+    /// kernel, its accumulator starting at the input, where nothing needs a gradient (f32 on
+    /// the CPU); the convolution and an add otherwise.
+    pub fn forward_residual(&self, x: &Tensor) -> Result<Tensor> {
+        if !untracked_f32_cpu(&[x, &self.weight, &self.bias]) {
+            let y = self.forward(x)?;
+            return time("residual adds", || x + y);
+        }
+        time("depthwise conv + residual", || self.direct(x, true))
+    }
+
     /// The direct kernel, with its backward pass where anything tracks a gradient.
     pub fn forward_direct(&self, x: &Tensor) -> Result<Tensor> {
+        self.direct(x, false)
+    }
+
+    fn direct(&self, x: &Tensor, residual: bool) -> Result<Tensor> {
         let c = x.dim(3)?;
         let taps = self.taps(c)?;
         let (x, bias) = (x.contiguous()?, self.bias.contiguous()?);
         let kernel = DirectKernel {
             kernel: self.kernel,
             flipped: false,
+            residual,
         };
         match untracked_f32_cpu(&[&x, &taps, &bias]) {
             true => x.apply_op3_no_bwd(&taps, &bias, &kernel),
@@ -94,10 +110,12 @@ impl DepthwiseConv {
 
 /// The direct depthwise kernel: arguments `(B, H, W, C)` tokens, `(k·k, C)` taps, `(C)` bias.
 /// `flipped` reads tap `k·k - 1 - t` for tap `t` (the kernel rotated by 180°: the input
-/// gradient of the unflipped kernel, for odd `k`).
+/// gradient of the unflipped kernel, for odd `k`). `residual` adds the input itself: the
+/// output is `x + conv(x)`.
 struct DirectKernel {
     kernel: usize,
     flipped: bool,
+    residual: bool,
 }
 
 /// `∂L/∂taps (k·k, C)` of the depthwise kernel from the output gradient and the input, both
@@ -188,7 +206,7 @@ impl CustomOp3 for DirectKernel {
             )
         }
         let pad = k / 2;
-        let flipped = self.flipped;
+        let (flipped, residual) = (self.flipped, self.residual);
         let mut out = vec![0f32; b * h * w * c];
         // One output row (fixed image and y) per task.
         out.par_chunks_mut(w * c)
@@ -197,6 +215,12 @@ impl CustomOp3 for DirectKernel {
                 let (bi, y) = (row / h, row % h);
                 for (xo, o) in orow.chunks_exact_mut(c).enumerate() {
                     o.copy_from_slice(bias);
+                    if residual {
+                        let at = ((bi * h + y) * w + xo) * c;
+                        for (o, i) in o.iter_mut().zip(&x[at..at + c]) {
+                            *o += i;
+                        }
+                    }
                     for dy in 0..k {
                         let Some(yy) = (y + dy).checked_sub(pad).filter(|&v| v < h) else {
                             continue;
@@ -232,6 +256,11 @@ impl CustomOp3 for DirectKernel {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let g = g.contiguous()?;
         let c = x.dim(3)?;
+        if self.residual {
+            candle_core::bail!(
+                "the residual depthwise kernel runs only where nothing needs a gradient"
+            )
+        }
         let gx = match x.track_op() {
             true => Some(g.apply_op3_no_bwd(
                 &taps.contiguous()?,
@@ -239,6 +268,7 @@ impl CustomOp3 for DirectKernel {
                 &DirectKernel {
                     kernel: self.kernel,
                     flipped: !self.flipped,
+                    residual: false,
                 },
             )?),
             false => None,
@@ -301,6 +331,21 @@ mod tests {
             let a = dw.forward_direct(&x)?;
             let s = dw.forward_shifted(&x)?;
             let diff = (a - s)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(diff < 1e-5, "{b}×{h}×{w}×{c}, k={k}: {diff}");
+        }
+        Ok(())
+    }
+
+    /// The residual kernel equals the convolution plus its input.
+    #[test]
+    fn the_residual_kernel_adds_the_input() -> Result<()> {
+        let dev = Device::Cpu;
+        for (b, h, w, c, k) in [(1, 7, 5, 12, 3), (2, 4, 9, 3, 3)] {
+            let dw = conv(c, k)?;
+            let x = Tensor::randn(0f32, 1.0, (b, h, w, c), &dev)?;
+            let fused = dw.forward_residual(&x)?;
+            let composed = (&x + dw.forward_shifted(&x)?)?;
+            let diff = (fused - composed)?.abs()?.max_all()?.to_scalar::<f32>()?;
             assert!(diff < 1e-5, "{b}×{h}×{w}×{c}, k={k}: {diff}");
         }
         Ok(())

@@ -3,16 +3,18 @@
 //! The composed path pads the grid, partitions it into windows (a copy), applies the `qkv`
 //! linear, splits the heads (a copy), runs two batched GEMMs around a softmax, merges the heads
 //! (a copy) and the windows (a copy). Since a linear layer acts on each token alone, `qkv` can
-//! run on the unpadded grid instead; this kernel then reads each window's queries, keys and
-//! values straight from that `(B, H, W, 3C)` tensor, with the `qkv` bias standing in for a
-//! padded token (the projection of the zero the reference pads with), and writes each real
-//! token's output in place: no copy at all. A task is one band of window rows (disjoint rows
-//! of the output), over rayon's threads.
+//! run on the unpadded grid instead; this kernel then gathers each window's queries, keys and
+//! values, head by head, straight from that `(B, H, W, 3C)` tensor into small zero-padded
+//! tiles (the `qkv` bias standing in for a padded token: the projection of the zero the
+//! reference pads with), multiplies them with the register-tiled [`tile_gemm`] around a
+//! softmax, and writes each real token's output in place: no tensor-sized copy at all. A task
+//! is one band of window rows (disjoint rows of the output), over rayon's threads.
 
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::layers::fast_path::contiguous_f32;
+use crate::layers::tile_gemm::{TILE_COLS, tile_gemm};
 
 /// The fused attention of `window × window` windows with `heads` heads over a `(B, H, W, 3C)`
 /// `qkv` tensor (channels `[q | k | v]`, each `heads × C/heads`), the `qkv` bias `(3C,)` as
@@ -59,7 +61,7 @@ impl CustomOp2 for FusedWindowAttention {
                 // The bands of one image: the last one is shorter where `window` does not
                 // divide `H`.
                 out.par_chunks_mut(band).enumerate().for_each_init(
-                    || Scratch::new(ws * ws, c),
+                    || Scratch::new(ws * ws, c / self.heads),
                     |scratch, (wy, rows)| {
                         for x0 in (0..w).step_by(ws) {
                             self.window_at(image, bias, (h, w, c), (wy * ws, x0), scratch, rows);
@@ -71,34 +73,42 @@ impl CustomOp2 for FusedWindowAttention {
     }
 }
 
-/// A task's reusable buffers: one window's queries, keys, values and outputs, one head's keys
-/// transposed, and a score row.
+/// A task's reusable buffers for one head of one window, zero-padded to the tile sizes of
+/// [`tile_gemm`]: the scaled queries `(n', d')`, the keys transposed `(d', n')`, the values
+/// `(n', d')`, the scores `(n', n')` and the outputs `(n', d')`, where `n'` and `d'` are the
+/// window's tokens and the head's channels rounded up to [`TILE_COLS`]. The padding stays zero:
+/// only the real rows and columns are ever written.
 struct Scratch {
+    n_pad: usize,
+    d_pad: usize,
     q: Vec<f32>,
-    k: Vec<f32>,
-    v: Vec<f32>,
-    o: Vec<f32>,
     kt: Vec<f32>,
+    v: Vec<f32>,
     p: Vec<f32>,
+    o: Vec<f32>,
 }
 
 impl Scratch {
-    fn new(n: usize, c: usize) -> Self {
+    fn new(n: usize, head_dim: usize) -> Self {
+        let n_pad = n.div_ceil(TILE_COLS) * TILE_COLS;
+        let d_pad = head_dim.div_ceil(TILE_COLS) * TILE_COLS;
         Self {
-            q: vec![0.0; n * c],
-            k: vec![0.0; n * c],
-            v: vec![0.0; n * c],
-            o: vec![0.0; n * c],
-            kt: vec![0.0; n * c],
-            p: vec![0.0; n],
+            n_pad,
+            d_pad,
+            q: vec![0.0; n_pad * d_pad],
+            kt: vec![0.0; d_pad * n_pad],
+            v: vec![0.0; n_pad * d_pad],
+            p: vec![0.0; n_pad * n_pad],
+            o: vec![0.0; n_pad * d_pad],
         }
     }
 }
 
 impl FusedWindowAttention {
-    /// The window whose top-left token is `(y0, x0)`: gathers its tokens (the bias where the
-    /// window runs past the grid), attends head by head, and writes the real tokens' outputs
-    /// into `rows`, the output rows `y0 .. y0 + window` of this image.
+    /// The window whose top-left token is `(y0, x0)`: head by head, gathers its tokens' queries,
+    /// keys and values (the bias where the window runs past the grid), attends with two tiled
+    /// products around a softmax, and writes the real tokens' outputs into `rows`, the output
+    /// rows `y0 .. y0 + window` of this image.
     fn window_at(
         &self,
         image: &[f32],
@@ -111,59 +121,48 @@ impl FusedWindowAttention {
         let ws = self.window;
         let n = ws * ws;
         let hd = c / self.heads;
+        let (n_pad, d_pad) = (s.n_pad, s.d_pad);
         let scale = (hd as f32).powf(-0.5);
-        // Gather q, k, v of the window as (n, C) rows, channel-contiguous.
-        for t in 0..n {
+        let token = |t: usize| {
             let (y, x) = (y0 + t / ws, x0 + t % ws);
-            let src = if y < h && x < w {
-                &image[(y * w + x) * 3 * c..(y * w + x + 1) * 3 * c]
-            } else {
-                bias
-            };
-            s.q[t * c..(t + 1) * c].copy_from_slice(&src[..c]);
-            s.k[t * c..(t + 1) * c].copy_from_slice(&src[c..2 * c]);
-            s.v[t * c..(t + 1) * c].copy_from_slice(&src[2 * c..]);
-        }
-        for head in 0..self.heads {
-            let ch = head * hd..(head + 1) * hd;
-            // This head's keys transposed, (hd, n): a query's scores are then axpys over the
-            // keys, which vectorise, where dot products of length hd would not.
-            for j in 0..n {
-                for (d, &v) in s.k[j * c..][ch.clone()].iter().enumerate() {
-                    s.kt[d * n + j] = v;
-                }
+            match y < h && x < w {
+                true => &image[(y * w + x) * 3 * c..(y * w + x + 1) * 3 * c],
+                false => bias,
             }
-            for i in 0..n {
-                let p = &mut s.p[..n];
-                p.fill(0.0);
-                for (d, &qd) in s.q[i * c..][ch.clone()].iter().enumerate() {
-                    let qd = qd * scale;
-                    for (p, &k) in p.iter_mut().zip(&s.kt[d * n..(d + 1) * n]) {
-                        *p += qd * k;
-                    }
+        };
+        for head in 0..self.heads {
+            let ch = head * hd;
+            for t in 0..n {
+                let src = token(t);
+                for (q, &v) in s.q[t * d_pad..][..hd].iter_mut().zip(&src[ch..ch + hd]) {
+                    *q = v * scale;
                 }
-                let max = p.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+                for (d, &v) in src[c + ch..c + ch + hd].iter().enumerate() {
+                    s.kt[d * n_pad + t] = v;
+                }
+                s.v[t * d_pad..][..hd].copy_from_slice(&src[2 * c + ch..2 * c + ch + hd]);
+            }
+            tile_gemm(&s.q, &s.kt, &mut s.p, (n_pad, d_pad, n_pad));
+            for row in s.p.chunks_exact_mut(n_pad).take(n) {
+                let (real, padded) = row.split_at_mut(n);
+                let max = real.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
                 let mut sum = 0f32;
-                for p in p.iter_mut() {
+                for p in real.iter_mut() {
                     *p = (*p - max).exp();
                     sum += *p;
                 }
                 let inv = 1.0 / sum;
-                let oi = &mut s.o[i * c..][ch.clone()];
-                oi.fill(0.0);
-                for (j, &pj) in s.p[..n].iter().enumerate() {
-                    let pj = pj * inv;
-                    for (o, v) in oi.iter_mut().zip(&s.v[j * c..][ch.clone()]) {
-                        *o += pj * v;
-                    }
+                for p in real.iter_mut() {
+                    *p *= inv;
                 }
+                padded.fill(0.0);
             }
-        }
-        for t in 0..n {
-            let (dy, x) = (t / ws, x0 + t % ws);
-            if y0 + dy < h && x < w {
-                rows[(dy * w + x) * c..(dy * w + x + 1) * c]
-                    .copy_from_slice(&s.o[t * c..(t + 1) * c]);
+            tile_gemm(&s.p, &s.v, &mut s.o, (n_pad, n_pad, d_pad));
+            for t in 0..n {
+                let (dy, x) = (t / ws, x0 + t % ws);
+                if y0 + dy < h && x < w {
+                    rows[(dy * w + x) * c + ch..][..hd].copy_from_slice(&s.o[t * d_pad..][..hd]);
+                }
             }
         }
     }

@@ -51,7 +51,7 @@ pub fn set_threads(n: usize) {
 
 /// `out (m×n) = beta·out + x (m×k) · w`, where `w` is `n×k` and used transposed when
 /// `w_transposed`, else `k×n`; all row-major and contiguous.
-fn sgemm(
+pub(crate) fn sgemm(
     x: &[f32],
     w: &[f32],
     out: &mut [f32],
@@ -215,19 +215,16 @@ impl BlasLinear {
         if k != kw {
             candle_core::bail!("blas linear: x is {m}×{k}, w is {n}×{kw}")
         }
-        let mut out = vec![0f32; m * n];
-        let beta = match bias {
+        let (mut out, beta) = match bias {
             Some((s, l)) => {
                 let b = contiguous_f32(s, l, "blas linear: bias")?;
                 if b.len() != n {
                     candle_core::bail!("blas linear: {} biases for {n} outputs", b.len())
                 }
-                for row in out.chunks_exact_mut(n) {
-                    row.copy_from_slice(b);
-                }
-                1.0
+                // The bias rows written once, without zeroing first; the product adds to them.
+                (b.repeat(m), 1.0)
             }
-            None => 0.0,
+            None => (vec![0f32; m * n], 0.0),
         };
         sgemm(x, w, &mut out, (m, k, n), true, beta)?;
         Ok((CpuStorage::F32(out), Shape::from((m, n))))

@@ -48,17 +48,20 @@ impl CustomOp1 for GeluErf {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(s, l, "GELU input")?;
-        let mut out = vec![0f32; x.len()];
-        out.par_chunks_mut(CHUNK)
-            .zip(x.par_chunks(CHUNK))
-            .for_each(|(o, x)| {
-                for (o, &v) in o.iter_mut().zip(x) {
-                    *o = gelu(v);
-                }
-            });
+        let mut out = contiguous_f32(s, l, "GELU input")?.to_vec();
+        gelu_in_place(&mut out);
         Ok((CpuStorage::F32(out), l.shape().clone()))
     }
+}
+
+/// `x ← gelu(x)` element-wise, over rayon's threads (the kernel of [`gelu_erf`], for a buffer
+/// a fused op owns).
+pub(crate) fn gelu_in_place(xs: &mut [f32]) {
+    xs.par_chunks_mut(CHUNK).for_each(|xs| {
+        for v in xs {
+            *v = gelu(*v);
+        }
+    });
 }
 
 /// The exact GELU of `x`: the rational-`erf` kernel where nothing needs a gradient (f32 on the
