@@ -36,7 +36,7 @@ enum Command {
         /// Task to demonstrate (see `geomvla sim tasks`).
         #[arg(long, default_value = "stack_blocks")]
         task: String,
-        /// Layout seed (the built-in policy was trained on seeds 0–29).
+        /// Layout seed (the built-in policy was trained on layout seeds 0–74).
         #[arg(long, default_value_t = 1000)]
         seed: u64,
         /// Use a tiny random-initialised policy instead of the built-in trained one.

@@ -50,6 +50,9 @@ pub fn samples_for(
     let opts = sample_options(cfg, frame_stride, tracks, actions);
     let samples = load_samples(&episodes, &opts, threads)?;
     release_freed_memory();
+    // The decoding is done: from here on the buffers are a step's tensors, freed and
+    // allocated again every step.
+    geomvla_model::allocator::reuse_freed_tensor_memory();
     Ok(samples)
 }
 
