@@ -14,7 +14,8 @@ use fixture::*;
 use geomvla_viewer::debug_frame::{DebugFrame, PolicyFrame};
 use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::rerun_log::{
-    FrameLogOptions, FrameLogger, Logger, SinkSpec, blueprint, open_sink, paths,
+    FrameLogOptions, FrameLogger, IMAGE_PLANE_DISTANCE_M, Logger, SinkSpec, blueprint, open_sink,
+    paths,
 };
 use geomvla_viewer::runtime::replay::{ReplayOptions, ReplaySummary, replay};
 use geomvla_viewer::runtime::runner::PolicyRunner;
@@ -121,6 +122,19 @@ fn replay_stream_has_the_layout_counts_and_robot_fk() {
     }
     for e in &expected {
         assert!(entities.contains(e), "no entity {e}; have {entities:?}");
+    }
+    // Every camera's image plane and frustum are drawn IMAGE_PLANE_DISTANCE_M deep (Rerun's
+    // default stretched the 3D view's bounds past the table).
+    let plane_id = rerun::Pinhole::descriptor_image_plane_distance().component;
+    for cam in ["front", "back", "wrist"] {
+        let mut planes = 0;
+        for c in of_entity(&chunks, &paths::camera(cam)) {
+            for d in c.iter_component::<rerun::components::ImagePlaneDistance>(plane_id) {
+                assert_eq!(d[0].0.0, IMAGE_PLANE_DISTANCE_M, "{cam}");
+                planes += 1;
+            }
+        }
+        assert!(planes > 0, "{cam}: no pinhole with an image plane distance");
     }
     // Every temporal chunk is on both timelines.
     for c in chunks.iter().filter(|c| !c.is_static()) {

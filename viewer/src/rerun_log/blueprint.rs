@@ -1,7 +1,8 @@
-//! The viewer layout sent from Rust: the 3D scene beside the camera views, plots below.
+//! The viewer layout sent from Rust: the 3D scene beside the camera views (colour, with depth
+//! on a second tab), plots below.
 
 use rerun::blueprint::{
-    Blueprint, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TextLogView,
+    Blueprint, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, Tabs, TextLogView,
     TimeSeriesView, Vertical,
 };
 
@@ -9,13 +10,32 @@ use super::paths;
 
 /// The geomvla layout for `cameras` (in episode order) and `arms`.
 pub fn blueprint(cameras: &[String], arms: &[String]) -> Blueprint {
+    // Each camera: its colour image first, its depth on a second tab (drawn together, the
+    // depth colour map would hide the colour).
     let camera_views: Vec<ContainerLike> = cameras
         .iter()
         .map(|c| {
-            Spatial2DView::new(c.as_str())
-                .with_origin(paths::camera(c))
-                .into()
+            Tabs::new([
+                Spatial2DView::new(c.as_str())
+                    .with_origin(paths::camera(c))
+                    .with_contents(["+ $origin/**", "- $origin/depth"])
+                    .into(),
+                Spatial2DView::new(format!("{c} depth"))
+                    .with_origin(paths::camera(c))
+                    .with_contents(["+ $origin/depth"])
+                    .into(),
+            ])
+            .into()
         })
+        .collect();
+    // The 3D scene without the depth images: back-projected, their far pixels would stretch
+    // the view's bounds past the table (the lifted cloud shows the same points).
+    let scene_contents: Vec<String> = std::iter::once(format!("+ {}/**", paths::WORLD))
+        .chain(
+            cameras
+                .iter()
+                .map(|c| format!("- {}", paths::camera_depth(c))),
+        )
         .collect();
     let joint_plots: Vec<ContainerLike> = arms
         .iter()
@@ -43,7 +63,10 @@ pub fn blueprint(cameras: &[String], arms: &[String]) -> Blueprint {
     Blueprint::new(
         Vertical::new([
             Horizontal::new([
-                Spatial3DView::new("scene").with_origin(paths::WORLD).into(),
+                Spatial3DView::new("scene")
+                    .with_origin(paths::WORLD)
+                    .with_contents(scene_contents)
+                    .into(),
                 Vertical::new(camera_views).into(),
             ])
             .with_column_shares([3.0, 1.0])

@@ -12,6 +12,11 @@ use super::paths;
 use crate::debug_frame::{ActionError, DebugFrame, EePathStep, PolicyFrame};
 use crate::palette;
 
+/// How far in front of each camera Rerun draws its image plane and frustum (metres). Its
+/// default, a fraction of the scene's size, drew frusta that stretched the 3D view's bounds,
+/// so the view opened zoomed out with the table a small patch in the middle.
+pub const IMAGE_PLANE_DISTANCE_M: f32 = 0.1;
+
 /// What [`FrameLogger`] writes and how.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FrameLogOptions {
@@ -158,7 +163,8 @@ impl FrameLogger {
                         [k.fx as f32, k.fy as f32],
                         [k.width as f32, k.height as f32],
                     )
-                    .with_principal_point([k.cx as f32, k.cy as f32]),
+                    .with_principal_point([k.cx as f32, k.cy as f32])
+                    .with_image_plane_distance(IMAGE_PLANE_DISTANCE_M),
                 ],
             )?;
             let hash = content_hash(&cam.rgb, &cam.depth_mm);

@@ -8,6 +8,6 @@ pub mod paths;
 pub mod sink;
 
 pub use blueprint::blueprint;
-pub use frame_log::{FrameLogOptions, FrameLogger};
+pub use frame_log::{FrameLogOptions, FrameLogger, IMAGE_PLANE_DISTANCE_M};
 pub use logger::{DEFAULT_QUEUE, Logger, LoggerStats};
 pub use sink::{OpenedSink, SinkSpec, open_sink};
