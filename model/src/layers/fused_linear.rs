@@ -1,5 +1,6 @@
 //! Inference linears with the op after them fused in: `gelu(x·wᵀ + b)` (an MLP's first layer)
-//! and `r + x·wᵀ + b` (a residual branch's last layer).
+//! and `r + x·wᵀ + b` (a residual branch's last layer), as candle custom ops without a
+//! backward pass.
 //!
 //! Composed, each is a GEMM into a fresh buffer, then a second full pass that allocates
 //! another buffer for the GELU or the residual add. Fused, the output buffer starts as the
@@ -7,73 +8,123 @@
 //! in place: one buffer and one pass fewer. Where anything tracks a gradient, or the tensors
 //! are not f32 on the CPU, the composed ops run.
 
-use candle_core::{Result, Storage, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Storage, Tensor};
 use rayon::prelude::*;
 
 use super::blas::sgemm;
-use super::fast_path::untracked_f32_cpu;
+use super::fast_path::{contiguous_f32, untracked_f32_cpu};
 use super::gelu::{gelu_erf, gelu_in_place};
 use super::linear::linear_flat;
 
-/// Output rows per rayon task when the buffer is initialised from the residual.
+/// Output rows per rayon task when the bias is added to the residual.
 const ROWS_PER_TASK: usize = 64;
 
-/// Runs `f` on the f32 data of a CPU tensor, read under its storage lock (a non-contiguous
-/// tensor is made contiguous first).
-fn with_data<T>(t: &Tensor, f: impl FnOnce(&[f32]) -> Result<T>) -> Result<T> {
-    let t = t.contiguous()?;
-    let (storage, layout) = t.storage_and_layout();
+/// The bias of a fused op, read under its storage lock: `n` values, or `None`.
+fn with_bias<T>(
+    bias: Option<&Tensor>,
+    n: usize,
+    f: impl FnOnce(Option<&[f32]>) -> Result<T>,
+) -> Result<T> {
+    let Some(b) = bias else { return f(None) };
+    let (storage, layout) = b.storage_and_layout();
     let Storage::Cpu(cpu) = &*storage else {
-        candle_core::bail!("fused linear: a CPU tensor was expected")
+        candle_core::bail!("fused linear: the bias is not on the CPU")
     };
-    let Some((start, end)) = layout.contiguous_offsets() else {
-        candle_core::bail!("fused linear: a contiguous tensor was expected")
-    };
-    f(&cpu.as_slice::<f32>()?[start..end])
+    let data = contiguous_f32(cpu, layout, "fused linear: bias")?;
+    if data.len() != n {
+        candle_core::bail!("fused linear: {} biases for {n} outputs", data.len())
+    }
+    f(Some(data))
 }
 
-/// `(rows, in)` of `x` folded over its leading axes, `out` from `w`'s `(out, in)`.
-fn shapes(x: &Tensor, w: &Tensor) -> Result<(usize, usize, usize, Vec<usize>)> {
-    let (n, k) = w.dims2()?;
-    let dims = x.dims();
-    let last = *dims.last().unwrap_or(&0);
-    if last != k {
-        candle_core::bail!("fused linear: input {dims:?} for a ({n}, {k}) weight")
+/// `(m, k, n)` of `x (…, k)` folded into rows against `w (n, k)`, and the output's shape.
+fn dims(xl: &Layout, wl: &Layout) -> Result<(usize, usize, usize, Shape)> {
+    let (n, k) = wl.shape().dims2()?;
+    let x_dims = xl.shape().dims();
+    if x_dims.last() != Some(&k) {
+        candle_core::bail!("fused linear: input {x_dims:?} for a ({n}, {k}) weight")
     }
-    let mut out_dims = dims.to_vec();
-    if let Some(d) = out_dims.last_mut() {
+    let mut out = x_dims.to_vec();
+    if let Some(d) = out.last_mut() {
         *d = n;
     }
-    Ok((x.elem_count() / k.max(1), k, n, out_dims))
+    Ok((xl.shape().elem_count() / k.max(1), k, n, Shape::from(out)))
 }
 
-/// `x·wᵀ + b` into a buffer initialised by `init` (which writes every element), then `epilogue`
-/// on the result.
-fn fused(
-    x: &Tensor,
-    w: &Tensor,
-    init: impl FnOnce(usize, usize) -> Result<Vec<f32>>,
-    epilogue: impl FnOnce(&mut [f32]),
-) -> Result<Tensor> {
-    let (m, k, n, out_dims) = shapes(x, w)?;
-    let mut out = init(m, n)?;
-    with_data(x, |xd| {
-        with_data(w, |wd| sgemm(xd, wd, &mut out, (m, k, n), true, 1.0))
-    })?;
-    epilogue(&mut out);
-    Tensor::from_vec(out, out_dims, x.device())
+/// `gelu(x·wᵀ + b)`: operands `x (…, k)`, `w (n, k)`.
+struct LinearGelu {
+    bias: Option<Tensor>,
 }
 
-/// `m` rows of `bias` (zeros without one).
-fn bias_rows(b: Option<&Tensor>, m: usize, n: usize) -> Result<Vec<f32>> {
-    match b {
-        Some(b) => with_data(b, |bd| {
-            if bd.len() != n {
-                candle_core::bail!("fused linear: {} biases for {n} outputs", bd.len())
+impl CustomOp2 for LinearGelu {
+    fn name(&self) -> &'static str {
+        "linear-gelu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (m, k, n, shape) = dims(xl, wl)?;
+        let x = contiguous_f32(xs, xl, "fused linear: input")?;
+        let w = contiguous_f32(ws, wl, "fused linear: weight")?;
+        let mut out = with_bias(self.bias.as_ref(), n, |b| {
+            Ok(b.map_or_else(|| vec![0f32; m * n], |b| b.repeat(m)))
+        })?;
+        sgemm(x, w, &mut out, (m, k, n), true, 1.0)?;
+        gelu_in_place(&mut out);
+        Ok((CpuStorage::F32(out), shape))
+    }
+}
+
+/// `r + x·wᵀ + b`: operands `x (…, k)`, `w (n, k)`, `r` of the output's shape.
+struct LinearResidual {
+    bias: Option<Tensor>,
+}
+
+impl CustomOp3 for LinearResidual {
+    fn name(&self) -> &'static str {
+        "linear-residual"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        rs: &CpuStorage,
+        rl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (m, k, n, shape) = dims(xl, wl)?;
+        if rl.shape() != &shape {
+            candle_core::bail!(
+                "fused linear: residual {:?} for an output {:?}",
+                rl.shape().dims(),
+                shape.dims()
+            )
+        }
+        let x = contiguous_f32(xs, xl, "fused linear: input")?;
+        let w = contiguous_f32(ws, wl, "fused linear: weight")?;
+        let mut out = contiguous_f32(rs, rl, "fused linear: residual")?.to_vec();
+        with_bias(self.bias.as_ref(), n, |b| {
+            if let Some(b) = b {
+                out.par_chunks_mut(n * ROWS_PER_TASK).for_each(|rows| {
+                    for row in rows.chunks_exact_mut(n) {
+                        for (o, v) in row.iter_mut().zip(b) {
+                            *o += v;
+                        }
+                    }
+                });
             }
-            Ok(bd.repeat(m))
-        }),
-        None => Ok(vec![0f32; m * n]),
+            Ok(())
+        })?;
+        debug_assert_eq!(out.len(), m * n);
+        sgemm(x, w, &mut out, (m, k, n), true, 1.0)?;
+        Ok((CpuStorage::F32(out), shape))
     }
 }
 
@@ -84,8 +135,11 @@ pub fn linear_gelu(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor>
     if !untracked_f32_cpu(&ts) {
         return gelu_erf(&linear_flat(x, w, b)?);
     }
+    let op = LinearGelu {
+        bias: b.map(Tensor::contiguous).transpose()?,
+    };
     crate::profile::time("matmul (linear) + gelu", || {
-        fused(x, w, |m, n| bias_rows(b, m, n), gelu_in_place)
+        x.contiguous()?.apply_op2_no_bwd(&w.contiguous()?, &op)
     })
 }
 
@@ -101,32 +155,12 @@ pub fn linear_residual(
     if !untracked_f32_cpu(&ts) {
         return residual + linear_flat(x, w, b)?;
     }
-    let (m, _, n, out_dims) = shapes(x, w)?;
-    if residual.dims() != out_dims.as_slice() {
-        candle_core::bail!(
-            "fused linear: residual {:?} for an output {out_dims:?}",
-            residual.dims()
-        )
-    }
+    let op = LinearResidual {
+        bias: b.map(Tensor::contiguous).transpose()?,
+    };
     crate::profile::time("matmul (linear) + residual", || {
-        let init = |m: usize, n: usize| -> Result<Vec<f32>> {
-            let mut out = with_data(residual, |r| Ok(r.to_vec()))?;
-            if let Some(b) = b {
-                with_data(b, |bd| {
-                    out.par_chunks_mut(n * ROWS_PER_TASK).for_each(|rows| {
-                        for row in rows.chunks_exact_mut(n) {
-                            for (o, v) in row.iter_mut().zip(bd) {
-                                *o += v;
-                            }
-                        }
-                    });
-                    Ok(())
-                })?;
-            }
-            debug_assert_eq!(out.len(), m * n);
-            Ok(out)
-        };
-        fused(x, w, |_, _| init(m, n), |_| ())
+        x.contiguous()?
+            .apply_op3_no_bwd(&w.contiguous()?, &residual.contiguous()?, &op)
     })
 }
 
