@@ -13,7 +13,7 @@ use geomvla_app::gui::debug::DebugScreen;
 use geomvla_model::checkpoint;
 use geomvla_model::config::GeomVlaConfig;
 use geomvla_recorder::sim::Task;
-use geomvla_viewer::render3d::egui_view::view3d;
+use geomvla_viewer::render3d::egui_view::{draws, view3d};
 use geomvla_viewer::render3d::fixture::synthetic_prediction;
 use geomvla_viewer::render3d::sim_frame::scripted_frame;
 use geomvla_viewer::render3d::{Layers, OrbitCamera, Scene3d};
@@ -97,6 +97,45 @@ fn view3d_draws_a_seeded_frame_with_prediction() {
     h.drop_at(egui::pos2(360.0, 250.0));
     h.run_steps(2);
     assert_ne!(h.state().yaw, home.yaw);
+}
+
+/// The scene cache: frames with nothing changed blit the last image without drawing the
+/// scene; a camera move draws it once more, a new scene version once more.
+#[test]
+fn view3d_draws_only_when_the_scene_or_the_camera_changes() {
+    let station = small_station();
+    let frame = scripted_frame(&station, Task::StackBlocks, 2, 60, 1).unwrap();
+    let scene = Arc::new(Scene3d::from_frame(&frame, &Layers::default()));
+    let (mut h, rs) = harness_and_render_state(
+        [320.0, 240.0],
+        (OrbitCamera::station_default(), 1u64),
+        move |ui, (cam, version)| {
+            egui::CentralPanel::default()
+                .frame(egui::Frame::NONE)
+                .show(ui, |ui| {
+                    let size = ui.available_size();
+                    view3d(ui, size, scene.clone(), *version, cam);
+                });
+        },
+    );
+    let render = |h: &mut egui_kittest::Harness<'_, (OrbitCamera, u64)>, frames: usize| {
+        for _ in 0..frames {
+            h.step();
+            h.render().unwrap();
+        }
+        draws(&rs)
+    };
+    let first = render(&mut h, 1);
+    assert_eq!(first, 1);
+    assert_eq!(render(&mut h, 5), first, "idle frames drew the scene again");
+    h.state_mut().0.orbit(40.0, 0.0);
+    assert_eq!(render(&mut h, 3), first + 1, "a camera move draws once");
+    h.state_mut().1 += 1;
+    assert_eq!(
+        render(&mut h, 3),
+        first + 2,
+        "a new scene version draws once"
+    );
 }
 
 /// The app's own loaders (the viewer's episode source and policy runner), Rerun in memory.

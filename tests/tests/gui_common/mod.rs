@@ -44,15 +44,27 @@ pub fn harness<'a, S>(
     state: S,
     app: impl FnMut(&mut egui::Ui, &mut S) + 'a,
 ) -> Harness<'a, S> {
+    harness_and_render_state(size, state, app).0
+}
+
+/// [`harness`], and its render state (to read the 3D view's draw counter).
+pub fn harness_and_render_state<'a, S>(
+    size: [f32; 2],
+    state: S,
+    app: impl FnMut(&mut egui::Ui, &mut S) + 'a,
+) -> (Harness<'a, S>, egui_wgpu::RenderState) {
     let rs = egui_kittest::wgpu::create_render_state(
         egui_kittest::wgpu::default_wgpu_setup(),
         egui_wgpu::RendererOptions::PREDICTABLE,
     );
     geomvla_viewer::render3d::egui_view::install(&rs, 1);
-    Harness::builder()
+    let h = Harness::builder()
         .with_size(size)
-        .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(rs))
-        .build_ui_state(app, state)
+        .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(
+            rs.clone(),
+        ))
+        .build_ui_state(app, state);
+    (h, rs)
 }
 
 /// Goldens live in `tests/snapshots`; a pixel fails past kittest's default YIQ distance 0.6,

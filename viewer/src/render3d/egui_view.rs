@@ -7,6 +7,7 @@ use super::renderer::SceneRenderer;
 use super::scene::Scene3d;
 use super::target::RenderTarget;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// What the 3D view keeps on the GPU, stored in egui-wgpu's callback resources.
 pub struct View3dResources {
@@ -17,6 +18,35 @@ pub struct View3dResources {
     sampler: wgpu::Sampler,
     blit_group: wgpu::BindGroup,
     uploaded_scene: Option<u64>,
+    /// What the target holds now: a frame asking for the same is blitted without drawing.
+    drawn: Option<DrawKey>,
+    /// Scene draws so far (the [`draws`] counter).
+    draws: u64,
+}
+
+/// Everything a drawn image depends on: the scene version, the camera and the size.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct DrawKey {
+    scene_id: u64,
+    camera: OrbitCamera,
+    size: [u32; 2],
+}
+
+/// How many times the 3D view has drawn its scene in `render_state` since [`install`]: a frame
+/// whose scene, camera and size are the previous frame's reuses the last image instead.
+pub fn draws(render_state: &egui_wgpu::RenderState) -> u64 {
+    render_state
+        .renderer
+        .read()
+        .callback_resources
+        .get::<View3dResources>()
+        .map_or(0, |r| r.draws)
+}
+
+/// A new scene version, unique in the process, so two panels' scenes never share one.
+fn next_scene_id() -> u64 {
+    static NEXT: AtomicU64 = AtomicU64::new(1);
+    NEXT.fetch_add(1, Ordering::Relaxed)
 }
 
 /// Makes the 3D view available in an egui app rendered by `render_state` (eframe's
@@ -96,6 +126,8 @@ pub fn install(render_state: &egui_wgpu::RenderState, msaa_samples: u32) {
             sampler,
             blit_group,
             uploaded_scene: None,
+            drawn: None,
+            draws: 0,
         });
 }
 
@@ -122,7 +154,7 @@ fn blit_group(
 }
 
 /// One frame of the 3D view: the scene (uploaded again only when `scene_id` changes) and the
-/// camera, at the widget's size in physical pixels.
+/// camera, at the widget's size in physical pixels; drawn only when one of them changed.
 struct View3dCallback {
     scene: Arc<Scene3d>,
     scene_id: u64,
@@ -142,6 +174,14 @@ impl egui_wgpu::CallbackTrait for View3dCallback {
         let Some(r) = resources.get_mut::<View3dResources>() else {
             return Vec::new();
         };
+        let key = DrawKey {
+            scene_id: self.scene_id,
+            camera: self.camera,
+            size: self.size,
+        };
+        if r.drawn == Some(key) {
+            return Vec::new();
+        }
         let [w, h] = self.size;
         if (r.target.width, r.target.height) != (w.max(1), h.max(1)) {
             r.target = RenderTarget::new(device, w, h);
@@ -153,6 +193,8 @@ impl egui_wgpu::CallbackTrait for View3dCallback {
             r.uploaded_scene = Some(self.scene_id);
         }
         r.target.draw(encoder, &r.renderer);
+        r.drawn = Some(key);
+        r.draws += 1;
         Vec::new()
     }
 
@@ -170,8 +212,8 @@ impl egui_wgpu::CallbackTrait for View3dCallback {
     }
 }
 
-/// A screen's 3D panel: the scene it shows, a version that changes with the scene (the
-/// renderer uploads a scene once per version) and the orbit camera. The GUI's Collect and
+/// A screen's 3D panel: the scene it shows, a version that changes with the scene (unique in
+/// the process; the renderer uploads a scene once per version) and the orbit camera. The GUI's Collect and
 /// Debug screens both draw their central panel with one.
 pub struct ScenePanel {
     scene: Arc<Scene3d>,
@@ -184,7 +226,7 @@ impl Default for ScenePanel {
     fn default() -> Self {
         Self {
             scene: Arc::new(Scene3d::default()),
-            version: 0,
+            version: next_scene_id(),
             camera: OrbitCamera::station_default(),
         }
     }
@@ -194,7 +236,7 @@ impl ScenePanel {
     /// Shows `scene` from the next frame on.
     pub fn set_scene(&mut self, scene: Scene3d) {
         self.scene = Arc::new(scene);
-        self.version += 1;
+        self.version = next_scene_id();
     }
 
     /// The 3D view filling the space left in `ui` ([`view3d`]).
