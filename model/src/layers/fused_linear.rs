@@ -133,7 +133,8 @@ pub fn linear_gelu(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor>
     let mut ts = vec![x, w];
     ts.extend(b);
     if !untracked_f32_cpu(&ts) {
-        return gelu_erf(&linear_flat(x, w, b)?);
+        let y = linear_flat(x, w, b)?;
+        return crate::profile::time("gelu", || gelu_erf(&y));
     }
     let op = LinearGelu {
         bias: b.map(Tensor::contiguous).transpose()?,
@@ -153,7 +154,8 @@ pub fn linear_residual(
     let mut ts = vec![x, w, residual];
     ts.extend(b);
     if !untracked_f32_cpu(&ts) {
-        return residual + linear_flat(x, w, b)?;
+        let y = linear_flat(x, w, b)?;
+        return crate::profile::time("residual adds", || residual + y);
     }
     let op = LinearResidual {
         bias: b.map(Tensor::contiguous).transpose()?,
