@@ -1,0 +1,76 @@
+//! Frame times of the GUI's Debug screen at 1600×1000 under egui_kittest on wgpu (Mesa's
+//! lavapipe where there is no GPU), on a scripted stack_blocks demonstration: idle (nothing
+//! changes between frames) and orbiting the 3D view (the camera moves every frame).
+//!
+//! Run: `cargo bench --profile dev -p geomvla-tests --bench gui_frames`
+//!
+//! A frame here is the UI pass plus kittest's render, which reads the 1600×1000 image back
+//! from the GPU; a window presents it instead, so the figures are an upper bound on a window's
+//! frame time.
+
+// A failed unwrap is this benchmark failing, with its message.
+#![allow(clippy::unwrap_used)]
+
+#[path = "../tests/gui_common/mod.rs"]
+mod gui_common;
+
+use std::time::{Duration, Instant};
+
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+use geomvla_app::frames::Loaders;
+use geomvla_app::gui::debug::DebugScreen;
+use gui_common::{harness, small_station, step_until};
+
+const SIZE: [f32; 2] = [1600.0, 1000.0];
+const FRAMES: usize = 30;
+
+/// Median and mean of `FRAMES` frames, each prepared by `before` and then stepped and rendered.
+fn time_frames(
+    h: &mut Harness<'_, DebugScreen>,
+    mut before: impl FnMut(&mut Harness<'_, DebugScreen>, usize),
+) -> (f64, f64) {
+    let mut ms = Vec::with_capacity(FRAMES);
+    for i in 0..FRAMES {
+        before(h, i);
+        let t = Instant::now();
+        h.step();
+        h.render().unwrap();
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let mean = ms.iter().sum::<f64>() / ms.len() as f64;
+    ms.sort_by(f64::total_cmp);
+    (ms[ms.len() / 2], mean)
+}
+
+fn main() {
+    let mut screen = DebugScreen::new(small_station(), Loaders::default());
+    screen.sim_seed = 1;
+    let mut h = harness(SIZE, screen, |ui, s| s.ui(ui));
+    h.step();
+    h.get_by_label("Run").click();
+    step_until(&mut h, Duration::from_secs(120), "the first frame", |s| {
+        !s.busy() && s.frame().is_some()
+    });
+    h.run_steps(3);
+    let points = h.state().frame().map_or(0, |f| f.cloud.len());
+    println!(
+        "Debug screen {}×{}, scripted stack_blocks (seed 1), {points} cloud points, {FRAMES} frames each",
+        SIZE[0], SIZE[1]
+    );
+    let (median, mean) = time_frames(&mut h, |_, _| ());
+    println!(
+        "  idle:     median {median:.1} ms ({:.0} fps), mean {mean:.1} ms",
+        1e3 / median
+    );
+    let centre = egui::pos2(SIZE[0] / 2.0, SIZE[1] / 2.0 - 100.0);
+    h.drag_at(centre);
+    let (median, mean) = time_frames(&mut h, |h, i| {
+        h.hover_at(centre + egui::vec2(4.0 * (i + 1) as f32, 0.0));
+    });
+    h.drop_at(centre + egui::vec2(4.0 * (FRAMES + 1) as f32, 0.0));
+    println!(
+        "  orbiting: median {median:.1} ms ({:.0} fps), mean {mean:.1} ms",
+        1e3 / median
+    );
+}
