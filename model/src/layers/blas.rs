@@ -215,20 +215,31 @@ impl BlasLinear {
         if k != kw {
             candle_core::bail!("blas linear: x is {m}×{k}, w is {n}×{kw}")
         }
-        let (mut out, beta) = match bias {
-            Some((s, l)) => {
-                let b = contiguous_f32(s, l, "blas linear: bias")?;
-                if b.len() != n {
-                    candle_core::bail!("blas linear: {} biases for {n} outputs", b.len())
-                }
-                // The bias rows written once, without zeroing first; the product adds to them.
-                (b.repeat(m), 1.0)
-            }
-            None => (vec![0f32; m * n], 0.0),
-        };
-        sgemm(x, w, &mut out, (m, k, n), true, beta)?;
+        let b = bias
+            .map(|(s, l)| contiguous_f32(s, l, "blas linear: bias"))
+            .transpose()?;
+        let out = linear_rows(x, w, b, (m, k, n))?;
         Ok((CpuStorage::F32(out), Shape::from((m, n))))
     }
+}
+
+/// `x (m×k) · wᵀ (+ b)` for `w (n×k)`, row-major: the bias rows are written once, without
+/// zeroing first, and the product adds to them.
+pub(crate) fn linear_rows(
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    (m, k, n): (usize, usize, usize),
+) -> Result<Vec<f32>> {
+    let (mut out, beta) = match bias {
+        Some(b) if b.len() != n => {
+            candle_core::bail!("blas linear: {} biases for {n} outputs", b.len())
+        }
+        Some(b) => (b.repeat(m), 1.0),
+        None => (vec![0f32; m * n], 0.0),
+    };
+    sgemm(x, w, &mut out, (m, k, n), true, beta)?;
+    Ok(out)
 }
 
 /// The gradients of `y = x·wᵀ (+ b)` for `g = ∂L/∂y`; `None` for operands that track nothing.

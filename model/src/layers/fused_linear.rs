@@ -11,7 +11,7 @@
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Storage, Tensor};
 use rayon::prelude::*;
 
-use super::blas::sgemm;
+use super::blas::{linear_rows, sgemm};
 use super::fast_path::{contiguous_f32, untracked_f32_cpu};
 use super::gelu::{gelu_erf, gelu_in_place};
 use super::linear::linear_flat;
@@ -37,8 +37,19 @@ fn with_bias<T>(
     f(Some(data))
 }
 
-/// `(m, k, n)` of `x (…, k)` folded into rows against `w (n, k)`, and the output's shape.
-fn dims(xl: &Layout, wl: &Layout) -> Result<(usize, usize, usize, Shape)> {
+/// A fused op's input `x (…, k)` folded into rows and its weight `w (n, k)`: both as
+/// contiguous f32 data, `(m, k, n)`, and the output's shape.
+struct Operands<'a> {
+    x: &'a [f32],
+    w: &'a [f32],
+    dims: (usize, usize, usize),
+    shape: Shape,
+}
+
+fn operands<'a>(
+    (xs, xl): (&'a CpuStorage, &Layout),
+    (ws, wl): (&'a CpuStorage, &Layout),
+) -> Result<Operands<'a>> {
     let (n, k) = wl.shape().dims2()?;
     let x_dims = xl.shape().dims();
     if x_dims.last() != Some(&k) {
@@ -48,7 +59,12 @@ fn dims(xl: &Layout, wl: &Layout) -> Result<(usize, usize, usize, Shape)> {
     if let Some(d) = out.last_mut() {
         *d = n;
     }
-    Ok((xl.shape().elem_count() / k.max(1), k, n, Shape::from(out)))
+    Ok(Operands {
+        x: contiguous_f32(xs, xl, "fused linear: input")?,
+        w: contiguous_f32(ws, wl, "fused linear: weight")?,
+        dims: (xl.shape().elem_count() / k.max(1), k, n),
+        shape: Shape::from(out),
+    })
 }
 
 /// `gelu(x·wᵀ + b)`: operands `x (…, k)`, `w (n, k)`.
@@ -68,15 +84,12 @@ impl CustomOp2 for LinearGelu {
         ws: &CpuStorage,
         wl: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (m, k, n, shape) = dims(xl, wl)?;
-        let x = contiguous_f32(xs, xl, "fused linear: input")?;
-        let w = contiguous_f32(ws, wl, "fused linear: weight")?;
-        let mut out = with_bias(self.bias.as_ref(), n, |b| {
-            Ok(b.map_or_else(|| vec![0f32; m * n], |b| b.repeat(m)))
+        let op = operands((xs, xl), (ws, wl))?;
+        let mut out = with_bias(self.bias.as_ref(), op.dims.2, |b| {
+            linear_rows(op.x, op.w, b, op.dims)
         })?;
-        sgemm(x, w, &mut out, (m, k, n), true, 1.0)?;
         gelu_in_place(&mut out);
-        Ok((CpuStorage::F32(out), shape))
+        Ok((CpuStorage::F32(out), op.shape))
     }
 }
 
@@ -99,16 +112,15 @@ impl CustomOp3 for LinearResidual {
         rs: &CpuStorage,
         rl: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (m, k, n, shape) = dims(xl, wl)?;
-        if rl.shape() != &shape {
+        let op = operands((xs, xl), (ws, wl))?;
+        let (m, k, n) = op.dims;
+        if rl.shape() != &op.shape {
             candle_core::bail!(
                 "fused linear: residual {:?} for an output {:?}",
                 rl.shape().dims(),
-                shape.dims()
+                op.shape.dims()
             )
         }
-        let x = contiguous_f32(xs, xl, "fused linear: input")?;
-        let w = contiguous_f32(ws, wl, "fused linear: weight")?;
         let mut out = contiguous_f32(rs, rl, "fused linear: residual")?.to_vec();
         with_bias(self.bias.as_ref(), n, |b| {
             if let Some(b) = b {
@@ -123,8 +135,8 @@ impl CustomOp3 for LinearResidual {
             Ok(())
         })?;
         debug_assert_eq!(out.len(), m * n);
-        sgemm(x, w, &mut out, (m, k, n), true, 1.0)?;
-        Ok((CpuStorage::F32(out), shape))
+        sgemm(op.x, op.w, &mut out, (m, k, n), true, 1.0)?;
+        Ok((CpuStorage::F32(out), op.shape))
     }
 }
 
