@@ -2,8 +2,10 @@
 //! velocity and acceleration limits, tabletop objects, and the grasp model.
 //!
 //! Grasp model: when the closing fingers meet an object that lies between them, the object
-//! is attached to the tool link; it stays attached until the fingers open past its width, then
-//! it settles ([`super::settle`]). A marker cap joined to its body comes off when the gripper
+//! is attached to the tool link. A free object off the middle of the opening is met by the
+//! nearer finger first and slides along the table with it until the other finger meets it,
+//! as a block between a real gripper's fingers does. The grasped object stays attached until
+//! the fingers open past its width, then it settles ([`super::settle`]). A marker cap joined to its body comes off when the gripper
 //! holding the cap pulls it along the marker's axis by more than [`UNCAP_DISTANCE_M`].
 //! Objects do not push each other (the world is kinematic).
 
@@ -260,6 +262,7 @@ impl SimWorld {
         let previous = self.arms[arm].finger;
         let closing_axis = Unit::new_normalize(t_base_ee.rotation * Vector3::y());
         let mut best: Option<(usize, f64, f64)> = None;
+        let mut pushed = Vec::new();
         for (i, o) in self.objects.iter().enumerate() {
             if !o.graspable || o.held {
                 continue;
@@ -276,13 +279,27 @@ impl SimWorld {
             let ey = o.shape.half_extent_along_base(&o.pose, &closing_axis);
             let overlaps_x = c.x + ex >= FINGER_X.0 && c.x - ex <= FINGER_X.1;
             let overlaps_z = (c.z).abs() <= ez + FINGER_HALF_Z;
-            let fits = c.y.abs() + ey <= previous + 1e-4;
-            if overlaps_x && overlaps_z && fits && commanded <= ey + 0.0005 {
+            let between = c.y.abs() + ey <= previous + 1e-4;
+            if !(overlaps_x && overlaps_z && between) {
+                continue;
+            }
+            if commanded <= ey + 0.0005 {
                 let dist = c.coords.norm();
                 if best.is_none_or(|(_, _, d)| dist < d) {
                     best = Some((i, ey, dist));
                 }
+            } else if commanded < c.y.abs() + ey && o.inside.is_none() && o.joined_to.is_none() {
+                // The nearer finger reached the object first and slides it toward the middle.
+                pushed.push((i, c.y.signum() * (commanded - ey) - c.y));
             }
+        }
+        for (i, shift) in pushed {
+            if best.is_some_and(|(b, _, _)| b == i) {
+                continue;
+            }
+            let mut along_table = closing_axis.into_inner() * shift;
+            along_table.z = 0.0;
+            self.objects[i].pose.translation.vector += along_table;
         }
         match best {
             Some((i, half_width, _)) => {
