@@ -187,11 +187,18 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
                      object, {}, held one for {} steps)",
                     p.farthest_from_start_m * 100.0,
                     p.closest_approach_m * 100.0,
-                    p.first_close_m
-                        .map_or("never closed the gripper".to_string(), |d| format!(
-                            "first closed the gripper {:.1} cm from one",
-                            d * 100.0
-                        )),
+                    match (p.first_close_m, p.first_close_in_tool) {
+                        (Some(d), Some(f)) => format!(
+                            "first closed the gripper {:.1} cm from one, at ({:.0}, {:.0}, \
+                             {:.0}) mm in the tool frame and {:.0} mm across the fingers",
+                            d * 100.0,
+                            f.offset_m[0] * 1e3,
+                            f.offset_m[1] * 1e3,
+                            f.offset_m[2] * 1e3,
+                            2e3 * f.half_width_m
+                        ),
+                        _ => "never closed the gripper".to_string(),
+                    },
                     p.steps_holding
                 ))
             );
@@ -235,6 +242,8 @@ fn eval_sim(a: &EvalSimArgs) -> Result<Value> {
             "farthest_from_start_m": o.progress.map(|p| p.farthest_from_start_m),
             "steps_holding_an_object": o.progress.map(|p| p.steps_holding),
             "first_close_m": o.progress.and_then(|p| p.first_close_m),
+            "first_close_object_in_tool_m": o.progress.and_then(|p| p.first_close_in_tool).map(|f| f.offset_m),
+            "first_close_object_half_width_m": o.progress.and_then(|p| p.first_close_in_tool).map(|f| f.half_width_m),
             "aborted": o.aborted,
         })).collect::<Vec<_>>(),
     }))

@@ -29,7 +29,7 @@ pub use camera_feed::{CameraFeed, LiveFrames, SimFrames, camera_pose};
 pub use ensemble::TemporalEnsemble;
 pub use episode::run_episode;
 use episode::{Keys, poll};
-pub use progress::SimProgress;
+pub use progress::{FirstClose, SimProgress};
 pub use targets::joint_targets;
 
 /// Settings of a closed-loop run.

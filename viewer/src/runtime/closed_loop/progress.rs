@@ -20,19 +20,37 @@ pub struct SimProgress {
     /// policy first commanded the gripper closed (open probability under one half), metres;
     /// `None` if it never did. A policy that closes far from every object has not found one.
     pub first_close_m: Option<f64>,
+    /// Where that nearest object's centre was in the tool frame at the first close command
+    /// (x along the fingers, y along the closing axis, z across them), metres, and its half
+    /// width along the closing axis: the open fingers (37 mm from the middle) take the
+    /// object only if `|y| + half width` fits between them and x, z put it beside the
+    /// fingers.
+    pub first_close_in_tool: Option<FirstClose>,
+}
+
+/// The nearest graspable object as the tool saw it when the gripper was first commanded
+/// closed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FirstClose {
+    /// The object's centre in the tool frame, metres.
+    pub offset_m: [f64; 3],
+    /// The object's half extent along the fingers' closing axis, metres.
+    pub half_width_m: f64,
 }
 
 impl SimProgress {
     /// Updates with the world after one control step (arm 0 is the follower) whose command
     /// closed the gripper (`closing`) or not.
     pub(super) fn observe(progress: &mut Option<SimProgress>, world: &SimWorld, closing: bool) {
-        let tool = world.ee_pose(0).translation.vector;
-        let closest = world
+        let t_base_ee = world.ee_pose(0);
+        let tool = t_base_ee.translation.vector;
+        let nearest = world
             .objects
             .iter()
             .filter(|o| o.graspable)
-            .map(|o| (o.pose.translation.vector - tool).norm())
-            .fold(f64::INFINITY, f64::min);
+            .map(|o| ((o.pose.translation.vector - tool).norm(), o))
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        let closest = nearest.map_or(f64::INFINITY, |(d, _)| d);
         let held = world.objects.iter().any(|o| o.held);
         let p = progress.get_or_insert(SimProgress {
             closest_approach_m: f64::INFINITY,
@@ -40,9 +58,19 @@ impl SimProgress {
             start: [tool.x, tool.y, tool.z],
             steps_holding: 0,
             first_close_m: None,
+            first_close_in_tool: None,
         });
         if closing && p.first_close_m.is_none() {
             p.first_close_m = Some(closest);
+            p.first_close_in_tool = nearest.map(|(_, o)| {
+                let c = t_base_ee.inverse_transform_point(&o.pose.translation.vector.into());
+                let closing_axis =
+                    nalgebra::Unit::new_normalize(t_base_ee.rotation * nalgebra::Vector3::y());
+                FirstClose {
+                    offset_m: [c.x, c.y, c.z],
+                    half_width_m: o.shape.half_extent_along_base(&o.pose, &closing_axis),
+                }
+            });
         }
         p.closest_approach_m = p.closest_approach_m.min(closest);
         let moved = (tool - nalgebra::Vector3::from(p.start)).norm();
@@ -119,6 +147,9 @@ mod tests {
         let at_first_close = nearest(&world);
         SimProgress::observe(&mut p, &world, true);
         assert_eq!(p.unwrap().first_close_m, Some(at_first_close));
+        let seen = p.unwrap().first_close_in_tool.unwrap();
+        let offset = nalgebra::Vector3::from(seen.offset_m);
+        assert!((offset.norm() - at_first_close).abs() < 1e-12);
         // Later closes, nearer or not, do not replace the first.
         let tool = world.ee_pose(0).translation.vector;
         world.objects[0].pose.translation.vector = tool;
@@ -126,6 +157,34 @@ mod tests {
         let p = p.unwrap();
         assert!(at_first_close > 0.05, "{at_first_close}");
         assert_eq!(p.first_close_m, Some(at_first_close));
+        assert_eq!(p.first_close_in_tool, Some(seen));
         assert!(p.closest_approach_m < 1e-12);
+    }
+
+    #[test]
+    fn progress_sees_the_nearest_object_in_the_tool_frame_at_the_first_close() {
+        let station = StationConfig::builtin_sim().unwrap();
+        let mut world = SimWorld::new(station, Task::StackBlocks.layout(0));
+        // The red block 4 mm off the closing axis' middle and turned 30° about the fingers.
+        let t_base_ee = world.ee_pose(0);
+        let turn = nalgebra::UnitQuaternion::from_euler_angles(30f64.to_radians(), 0.0, 0.0);
+        world.objects[0].pose = t_base_ee
+            * nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(0.001, 0.004, -0.002),
+                turn,
+            );
+        let mut p = None;
+        SimProgress::observe(&mut p, &world, true);
+        let seen = p.unwrap().first_close_in_tool.unwrap();
+        for (a, b) in seen.offset_m.iter().zip([0.001, 0.004, -0.002]) {
+            assert!((a - b).abs() < 1e-12, "{:?}", seen.offset_m);
+        }
+        // A 40 mm cube turned 30° about the tool's x: 20 mm (cos 30° + sin 30°) across the fingers.
+        let across = 0.02 * (30f64.to_radians().cos() + 30f64.to_radians().sin());
+        assert!(
+            (seen.half_width_m - across).abs() < 1e-9,
+            "{}",
+            seen.half_width_m
+        );
     }
 }
