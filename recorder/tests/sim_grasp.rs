@@ -1,6 +1,9 @@
 //! The simulated gripper closing on a block at the motor's speed limit: a block anywhere
 //! between the open fingers is slid to the middle and grasped; one outside them is not.
 
+// A failed unwrap is this test failing, with its message.
+#![allow(clippy::unwrap_used)]
+
 use geomvla_recorder::sim::tasks::BLOCK_HALF;
 use geomvla_recorder::sim::{SimWorld, Task};
 use geomvla_recorder::station::StationConfig;
