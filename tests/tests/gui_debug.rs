@@ -264,3 +264,56 @@ fn a_recorded_episode_opens_with_its_prediction_error_and_goes_to_rerun() {
     let status = h.state().status().unwrap_or_default().to_string();
     assert!(status.contains("sent to Rerun (memory)"), "{status:?}");
 }
+
+#[test]
+fn the_debug_screen_samples_more_seeds_and_asks_another_instruction() {
+    let dir = tempfile::tempdir().unwrap();
+    checkpoint::init_random("tiny", 3, dir.path()).unwrap();
+    let loaders = geomvla_app::gui::loaders(
+        &small_station(),
+        geomvla_viewer::rerun_log::SinkSpec::Memory,
+    );
+    let mut h = harness([1280.0, 800.0], screen(loaders), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().checkpoint_path = dir.path().display().to_string();
+    h.get_by_label("Load checkpoint").click();
+    h.step();
+    h.get_by_label("Run").click();
+    step_until(&mut h, MINUTE, "a predicted frame", |s| {
+        !s.busy() && s.frame().is_some_and(|f| f.prediction.is_some())
+    });
+    assert!(h.state().frame().unwrap().alternatives.is_empty());
+    // Four samples: the prediction and seeds 1, 2, 3 beside it, each chunk its own.
+    h.state_mut().set_policy_samples(4);
+    let other = "put the blue block on the red block";
+    h.state_mut().other_instruction = other.to_string();
+    h.get_by_label("Ask").click();
+    step_until(
+        &mut h,
+        MINUTE,
+        "four samples and another instruction",
+        |s| !s.busy() && s.frame().is_some_and(|f| f.alternatives.len() == 4),
+    );
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
+    let f = h.state().frame().unwrap().clone();
+    let main = f.prediction.as_ref().unwrap();
+    let seeds: Vec<u64> = f.alternatives.iter().map(|a| a.seed).collect();
+    assert_eq!(seeds, [1, 2, 3, 0]);
+    for a in &f.alternatives[..3] {
+        assert_eq!(a.instruction, None);
+        assert_ne!(a.prediction.actions, main.actions, "seed {}", a.seed);
+    }
+    // Another instruction, same seed: the language path moves the trajectories.
+    let asked = &f.alternatives[3];
+    assert_eq!(asked.instruction.as_deref(), Some(other));
+    assert_ne!(asked.prediction.trajectories, main.trajectories);
+    h.get_by_label_contains("4 samples: chunk ends spread");
+    h.get_by_label_contains("put the blue block on the red block\u{201d}: trajectory ends move");
+    // Clearing the instruction and going back to one sample drops the alternatives.
+    h.state_mut().other_instruction.clear();
+    h.get_by_label("Ask").click();
+    h.state_mut().set_policy_samples(1);
+    step_until(&mut h, MINUTE, "the prediction alone", |s| {
+        !s.busy() && s.frame().is_some_and(|f| f.alternatives.is_empty())
+    });
+}

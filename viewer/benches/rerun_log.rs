@@ -100,6 +100,7 @@ fn full_frame(i: u64) -> DebugFrame {
                 .collect(),
         ],
         action_error: None,
+        alternatives: Vec::new(),
     }
 }
 

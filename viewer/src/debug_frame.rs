@@ -153,4 +153,17 @@ pub struct DebugFrame {
     pub recorded_future: Vec<Vec<EePathStep>>,
     /// Prediction against `recorded_future`, when both exist.
     pub action_error: Option<ActionError>,
+    /// The same query asked again another way (other flow-noise seeds, another
+    /// instruction), to question `prediction`; empty unless asked for.
+    pub alternatives: Vec<AlternativePrediction>,
+}
+
+/// A prediction on the same frame as [`DebugFrame::prediction`] with one thing changed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AlternativePrediction {
+    /// The flow-noise seed it was sampled with.
+    pub seed: u64,
+    /// The instruction it was asked with, when not the frame's own.
+    pub instruction: Option<String>,
+    pub prediction: PolicyFrame,
 }

@@ -149,6 +149,7 @@ impl EpisodeSource {
             prediction: None,
             recorded_future: self.recorded_future(i, horizon),
             action_error: None,
+            alternatives: Vec::new(),
         })
     }
 

@@ -13,6 +13,7 @@ pub mod debug_frame;
 pub mod episode_source;
 pub mod error;
 pub mod palette;
+pub mod prediction_compare;
 pub mod render3d;
 pub mod rerun_log;
 pub mod robot_pose;

@@ -174,3 +174,62 @@ fn sim_frame_renders_robot_and_cloud_deterministically() {
         .unwrap();
     assert!(empty.pixels().all(is_background));
 }
+
+#[test]
+fn other_seeds_add_their_chunks_and_another_instruction_its_trajectories_too() {
+    use geomvla_viewer::debug_frame::{AlternativePrediction, EePathStep};
+    use geomvla_viewer::render3d::scene::{OTHER_INSTRUCTION_COLOR, RESAMPLED_COLOR};
+    let prediction = |x: f64| PolicyFrame {
+        trajectories: vec![vec![[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0]]],
+        actions: vec![
+            (0..4)
+                .map(|k| EePathStep {
+                    pose: nalgebra::Isometry3::translation(x, 0.01 * k as f64, 0.1),
+                    gripper_open: 1.0,
+                })
+                .collect(),
+        ],
+        ..Default::default()
+    };
+    let alternative = |x, instruction: Option<&str>| AlternativePrediction {
+        seed: 7,
+        instruction: instruction.map(str::to_string),
+        prediction: prediction(x),
+    };
+    let layers = Layers {
+        trajectories: true,
+        actions: true,
+        ..all_off()
+    };
+    let lines_of = |frame: &DebugFrame, rgb: [u8; 3]| {
+        Scene3d::from_frame(frame, &layers)
+            .lines
+            .iter()
+            .filter(|v| v.color[..3] == rgb)
+            .count()
+    };
+    let mut frame = DebugFrame {
+        prediction: Some(prediction(0.0)),
+        ..Default::default()
+    };
+    let alone = Scene3d::from_frame(&frame, &layers).lines.len();
+    let chunk_lines = alone - 2 * 2; // the trajectory's two segments, two vertices each
+    assert_eq!(lines_of(&frame, RESAMPLED_COLOR), 0);
+    frame.alternatives = vec![alternative(0.05, None), alternative(0.1, None)];
+    assert_eq!(lines_of(&frame, RESAMPLED_COLOR), 2 * 3 * 2);
+    assert_eq!(
+        Scene3d::from_frame(&frame, &layers).lines.len(),
+        alone + 2 * chunk_lines
+    );
+    frame
+        .alternatives
+        .push(alternative(0.2, Some("stack the blue block")));
+    assert_eq!(lines_of(&frame, OTHER_INSTRUCTION_COLOR), 2 * 2 + 3 * 2);
+    // With the trajectories layer off, only the chunks remain.
+    let chunks_only = Layers {
+        actions: true,
+        ..all_off()
+    };
+    let n = Scene3d::from_frame(&frame, &chunks_only).lines.len();
+    assert_eq!(n, 4 * chunk_lines);
+}

@@ -3,7 +3,7 @@
 
 use crate::frames::recorded::{EpisodeFrames, RunnerPolicy};
 use crate::frames::sim::SimRollout;
-use crate::frames::{Annotator, FrameSource};
+use crate::frames::{Annotator, FrameSource, Query};
 use crate::jobs::Progress;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -38,6 +38,14 @@ pub struct SnapshotArgs {
     /// Seed of the policy query.
     #[arg(long, default_value_t = 0)]
     pub policy_seed: u64,
+    /// Chunks to sample with seeds `--policy-seed`, `+1`, …; the others are drawn beside the
+    /// prediction (violet) to show its spread.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=32))]
+    pub samples: u64,
+    /// Ask the policy with this instruction as well and draw that prediction's
+    /// trajectories and chunk (light blue) beside the frame's own.
+    #[arg(long)]
+    pub other_instruction: Option<String>,
     /// Station TOML (default: the built-in simulated ALOHA2 station).
     #[arg(long)]
     pub station: Option<PathBuf>,
@@ -79,7 +87,14 @@ pub fn run(args: &SnapshotArgs) -> Result<String> {
     if let Some(dir) = &args.policy {
         let mut policy = RunnerPolicy::load(dir, &station).map_err(anyhow::Error::msg)?;
         policy
-            .annotate(&mut frame, args.policy_seed)
+            .annotate(
+                &mut frame,
+                &Query {
+                    seed: args.policy_seed,
+                    samples: args.samples as usize,
+                    other_instruction: args.other_instruction.clone(),
+                },
+            )
             .map_err(anyhow::Error::msg)
             .with_context(|| format!("querying {}", dir.display()))?;
     }

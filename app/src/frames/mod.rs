@@ -34,8 +34,30 @@ pub trait FrameSource: Send {
 pub trait Annotator: Send {
     /// The checkpoint, for the status line.
     fn describe(&self) -> String;
-    /// Queries the policy on `frame` with `seed` and stores what it predicted in it.
-    fn annotate(&mut self, frame: &mut DebugFrame, seed: u64) -> Result<(), String>;
+    /// Asks the policy what `query` says on `frame` and stores the answers in it.
+    fn annotate(&mut self, frame: &mut DebugFrame, query: &Query) -> Result<(), String>;
+}
+
+/// What to ask a policy on one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Query {
+    /// Flow-noise seed of the prediction.
+    pub seed: u64,
+    /// Chunks to sample in all: the prediction, then seeds `seed + 1, …` as alternatives.
+    pub samples: usize,
+    /// Another instruction to ask with as well (with `seed`), to compare.
+    pub other_instruction: Option<String>,
+}
+
+impl Query {
+    /// The prediction alone, with `seed`.
+    pub fn seed(seed: u64) -> Self {
+        Self {
+            seed,
+            samples: 1,
+            other_instruction: None,
+        }
+    }
 }
 
 /// Opens an episode file as a frame source.

@@ -12,7 +12,7 @@ use geomvla_viewer::episode_source::EpisodeSource;
 use geomvla_viewer::rerun_log::{FrameLogOptions, FrameLogger, SinkSpec, blueprint, open_sink};
 use geomvla_viewer::runtime::runner::PolicyRunner;
 
-use crate::frames::{Annotator, FrameSource};
+use crate::frames::{Annotator, FrameSource, Query};
 
 /// A recorded episode as a frame source.
 pub struct EpisodeFrames(pub EpisodeSource);
@@ -81,10 +81,23 @@ impl Annotator for RunnerPolicy {
         )
     }
 
-    fn annotate(&mut self, frame: &mut DebugFrame, seed: u64) -> Result<(), String> {
+    fn annotate(&mut self, frame: &mut DebugFrame, query: &Query) -> Result<(), String> {
+        let seed = query.seed;
         self.runner
             .annotate(frame, &self.station, seed)
-            .map(|_| ())
+            .map_err(|e| e.to_string())?;
+        let seeds: Vec<u64> = (1..query.samples.max(1) as u64).map(|k| seed + k).collect();
+        let other = query
+            .other_instruction
+            .as_deref()
+            .map(str::trim)
+            .filter(|t| !t.is_empty() && *t != frame.instruction);
+        if seeds.is_empty() && other.is_none() {
+            frame.alternatives.clear();
+            return Ok(());
+        }
+        self.runner
+            .annotate_alternatives(frame, &self.station, &seeds, other.map(|t| (t, seed)))
             .map_err(|e| e.to_string())
     }
 }

@@ -110,6 +110,10 @@ impl Layers {
 
 /// Colour of the predicted action chunk.
 pub const PREDICTED_COLOR: [u8; 3] = [255, 80, 220];
+/// Colour of the chunks sampled with other flow-noise seeds.
+pub const RESAMPLED_COLOR: [u8; 3] = [150, 110, 255];
+/// Colour of the chunk and trajectories asked with another instruction.
+pub const OTHER_INSTRUCTION_COLOR: [u8; 3] = [60, 200, 255];
 /// Colour of the recorded (demonstrated) future.
 pub const RECORDED_COLOR: [u8; 3] = [60, 230, 90];
 /// Colour of the anchors.
@@ -238,6 +242,33 @@ impl Scene3d {
             if layers.actions {
                 for path in &p.actions {
                     s.add_ee_path(path, PREDICTED_COLOR);
+                }
+            }
+        }
+        for a in &frame.alternatives {
+            let color = match a.instruction {
+                Some(_) => OTHER_INSTRUCTION_COLOR,
+                None => RESAMPLED_COLOR,
+            };
+            // Another seed's 400 trajectories would bury the first; another instruction's
+            // are the point of asking.
+            if layers.trajectories && a.instruction.is_some() {
+                for traj in &a.prediction.trajectories {
+                    for w in traj.windows(2) {
+                        s.lines.push(Vertex {
+                            position: w[0],
+                            color: rgba(color),
+                        });
+                        s.lines.push(Vertex {
+                            position: w[1],
+                            color: rgba(color),
+                        });
+                    }
+                }
+            }
+            if layers.actions {
+                for path in &a.prediction.actions {
+                    s.add_ee_path(path, color);
                 }
             }
         }

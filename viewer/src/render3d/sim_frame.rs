@@ -55,6 +55,7 @@ pub fn world_frame(
         prediction: None,
         recorded_future: Vec::new(),
         action_error: None,
+        alternatives: Vec::new(),
     })
 }
 

@@ -11,7 +11,9 @@ use geomvla_recorder::station::StationConfig;
 
 use super::policy_input::{PolicyInput, observation, observation_from};
 use crate::action_error::action_error;
-use crate::debug_frame::{DebugFrame, EePathStep, PolicyFrame, StageTimings};
+use crate::debug_frame::{
+    AlternativePrediction, DebugFrame, EePathStep, PolicyFrame, StageTimings,
+};
 use crate::error::ViewerError;
 
 /// A GeomVLA checkpoint on the CPU.
@@ -129,6 +131,41 @@ impl PolicyRunner {
         frame.action_error = action_error(&policy.actions, &frame.recorded_future);
         frame.prediction = Some(policy);
         Ok(prediction)
+    }
+
+    /// Asks the policy again on `frame`: once per seed of `seeds` with the frame's
+    /// instruction and, given `instruction`, once with that text and seed. The answers
+    /// replace the frame's alternatives.
+    pub fn annotate_alternatives(
+        &self,
+        frame: &mut DebugFrame,
+        station: &StationConfig,
+        seeds: &[u64],
+        instruction: Option<(&str, u64)>,
+    ) -> Result<(), ViewerError> {
+        let cfg = &self.checkpoint.config;
+        let mut obs = observation(frame, station, &cfg.views, cfg.action.arms)
+            .map_err(|m| self.policy_err(m))?;
+        let mut alternatives = Vec::new();
+        for &seed in seeds {
+            let (_, prediction) = self.query_observation(&obs, seed)?;
+            alternatives.push(AlternativePrediction {
+                seed,
+                instruction: None,
+                prediction,
+            });
+        }
+        if let Some((text, seed)) = instruction {
+            obs.instruction = text.to_string();
+            let (_, prediction) = self.query_observation(&obs, seed)?;
+            alternatives.push(AlternativePrediction {
+                seed,
+                instruction: Some(text.to_string()),
+                prediction,
+            });
+        }
+        frame.alternatives = alternatives;
+        Ok(())
     }
 
     /// The drawable form of a prediction (the model's base frame is the world frame).

@@ -2,8 +2,8 @@
 //! loading a policy, reading the current frame, and taking in what they return.
 
 use super::DebugScreen;
-use crate::frames::FrameSource;
 use crate::frames::sim::SimRollout;
+use crate::frames::{FrameSource, Query};
 use crate::jobs::Job;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -121,6 +121,19 @@ impl DebugScreen {
                     self.playing = false;
                 }
             }
+            // The seed, samples or instruction changed while the job ran: ask again.
+            if self.asked.as_ref() != Some(&self.query()) {
+                self.shown = None;
+            }
+        }
+    }
+
+    /// What the policy is asked on each frame now.
+    fn query(&self) -> Query {
+        Query {
+            seed: self.policy_seed,
+            samples: self.policy_samples,
+            other_instruction: self.compared_instruction.clone(),
         }
     }
 
@@ -131,12 +144,14 @@ impl DebugScreen {
         let Some(mut loaded) = self.loaded.take() else {
             return;
         };
-        let (index, seed) = (self.index, self.policy_seed);
+        let index = self.index;
+        let query = self.query();
+        self.asked = Some(query.clone());
         self.frame_job = Some(Job::spawn(format!("frame {index}"), move |_| {
             let t = Instant::now();
             let mut result = loaded.source.frame(index);
             if let (Ok(f), Some(p)) = (&mut result, &mut loaded.policy)
-                && let Err(e) = p.annotate(f, seed)
+                && let Err(e) = p.annotate(f, &query)
             {
                 result = Err(format!("policy: {e}"));
             }

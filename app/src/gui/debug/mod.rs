@@ -10,7 +10,7 @@ mod rebuild;
 mod ui;
 
 use super::panels::CameraPanel;
-use crate::frames::{Annotator, FrameSource, Loaders};
+use crate::frames::{Annotator, FrameSource, Loaders, Query};
 use crate::jobs::Job;
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
@@ -45,6 +45,13 @@ pub struct DebugScreen {
     pub checkpoint_path: String,
     /// Seed of policy queries.
     pub policy_seed: u64,
+    /// Chunks sampled per query (seeds `policy_seed`, `+1`, …), to see their spread.
+    pub policy_samples: usize,
+    /// Another instruction typed in, and the one the queries compare with (set by "Ask").
+    pub other_instruction: String,
+    compared_instruction: Option<String>,
+    /// What the last frame job asked.
+    asked: Option<Query>,
     /// Which layers the 3D view draws.
     pub layers: Layers,
     /// Whether the timings panel is drawn (goldens turn it off: timings vary run to run).
@@ -92,6 +99,10 @@ impl DebugScreen {
             episode_path: String::new(),
             checkpoint_path: String::new(),
             policy_seed: 0,
+            policy_samples: 1,
+            other_instruction: String::new(),
+            compared_instruction: None,
+            asked: None,
             layers: Layers::default(),
             timings_visible: true,
             calibration_overlay: false,
@@ -152,6 +163,21 @@ impl DebugScreen {
     /// The frame on screen.
     pub fn frame(&self) -> Option<&DebugFrame> {
         self.frame.as_deref()
+    }
+
+    /// Samples `n` chunks per query from now on (at least one), starting with the frame on
+    /// screen.
+    pub fn set_policy_samples(&mut self, n: usize) {
+        self.policy_samples = n.max(1);
+        self.shown = None;
+    }
+
+    /// Asks every query with the typed other instruction as well (none when it is empty),
+    /// starting with the frame on screen.
+    pub fn compare_instruction(&mut self) {
+        let text = self.other_instruction.trim();
+        self.compared_instruction = (!text.is_empty()).then(|| text.to_string());
+        self.shown = None;
     }
 
     /// Moves to frame `index` (clamped).

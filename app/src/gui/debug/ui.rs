@@ -5,6 +5,12 @@ use super::{DebugScreen, PLAY_FPS};
 use crate::gui::labelled;
 use crate::gui::panels::show_row;
 use geomvla_recorder::sim::Task;
+use geomvla_viewer::prediction_compare::{chunk_spread, instruction_shift};
+use geomvla_viewer::render3d::scene::{OTHER_INSTRUCTION_COLOR, RESAMPLED_COLOR};
+
+fn color(c: [u8; 3]) -> egui::Color32 {
+    egui::Color32::from_rgb(c[0], c[1], c[2])
+}
 
 impl DebugScreen {
     /// Draws the screen.
@@ -125,8 +131,24 @@ impl DebugScreen {
                 let seed = labelled(ui, "policy seed", |ui| {
                     ui.add(egui::DragValue::new(&mut self.policy_seed))
                 });
-                if seed.changed() {
+                let samples = labelled(ui, "samples", |ui| {
+                    ui.add(egui::DragValue::new(&mut self.policy_samples).range(1..=16))
+                })
+                .on_hover_text("sample the chunk with this many seeds to see its spread");
+                if seed.changed() || samples.changed() {
                     self.shown = None;
+                }
+            });
+            ui.horizontal(|ui| {
+                let field = labelled(ui, "Compare with instruction:", |ui| {
+                    ui.add(
+                        egui::TextEdit::singleline(&mut self.other_instruction)
+                            .hint_text("another instruction (empty: none)"),
+                    )
+                });
+                let entered = field.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter));
+                if ui.button("Ask").clicked() || entered {
+                    self.compare_instruction();
                 }
             });
         }
@@ -187,6 +209,26 @@ impl DebugScreen {
                     e.rotation_deg,
                     e.gripper
                 ));
+            }
+            if let Some(s) = chunk_spread(f) {
+                ui.colored_label(
+                    color(RESAMPLED_COLOR),
+                    format!(
+                        "{} samples: chunk ends spread {:.1} mm (RMS)",
+                        s.samples,
+                        s.last_step_m * 1e3
+                    ),
+                );
+            }
+            if let Some((text, s)) = instruction_shift(f) {
+                ui.colored_label(
+                    color(OTHER_INSTRUCTION_COLOR),
+                    format!(
+                        "\u{201c}{text}\u{201d}: trajectory ends move {:.1} mm, the chunk's end {:.1} mm",
+                        s.endpoint_m * 1e3,
+                        s.chunk_end_m * 1e3
+                    ),
+                );
             }
         }
         if self.timings_visible {
