@@ -317,3 +317,51 @@ fn the_debug_screen_samples_more_seeds_and_asks_another_instruction() {
         !s.busy() && s.frame().is_some_and(|f| f.alternatives.is_empty())
     });
 }
+
+#[test]
+fn a_second_checkpoint_predicts_beside_the_first_until_dropped() {
+    let (first, second) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    checkpoint::init_random("tiny", 3, first.path()).unwrap();
+    checkpoint::init_random("tiny", 4, second.path()).unwrap();
+    let loaders = geomvla_app::gui::loaders(
+        &small_station(),
+        geomvla_viewer::rerun_log::SinkSpec::Memory,
+    );
+    let mut h = harness([1280.0, 800.0], screen(loaders), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().checkpoint_path = first.path().display().to_string();
+    h.get_by_label("Load checkpoint").click();
+    h.step();
+    h.get_by_label("Run").click();
+    step_until(&mut h, MINUTE, "a predicted frame", |s| {
+        !s.busy() && s.frame().is_some_and(|f| f.prediction.is_some())
+    });
+    let label = second.path().display().to_string();
+    h.state_mut().second_checkpoint_path = label.clone();
+    h.get_by_label("Load second checkpoint").click();
+    step_until(&mut h, MINUTE, "the second checkpoint's prediction", |s| {
+        !s.busy() && s.frame().is_some_and(|f| !f.alternatives.is_empty())
+    });
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
+    let f = h.state().frame().unwrap().clone();
+    let [a] = &f.alternatives[..] else {
+        panic!("one alternative, got {}", f.alternatives.len());
+    };
+    assert_eq!(a.checkpoint.as_deref(), Some(label.as_str()));
+    let main = f.prediction.as_ref().unwrap();
+    // Other weights, same frame and seed: another chunk and other trajectories.
+    assert_ne!(a.prediction.actions, main.actions);
+    assert_ne!(a.prediction.trajectories, main.trajectories);
+    h.get_by_label_contains(&format!("second: {label}"));
+    // It follows the timeline: the next frame has its prediction too.
+    h.state_mut().seek(1);
+    step_until(&mut h, MINUTE, "frame 1 with both predictions", |s| {
+        !s.busy()
+            && s.frame()
+                .is_some_and(|f| f.frame == 1 && f.alternatives.len() == 1)
+    });
+    h.get_by_label("Drop second").click();
+    step_until(&mut h, MINUTE, "the first checkpoint alone", |s| {
+        !s.busy() && s.frame().is_some_and(|f| f.alternatives.is_empty())
+    });
+}

@@ -158,12 +158,15 @@ pub struct DebugFrame {
     pub alternatives: Vec<AlternativePrediction>,
 }
 
-/// A prediction on the same frame as [`DebugFrame::prediction`] with one thing changed.
+/// A prediction on the same frame as [`DebugFrame::prediction`] with one thing changed: the
+/// seed, the instruction or the checkpoint.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AlternativePrediction {
     /// The flow-noise seed it was sampled with.
     pub seed: u64,
     /// The instruction it was asked with, when not the frame's own.
     pub instruction: Option<String>,
+    /// The other checkpoint that predicted it, when not the frame's own policy.
+    pub checkpoint: Option<String>,
     pub prediction: PolicyFrame,
 }

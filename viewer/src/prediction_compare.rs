@@ -1,6 +1,6 @@
 //! How much a prediction moves when it is asked again another way: the spread of the action
 //! chunk over flow-noise seeds, and the shift of the trajectories and the chunk under another
-//! instruction (the paper's instruction-swap test, on one frame).
+//! instruction (the paper's instruction-swap test, on one frame) or from another checkpoint.
 
 use crate::debug_frame::{DebugFrame, EePathStep, PolicyFrame};
 use nalgebra::Vector3;
@@ -16,9 +16,9 @@ pub struct ChunkSpread {
     pub last_step_m: f64,
 }
 
-/// How far another instruction moved the prediction.
+/// How far one prediction is from another on the same frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct InstructionShift {
+pub struct Shift {
     /// Mean distance between the two predictions' trajectory endpoints, over anchors both
     /// predicted, metres.
     pub endpoint_m: f64,
@@ -35,7 +35,7 @@ pub fn chunk_spread(frame: &DebugFrame) -> Option<ChunkSpread> {
             frame
                 .alternatives
                 .iter()
-                .filter(|a| a.instruction.is_none())
+                .filter(|a| a.instruction.is_none() && a.checkpoint.is_none())
                 .map(|a| &a.prediction),
         )
         .filter_map(last_position)
@@ -54,32 +54,34 @@ pub fn chunk_spread(frame: &DebugFrame) -> Option<ChunkSpread> {
 
 /// The shift under the first alternative asked with another instruction, with that
 /// instruction.
-pub fn instruction_shift(frame: &DebugFrame) -> Option<(&str, InstructionShift)> {
+pub fn instruction_shift(frame: &DebugFrame) -> Option<(&str, Shift)> {
     let main = frame.prediction.as_ref()?;
     let other = frame
         .alternatives
         .iter()
         .find(|a| a.instruction.is_some())?;
-    let b = &other.prediction;
+    Some((
+        other.instruction.as_deref().unwrap_or_default(),
+        shift(main, &other.prediction),
+    ))
+}
+
+/// Trajectory endpoints and chunk ends of `b` against `a` (NaN where they share none).
+pub fn shift(a: &PolicyFrame, b: &PolicyFrame) -> Shift {
     let (mut sum, mut n) = (0.0, 0usize);
-    for (ta, tb) in main.trajectories.iter().zip(&b.trajectories) {
+    for (ta, tb) in a.trajectories.iter().zip(&b.trajectories) {
         if let (Some(ea), Some(eb)) = (ta.last(), tb.last()) {
             sum += (Vector3::from(*ea) - Vector3::from(*eb)).norm() as f64;
             n += 1;
         }
     }
-    let chunk_end_m = match (last_position(main), last_position(b)) {
-        (Some(a), Some(b)) => (a - b).norm(),
-        _ => f64::NAN,
-    };
-    let endpoint_m = if n == 0 { f64::NAN } else { sum / n as f64 };
-    Some((
-        other.instruction.as_deref().unwrap_or_default(),
-        InstructionShift {
-            endpoint_m,
-            chunk_end_m,
+    Shift {
+        endpoint_m: if n == 0 { f64::NAN } else { sum / n as f64 },
+        chunk_end_m: match (last_position(a), last_position(b)) {
+            (Some(a), Some(b)) => (a - b).norm(),
+            _ => f64::NAN,
         },
-    ))
+    }
 }
 
 fn last_position(p: &PolicyFrame) -> Option<Vector3<f64>> {
@@ -116,6 +118,7 @@ mod tests {
         AlternativePrediction {
             seed: 1,
             instruction: instruction.map(str::to_string),
+            checkpoint: None,
             prediction: chunk_ending_at(x),
         }
     }
@@ -127,8 +130,14 @@ mod tests {
             ..DebugFrame::default()
         };
         assert_eq!(chunk_spread(&f), None);
-        // Another instruction's chunk is not a seed sample.
-        f.alternatives = vec![alternative(0.02, None), alternative(5.0, Some("other"))];
+        // Another instruction's or checkpoint's chunk is not a seed sample.
+        let mut other_checkpoint = alternative(7.0, None);
+        other_checkpoint.checkpoint = Some("runs/wo".into());
+        f.alternatives = vec![
+            alternative(0.02, None),
+            alternative(5.0, Some("other")),
+            other_checkpoint,
+        ];
         let s = chunk_spread(&f).unwrap();
         assert_eq!(s.samples, 2);
         assert!((s.last_step_m - 0.01).abs() < 1e-12, "{s:?}");

@@ -178,7 +178,9 @@ fn sim_frame_renders_robot_and_cloud_deterministically() {
 #[test]
 fn other_seeds_add_their_chunks_and_another_instruction_its_trajectories_too() {
     use geomvla_viewer::debug_frame::{AlternativePrediction, EePathStep};
-    use geomvla_viewer::render3d::scene::{OTHER_INSTRUCTION_COLOR, RESAMPLED_COLOR};
+    use geomvla_viewer::render3d::scene::{
+        OTHER_INSTRUCTION_COLOR, RESAMPLED_COLOR, SECOND_CHECKPOINT_COLOR,
+    };
     let prediction = |x: f64| PolicyFrame {
         trajectories: vec![vec![[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0]]],
         actions: vec![
@@ -194,6 +196,7 @@ fn other_seeds_add_their_chunks_and_another_instruction_its_trajectories_too() {
     let alternative = |x, instruction: Option<&str>| AlternativePrediction {
         seed: 7,
         instruction: instruction.map(str::to_string),
+        checkpoint: None,
         prediction: prediction(x),
     };
     let layers = Layers {
@@ -225,11 +228,16 @@ fn other_seeds_add_their_chunks_and_another_instruction_its_trajectories_too() {
         .alternatives
         .push(alternative(0.2, Some("stack the blue block")));
     assert_eq!(lines_of(&frame, OTHER_INSTRUCTION_COLOR), 2 * 2 + 3 * 2);
+    // A second checkpoint's prediction: its trajectories and chunk, in its own colour.
+    let mut second = alternative(0.3, None);
+    second.checkpoint = Some("runs/wo".into());
+    frame.alternatives.push(second);
+    assert_eq!(lines_of(&frame, SECOND_CHECKPOINT_COLOR), 2 * 2 + 3 * 2);
     // With the trajectories layer off, only the chunks remain.
     let chunks_only = Layers {
         actions: true,
         ..all_off()
     };
     let n = Scene3d::from_frame(&frame, &chunks_only).lines.len();
-    assert_eq!(n, 4 * chunk_lines);
+    assert_eq!(n, 5 * chunk_lines);
 }

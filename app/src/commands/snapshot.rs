@@ -3,7 +3,7 @@
 
 use crate::frames::recorded::{EpisodeFrames, RunnerPolicy};
 use crate::frames::sim::SimRollout;
-use crate::frames::{Annotator, FrameSource, Query};
+use crate::frames::{Annotator, FrameSource, Query, compare_checkpoint};
 use crate::jobs::Progress;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -46,6 +46,10 @@ pub struct SnapshotArgs {
     /// trajectories and chunk (light blue) beside the frame's own.
     #[arg(long)]
     pub other_instruction: Option<String>,
+    /// A second checkpoint directory whose prediction (same seed) is drawn beside the
+    /// first's (orange).
+    #[arg(long, requires = "policy")]
+    pub second_policy: Option<PathBuf>,
     /// Station TOML (default: the built-in simulated ALOHA2 station).
     #[arg(long)]
     pub station: Option<PathBuf>,
@@ -95,6 +99,13 @@ pub fn run(args: &SnapshotArgs) -> Result<String> {
                     other_instruction: args.other_instruction.clone(),
                 },
             )
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("querying {}", dir.display()))?;
+    }
+    if let Some(dir) = &args.second_policy {
+        let mut second = RunnerPolicy::load(dir, &station).map_err(anyhow::Error::msg)?;
+        let label = dir.display().to_string();
+        compare_checkpoint(&mut second, &label, &mut frame, args.policy_seed)
             .map_err(anyhow::Error::msg)
             .with_context(|| format!("querying {}", dir.display()))?;
     }

@@ -7,7 +7,7 @@ pub mod recorded;
 pub mod sim;
 
 use geomvla_recorder::station::StationConfig;
-use geomvla_viewer::debug_frame::DebugFrame;
+use geomvla_viewer::debug_frame::{AlternativePrediction, DebugFrame};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -73,4 +73,29 @@ pub struct Loaders {
     pub open_episode: Option<OpenEpisode>,
     pub load_policy: Option<LoadPolicy>,
     pub send_to_rerun: Option<SendToRerun>,
+}
+
+/// Adds `second`'s prediction on `frame` (same seed) to the frame's alternatives;
+/// `label` names it.
+pub fn compare_checkpoint(
+    second: &mut dyn Annotator,
+    label: &str,
+    frame: &mut DebugFrame,
+    seed: u64,
+) -> Result<(), String> {
+    let mut copy = DebugFrame {
+        prediction: None,
+        alternatives: Vec::new(),
+        ..frame.clone()
+    };
+    second.annotate(&mut copy, &Query::seed(seed))?;
+    if let Some(prediction) = copy.prediction {
+        frame.alternatives.push(AlternativePrediction {
+            seed,
+            instruction: None,
+            checkpoint: Some(label.to_string()),
+            prediction,
+        });
+    }
+    Ok(())
 }

@@ -114,6 +114,8 @@ pub const PREDICTED_COLOR: [u8; 3] = [255, 80, 220];
 pub const RESAMPLED_COLOR: [u8; 3] = [150, 110, 255];
 /// Colour of the chunk and trajectories asked with another instruction.
 pub const OTHER_INSTRUCTION_COLOR: [u8; 3] = [60, 200, 255];
+/// Colour of the chunk and trajectories of a second checkpoint.
+pub const SECOND_CHECKPOINT_COLOR: [u8; 3] = [255, 160, 40];
 /// Colour of the recorded (demonstrated) future.
 pub const RECORDED_COLOR: [u8; 3] = [60, 230, 90];
 /// Colour of the anchors.
@@ -246,13 +248,15 @@ impl Scene3d {
             }
         }
         for a in &frame.alternatives {
-            let color = match a.instruction {
-                Some(_) => OTHER_INSTRUCTION_COLOR,
-                None => RESAMPLED_COLOR,
+            let color = match (&a.instruction, &a.checkpoint) {
+                (_, Some(_)) => SECOND_CHECKPOINT_COLOR,
+                (Some(_), None) => OTHER_INSTRUCTION_COLOR,
+                (None, None) => RESAMPLED_COLOR,
             };
             // Another seed's 400 trajectories would bury the first; another instruction's
-            // are the point of asking.
-            if layers.trajectories && a.instruction.is_some() {
+            // or checkpoint's are the point of asking.
+            let resampled = a.instruction.is_none() && a.checkpoint.is_none();
+            if layers.trajectories && !resampled {
                 for traj in &a.prediction.trajectories {
                     for w in traj.windows(2) {
                         s.lines.push(Vertex {

@@ -152,6 +152,7 @@ impl PolicyRunner {
             alternatives.push(AlternativePrediction {
                 seed,
                 instruction: None,
+                checkpoint: None,
                 prediction,
             });
         }
@@ -161,6 +162,7 @@ impl PolicyRunner {
             alternatives.push(AlternativePrediction {
                 seed,
                 instruction: Some(text.to_string()),
+                checkpoint: None,
                 prediction,
             });
         }

@@ -3,7 +3,7 @@
 
 use super::DebugScreen;
 use crate::frames::sim::SimRollout;
-use crate::frames::{FrameSource, Query};
+use crate::frames::{Annotator, FrameSource, Query, compare_checkpoint};
 use crate::jobs::Job;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -42,15 +42,31 @@ impl DebugScreen {
 
     /// Loads the typed checkpoint with the policy loader.
     pub fn load_policy(&mut self) {
-        let Some(load) = self.loaders.load_policy.clone() else {
-            return;
-        };
+        self.policy_job = self.spawn_load(&self.checkpoint_path.clone());
+    }
+
+    /// Loads the typed second checkpoint, whose prediction is drawn beside the first's on
+    /// every frame.
+    pub fn load_second_policy(&mut self) {
+        self.second_job = self.spawn_load(&self.second_checkpoint_path.clone());
+    }
+
+    /// Stops comparing with a second checkpoint.
+    pub fn drop_second_policy(&mut self) {
+        self.second_job = None;
+        self.second_name = None;
+        self.pending_second = Some(None);
+        self.shown = None;
+    }
+
+    fn spawn_load(&mut self, path: &str) -> Option<Job<Result<Box<dyn Annotator>, String>>> {
+        let load = self.loaders.load_policy.clone()?;
         self.error = None;
-        let path = PathBuf::from(self.checkpoint_path.trim());
-        self.policy_job = Some(Job::spawn(
+        let path = PathBuf::from(path.trim());
+        Some(Job::spawn(
             format!("loading {}", path.display()),
             move |_| load(&path),
-        ));
+        ))
     }
 
     pub(super) fn poll_jobs(&mut self) {
@@ -87,11 +103,34 @@ impl DebugScreen {
                 Err(e) => self.error = Some(e),
             }
         }
-        // A policy loaded while a frame job holds the source is attached when it returns.
-        if self.pending_policy.is_some()
-            && let Some(l) = &mut self.loaded
+        if let Some(r) = self
+            .second_job
+            .as_ref()
+            .and_then(|j| j.poll(|| Err("the loader crashed".into())))
         {
-            l.policy = self.pending_policy.take();
+            self.second_job = None;
+            match r {
+                Ok(p) => {
+                    let path = self.second_checkpoint_path.trim();
+                    self.second_name = Some(if path.is_empty() {
+                        format!("built-in {}", p.describe())
+                    } else {
+                        path.to_string()
+                    });
+                    self.pending_second = Some(Some(p));
+                    self.shown = None;
+                }
+                Err(e) => self.error = Some(e),
+            }
+        }
+        // A policy loaded while a frame job holds the source is attached when it returns.
+        if let Some(l) = &mut self.loaded {
+            if self.pending_policy.is_some() {
+                l.policy = self.pending_policy.take();
+            }
+            if let Some(second) = self.pending_second.take() {
+                l.second = second;
+            }
         }
         if let Some((loaded, index, result, ms)) = self
             .frame_job
@@ -147,6 +186,7 @@ impl DebugScreen {
         let index = self.index;
         let query = self.query();
         self.asked = Some(query.clone());
+        let second_label = self.second_name.clone().unwrap_or_default();
         self.frame_job = Some(Job::spawn(format!("frame {index}"), move |_| {
             let t = Instant::now();
             let mut result = loaded.source.frame(index);
@@ -154,6 +194,11 @@ impl DebugScreen {
                 && let Err(e) = p.annotate(f, &query)
             {
                 result = Err(format!("policy: {e}"));
+            }
+            if let (Ok(f), Some(second)) = (&mut result, &mut loaded.second)
+                && let Err(e) = compare_checkpoint(second.as_mut(), &second_label, f, query.seed)
+            {
+                result = Err(format!("second checkpoint: {e}"));
             }
             (Some(loaded), index, result, t.elapsed().as_secs_f64() * 1e3)
         }));

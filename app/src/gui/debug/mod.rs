@@ -23,10 +23,11 @@ use std::sync::Arc;
 /// Frames per second while playing.
 const PLAY_FPS: f64 = 10.0;
 
-/// A source with its policy, between frame jobs.
+/// A source with its policy (and a second one to compare), between frame jobs.
 struct Loaded {
     source: Box<dyn FrameSource>,
     policy: Option<Box<dyn Annotator>>,
+    second: Option<Box<dyn Annotator>>,
 }
 
 /// A frame job's result: the source back, the frame index and the frame, and how long
@@ -43,6 +44,8 @@ pub struct DebugScreen {
     /// Episode file and checkpoint directory typed in.
     pub episode_path: String,
     pub checkpoint_path: String,
+    /// A second checkpoint directory typed in, to compare with the first on every frame.
+    pub second_checkpoint_path: String,
     /// Seed of policy queries.
     pub policy_seed: u64,
     /// Chunks sampled per query (seeds `policy_seed`, `+1`, …), to see their spread.
@@ -66,6 +69,10 @@ pub struct DebugScreen {
     open_job: Option<Job<Result<Box<dyn FrameSource>, String>>>,
     policy_job: Option<Job<Result<Box<dyn Annotator>, String>>>,
     pending_policy: Option<Box<dyn Annotator>>,
+    second_job: Option<Job<Result<Box<dyn Annotator>, String>>>,
+    /// The second checkpoint loaded and waiting for the source, or `Some(None)`: drop it.
+    pending_second: Option<Option<Box<dyn Annotator>>>,
+    second_name: Option<String>,
     loaded: Option<Loaded>,
     frame_job: Option<Job<FrameResult>>,
     source_name: String,
@@ -98,6 +105,7 @@ impl DebugScreen {
             sim_seed: 0,
             episode_path: String::new(),
             checkpoint_path: String::new(),
+            second_checkpoint_path: String::new(),
             policy_seed: 0,
             policy_samples: 1,
             other_instruction: String::new(),
@@ -112,6 +120,9 @@ impl DebugScreen {
             open_job: None,
             policy_job: None,
             pending_policy: None,
+            second_job: None,
+            pending_second: None,
+            second_name: None,
             loaded: None,
             frame_job: None,
             source_name: String::new(),
@@ -143,8 +154,15 @@ impl DebugScreen {
         self.len = source.len();
         self.source_station = source.station().cloned();
         self.overlay = None;
-        let policy = self.loaded.take().and_then(|l| l.policy);
-        self.loaded = Some(Loaded { source, policy });
+        let (policy, second) = self
+            .loaded
+            .take()
+            .map_or((None, None), |l| (l.policy, l.second));
+        self.loaded = Some(Loaded {
+            source,
+            policy,
+            second,
+        });
         self.index = 0;
         self.shown = None;
         self.live = live;
@@ -152,7 +170,10 @@ impl DebugScreen {
 
     /// Whether background work is running (loading, rendering a frame).
     pub fn busy(&self) -> bool {
-        self.open_job.is_some() || self.policy_job.is_some() || self.frame_job.is_some()
+        self.open_job.is_some()
+            || self.policy_job.is_some()
+            || self.second_job.is_some()
+            || self.frame_job.is_some()
     }
 
     /// The last status line (for example what "Send to Rerun" did).

@@ -5,8 +5,11 @@ use super::{DebugScreen, PLAY_FPS};
 use crate::gui::labelled;
 use crate::gui::panels::show_row;
 use geomvla_recorder::sim::Task;
-use geomvla_viewer::prediction_compare::{chunk_spread, instruction_shift};
-use geomvla_viewer::render3d::scene::{OTHER_INSTRUCTION_COLOR, RESAMPLED_COLOR};
+use geomvla_viewer::action_error::action_error;
+use geomvla_viewer::prediction_compare::{chunk_spread, instruction_shift, shift};
+use geomvla_viewer::render3d::scene::{
+    OTHER_INSTRUCTION_COLOR, RESAMPLED_COLOR, SECOND_CHECKPOINT_COLOR,
+};
 
 fn color(c: [u8; 3]) -> egui::Color32 {
     egui::Color32::from_rgb(c[0], c[1], c[2])
@@ -151,11 +154,34 @@ impl DebugScreen {
                     self.compare_instruction();
                 }
             });
+            ui.horizontal(|ui| {
+                labelled(ui, "Second checkpoint:", |ui| {
+                    ui.add(
+                        egui::TextEdit::singleline(&mut self.second_checkpoint_path)
+                            .hint_text("another checkpoint to compare (empty: built-in)"),
+                    )
+                });
+                if ui
+                    .add_enabled(
+                        self.second_job.is_none(),
+                        egui::Button::new("Load second checkpoint"),
+                    )
+                    .clicked()
+                {
+                    self.load_second_policy();
+                }
+                if self.second_name.is_some() && ui.button("Drop second").clicked() {
+                    self.drop_second_policy();
+                }
+            });
         }
         if let Some(j) = &self.open_job {
             j.show(ui);
         }
         if let Some(j) = &self.policy_job {
+            j.show(ui);
+        }
+        if let Some(j) = &self.second_job {
             j.show(ui);
         }
         if let Some(e) = &self.error {
@@ -217,6 +243,29 @@ impl DebugScreen {
                         "{} samples: chunk ends spread {:.1} mm (RMS)",
                         s.samples,
                         s.last_step_m * 1e3
+                    ),
+                );
+            }
+            for a in f.alternatives.iter().filter(|a| a.checkpoint.is_some()) {
+                let main = f.prediction.as_ref();
+                let moved = main.map(|m| shift(m, &a.prediction));
+                let error = action_error(&a.prediction.actions, &f.recorded_future);
+                ui.colored_label(
+                    color(SECOND_CHECKPOINT_COLOR),
+                    format!(
+                        "second: {}{}{}",
+                        a.checkpoint.as_deref().unwrap_or_default(),
+                        error.map_or(String::new(), |e| format!(
+                            "\naction error {:.1} mm · {:.1}° · gripper {:.2}",
+                            e.translation_m * 1e3,
+                            e.rotation_deg,
+                            e.gripper
+                        )),
+                        moved.map_or(String::new(), |s| format!(
+                            "\ntrajectory ends {:.1} mm, chunk end {:.1} mm from the first's",
+                            s.endpoint_m * 1e3,
+                            s.chunk_end_m * 1e3
+                        )),
                     ),
                 );
             }
