@@ -365,3 +365,62 @@ fn a_second_checkpoint_predicts_beside_the_first_until_dropped() {
         !s.busy() && s.frame().is_some_and(|f| f.alternatives.is_empty())
     });
 }
+
+#[test]
+fn a_sweep_plots_each_querys_action_error_and_a_click_jumps_there() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
+        seed: 2,
+        station: Some(write_small_station(dir.path())),
+        episode_time: 0.4,
+        fast: true,
+        ..geomvla_app::recording::SessionOptions::scripted(
+            "stack_blocks",
+            dir.path().join("session"),
+        )
+    })
+    .unwrap();
+    let episode = dir.path().join("session").join(&report.episodes[0].file);
+    let ckpt = dir.path().join("tiny");
+    checkpoint::init_random("tiny", 0, &ckpt).unwrap();
+    let mut h = harness([1000.0, 700.0], screen(app_loaders()), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().episode_path = episode.display().to_string();
+    h.get_by_label("Open episode").click();
+    h.state_mut().checkpoint_path = ckpt.display().to_string();
+    h.get_by_label("Load checkpoint").click();
+    step_until(&mut h, MINUTE, "the first prediction", |s| {
+        !s.busy() && s.frame().is_some_and(|f| f.prediction.is_some())
+    });
+    // The frame on screen is plotted already; the sweep adds every other frame it queried.
+    assert_eq!(h.state().errors().len(), 1);
+    h.get_by_label("Sweep action error").click();
+    step_until(&mut h, MINUTE, "the sweep", |s| {
+        !s.busy() && s.errors().len() > 1
+    });
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
+    let errors = h.state().errors();
+    let len = errors.len();
+    // Every frame with a recorded future to compare with: all but the last.
+    assert!(len >= 10, "{errors:?}");
+    let frames: Vec<usize> = errors.iter().map(|(i, _)| *i).collect();
+    assert_eq!(frames, (0..len).collect::<Vec<_>>());
+    assert!(errors.iter().all(|(_, e)| e.is_finite() && *e > 0.0));
+    // A click near the plot's right end jumps to a late frame.
+    let rect = h.state().error_plot_rect.unwrap();
+    let at = egui::pos2(rect.left() + 0.85 * rect.width(), rect.center().y);
+    h.hover_at(at);
+    h.step();
+    h.drag_at(at);
+    h.step();
+    h.drop_at(at);
+    step_until(&mut h, MINUTE, "the clicked frame", |s| {
+        !s.busy() && s.frame().is_some_and(|f| f.frame as usize > len / 2)
+    });
+    // The temporary paths differ run to run.
+    for field in ["Episode:", "Checkpoint:"] {
+        let rect = h.get_by_label(field).rect();
+        h.mask(rect);
+    }
+    h.snapshot_options("debug_screen_error_plot", &snapshot_options());
+}

@@ -51,6 +51,51 @@ impl DebugScreen {
         self.second_job = self.spawn_load(&self.second_checkpoint_path.clone());
     }
 
+    /// Queries the policy on every frame of the source (every `len / 100`-th of a long one)
+    /// in the background, plotting each query's action error along the timeline.
+    pub fn sweep_errors(&mut self) {
+        if self.busy() {
+            return;
+        }
+        let Some(mut loaded) = self.loaded.take() else {
+            return;
+        };
+        let (len, seed) = (self.len, self.policy_seed);
+        let stride = len.div_ceil(100).max(1);
+        self.error = None;
+        self.sweep_job = Some(Job::spawn(
+            format!("querying every {stride}th of {len} frames"),
+            move |p| {
+                let frames: Vec<usize> = (0..len).step_by(stride).collect();
+                p.set_total(frames.len() as u64);
+                let (mut errors, mut stopped) = (Vec::new(), None);
+                for (k, i) in frames.into_iter().enumerate() {
+                    let Some(policy) = loaded.policy.as_mut() else {
+                        stopped = Some("load a checkpoint first".to_string());
+                        break;
+                    };
+                    let result = loaded
+                        .source
+                        .frame(i)
+                        .and_then(|mut f| policy.annotate(&mut f, &Query::seed(seed)).map(|_| f));
+                    match result {
+                        Ok(f) => {
+                            if let Some(e) = f.action_error {
+                                errors.push((i, e.translation_m * 1e3));
+                            }
+                        }
+                        Err(e) => {
+                            stopped = Some(format!("frame {i}: {e}"));
+                            break;
+                        }
+                    }
+                    p.set_done(k as u64 + 1);
+                }
+                (Some(loaded), errors, stopped)
+            },
+        ));
+    }
+
     /// Stops comparing with a second checkpoint.
     pub fn drop_second_policy(&mut self) {
         self.second_job = None;
@@ -99,8 +144,21 @@ impl DebugScreen {
                     self.policy_name = Some(p.describe());
                     self.pending_policy = Some(p);
                     self.shown = None;
+                    self.errors.clear();
                 }
                 Err(e) => self.error = Some(e),
+            }
+        }
+        if let Some((loaded, errors, stopped)) = self
+            .sweep_job
+            .as_ref()
+            .and_then(|j| j.poll(|| (None, Vec::new(), Some("the sweep crashed".into()))))
+        {
+            self.sweep_job = None;
+            self.loaded = loaded;
+            self.errors.extend(errors);
+            if stopped.is_some() {
+                self.error = stopped;
             }
         }
         if let Some(r) = self
@@ -144,6 +202,11 @@ impl DebugScreen {
                 Ok(f) => {
                     if self.live {
                         self.status = None;
+                    }
+                    if let Some(e) = &f.action_error
+                        && f.prediction.is_some()
+                    {
+                        self.errors.insert(index, e.translation_m * 1e3);
                     }
                     self.frame = Some(Arc::new(f));
                     self.shown = Some(index);

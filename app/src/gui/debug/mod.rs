@@ -34,6 +34,10 @@ struct Loaded {
 /// reading it took (ms).
 type FrameResult = (Option<Loaded>, usize, Result<DebugFrame, String>, f64);
 
+/// An action-error sweep's result: the source back, `(frame, error mm)` per query, and
+/// the error that stopped it early.
+type SweepResult = (Option<Loaded>, Vec<(usize, f64)>, Option<String>);
+
 /// The Debug screen's state.
 pub struct DebugScreen {
     station: StationConfig,
@@ -75,6 +79,12 @@ pub struct DebugScreen {
     second_name: Option<String>,
     loaded: Option<Loaded>,
     frame_job: Option<Job<FrameResult>>,
+    sweep_job: Option<Job<SweepResult>>,
+    /// Each query's mean action-error translation (mm) by frame, for the timeline's plot:
+    /// the frames shown so far and those a sweep queried.
+    errors: std::collections::BTreeMap<usize, f64>,
+    /// Where the error plot was drawn last (tests click in it).
+    pub error_plot_rect: Option<egui::Rect>,
     source_name: String,
     policy_name: Option<String>,
     len: usize,
@@ -125,6 +135,9 @@ impl DebugScreen {
             second_name: None,
             loaded: None,
             frame_job: None,
+            sweep_job: None,
+            errors: Default::default(),
+            error_plot_rect: None,
             source_name: String::new(),
             policy_name: None,
             len: 0,
@@ -166,6 +179,7 @@ impl DebugScreen {
         self.index = 0;
         self.shown = None;
         self.live = live;
+        self.errors.clear();
     }
 
     /// Whether background work is running (loading, rendering a frame).
@@ -174,11 +188,17 @@ impl DebugScreen {
             || self.policy_job.is_some()
             || self.second_job.is_some()
             || self.frame_job.is_some()
+            || self.sweep_job.is_some()
     }
 
     /// The last status line (for example what "Send to Rerun" did).
     pub fn status(&self) -> Option<&str> {
         self.status.as_deref()
+    }
+
+    /// The plotted action errors, `(frame, mm)` in frame order.
+    pub fn errors(&self) -> Vec<(usize, f64)> {
+        self.errors.iter().map(|(i, e)| (*i, *e)).collect()
     }
 
     /// The frame on screen.

@@ -138,6 +138,9 @@ impl DebugScreen {
                     ui.add(egui::DragValue::new(&mut self.policy_samples).range(1..=16))
                 })
                 .on_hover_text("sample the chunk with this many seeds to see its spread");
+                if seed.changed() {
+                    self.errors.clear();
+                }
                 if seed.changed() || samples.changed() {
                     self.shown = None;
                 }
@@ -318,6 +321,42 @@ impl DebugScreen {
         }
     }
 
+    /// Each query's action error along the timeline; a click jumps to the nearest queried
+    /// frame.
+    fn error_plot(&mut self, ui: &mut egui::Ui) {
+        use egui_plot::{Line, Plot, PlotPoints, Points, VLine};
+        let points: Vec<[f64; 2]> = self.errors.iter().map(|(i, e)| [*i as f64, *e]).collect();
+        let response = Plot::new("debug_action_error")
+            .height(90.0)
+            .x_axis_label("frame")
+            .y_axis_label("action error (mm)")
+            .allow_drag(false)
+            .allow_zoom(false)
+            .allow_scroll(false)
+            .show(ui, |plot| {
+                plot.line(Line::new(
+                    "action error (mm)",
+                    PlotPoints::from(points.clone()),
+                ));
+                plot.points(Points::new("queries", PlotPoints::from(points)).radius(2.0));
+                plot.vline(VLine::new("frame on screen", self.index as f64));
+                plot.response()
+                    .clicked()
+                    .then(|| plot.pointer_coordinate())
+                    .flatten()
+            });
+        self.error_plot_rect = Some(response.response.rect);
+        if let Some(at) = response.inner
+            && let Some((&i, _)) = self.errors.iter().min_by(|a, b| {
+                (*a.0 as f64 - at.x)
+                    .abs()
+                    .total_cmp(&(*b.0 as f64 - at.x).abs())
+            })
+        {
+            self.seek(i);
+        }
+    }
+
     fn timeline_ui(&mut self, ui: &mut egui::Ui) {
         ui.horizontal(|ui| {
             let has = self.len > 0;
@@ -345,7 +384,22 @@ impl DebugScreen {
             if self.frame_job.is_some() {
                 ui.spinner();
             }
+            if self.policy_name.is_some()
+                && ui
+                    .add_enabled(has && !self.busy(), egui::Button::new("Sweep action error"))
+                    .on_hover_text("query every frame and plot each query's action error")
+                    .clicked()
+            {
+                self.sweep_errors();
+            }
         });
+        if let Some(j) = &self.sweep_job {
+            j.show(ui);
+        }
+        // One point is not a curve yet.
+        if self.errors.len() > 1 {
+            self.error_plot(ui);
+        }
         if !self.panels.is_empty() {
             show_row(ui, &self.panels, 160.0);
         }
