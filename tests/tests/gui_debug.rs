@@ -424,3 +424,82 @@ fn a_sweep_plots_each_querys_action_error_and_a_click_jumps_there() {
     }
     h.snapshot_options("debug_screen_error_plot", &snapshot_options());
 }
+
+/// A file dropped on the window, as the windowing integration hands it over.
+#[derive(Debug)]
+struct Dropped(std::path::PathBuf);
+
+impl egui::DroppedFile for Dropped {
+    fn path(&self) -> &std::path::Path {
+        &self.0
+    }
+    fn bytes(&self) -> Result<Vec<u8>, String> {
+        std::fs::read(&self.0).map_err(|e| e.to_string())
+    }
+}
+
+fn drop_on(h: &mut egui_kittest::Harness<'_, DebugScreen>, path: &std::path::Path) {
+    h.input_mut()
+        .dropped_files
+        .push(Arc::new(Dropped(path.to_path_buf())));
+    h.step();
+}
+
+#[test]
+fn dropped_episodes_and_checkpoints_open_and_are_offered_again_from_the_recent_list() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
+        seed: 2,
+        station: Some(write_small_station(dir.path())),
+        episode_time: 0.2,
+        fast: true,
+        ..geomvla_app::recording::SessionOptions::scripted(
+            "stack_blocks",
+            dir.path().join("session"),
+        )
+    })
+    .unwrap();
+    let episode = dir.path().join("session").join(&report.episodes[0].file);
+    let ckpt = dir.path().join("tiny");
+    checkpoint::init_random("tiny", 0, &ckpt).unwrap();
+    let recent_file = dir.path().join("config").join("recent.json");
+
+    let mut s = screen(app_loaders());
+    s.keep_recent(&recent_file);
+    let mut h = harness([1000.0, 700.0], s, |ui, s| s.ui(ui));
+    h.step();
+    // Something else dropped: an error naming it, nothing opened.
+    let notes = dir.path().join("notes.txt");
+    std::fs::write(&notes, "hello").unwrap();
+    drop_on(&mut h, &notes);
+    let err = h.state().error.clone().unwrap_or_default();
+    assert!(
+        err.contains("notes.txt") && err.contains("not an episode"),
+        "{err}"
+    );
+    drop_on(&mut h, &episode);
+    drop_on(&mut h, &ckpt);
+    step_until(
+        &mut h,
+        MINUTE,
+        "the dropped episode with a prediction",
+        |s| !s.busy() && s.frame().is_some_and(|f| f.prediction.is_some()),
+    );
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
+    assert_eq!(h.state().recent.episodes, std::slice::from_ref(&episode));
+    assert_eq!(h.state().recent.checkpoints, std::slice::from_ref(&ckpt));
+
+    // A new window reads the list back and opens the episode from it.
+    let mut s = screen(app_loaders());
+    s.keep_recent(&recent_file);
+    let mut h = harness([1000.0, 700.0], s, |ui, s| s.ui(ui));
+    h.step();
+    h.get_by_label("Recent episodes").click();
+    h.run_steps(3);
+    h.get_by_label(&episode.display().to_string()).click();
+    step_until(&mut h, MINUTE, "the episode from the recent list", |s| {
+        !s.busy() && s.frame().is_some_and(|f| !f.cameras.is_empty())
+    });
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
+    assert_eq!(h.state().episode_path, episode.display().to_string());
+}

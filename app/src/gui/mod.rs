@@ -3,6 +3,7 @@
 pub mod collect;
 pub mod debug;
 pub mod panels;
+pub mod recent;
 pub mod session;
 
 use crate::frames::Loaders;
@@ -37,6 +38,10 @@ impl Gui {
 
     /// Draws one frame.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
+        // An episode or checkpoint dropped on the window opens in the Debug screen.
+        if ui.input(|i| !i.raw.dropped_files.is_empty()) {
+            self.screen = Screen::Debug;
+        }
         egui::Panel::top("screens").show(ui, |ui| {
             ui.horizontal(|ui| {
                 ui.strong("geomvla");
@@ -93,7 +98,11 @@ pub fn run(station: StationConfig, sink: SinkSpec) -> anyhow::Result<()> {
                 .as_ref()
                 .ok_or("eframe started without the wgpu renderer")?;
             geomvla_viewer::render3d::egui_view::install(rs, msaa);
-            Ok(Box::new(Gui::new(station, loaders)))
+            let mut gui = Gui::new(station, loaders);
+            if let Some(file) = recent::default_file() {
+                gui.debug.keep_recent(&file);
+            }
+            Ok(Box::new(gui))
         }),
     )
     .map_err(|e| anyhow::anyhow!("the GUI could not start: {e}"))

@@ -13,6 +13,7 @@ impl DebugScreen {
     /// Starts a simulated rollout of the chosen task and seed as the source.
     pub fn run_sim(&mut self) {
         let (station, task, seed) = (self.station.clone(), self.sim_task, self.sim_seed);
+        self.opening_episode = None;
         self.start_open(
             format!("running the {} expert (seed {seed})", task.name()),
             move |p| Ok(Box::new(SimRollout::run(&station, task, seed, p)) as Box<dyn FrameSource>),
@@ -25,6 +26,7 @@ impl DebugScreen {
             return;
         };
         let path = PathBuf::from(self.episode_path.trim());
+        self.opening_episode = Some(path.clone());
         self.start_open(format!("opening {}", path.display()), move |_| open(&path));
     }
 
@@ -42,7 +44,9 @@ impl DebugScreen {
 
     /// Loads the typed checkpoint with the policy loader.
     pub fn load_policy(&mut self) {
-        self.policy_job = self.spawn_load(&self.checkpoint_path.clone());
+        let path = self.checkpoint_path.trim().to_string();
+        self.loading_checkpoint = (!path.is_empty()).then(|| PathBuf::from(&path));
+        self.policy_job = self.spawn_load(&path);
     }
 
     /// Loads the typed second checkpoint, whose prediction is drawn beside the first's on
@@ -121,6 +125,7 @@ impl DebugScreen {
             .and_then(|j| j.poll(|| Err("the loader crashed".into())))
         {
             self.open_job = None;
+            let opened = self.opening_episode.take();
             match r {
                 Ok(source) if source.is_empty() => {
                     self.error = Some(format!("{} has no frames", source.describe()));
@@ -129,6 +134,11 @@ impl DebugScreen {
                     // A frame job still running holds the old source: its result is dropped.
                     self.attach(source, false);
                     self.view.camera.reset();
+                    if let Some(p) = &opened
+                        && let Err(e) = self.recent.opened_episode(p)
+                    {
+                        self.status = Some(format!("the recent list was not saved: {e}"));
+                    }
                 }
                 Err(e) => self.error = Some(e),
             }
@@ -145,6 +155,11 @@ impl DebugScreen {
                     self.pending_policy = Some(p);
                     self.shown = None;
                     self.errors.clear();
+                    if let Some(p) = self.loading_checkpoint.take()
+                        && let Err(e) = self.recent.opened_checkpoint(&p)
+                    {
+                        self.status = Some(format!("the recent list was not saved: {e}"));
+                    }
                 }
                 Err(e) => self.error = Some(e),
             }

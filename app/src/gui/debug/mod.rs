@@ -11,6 +11,7 @@ mod ui;
 
 use super::panels::CameraPanel;
 use crate::frames::{Annotator, FrameSource, Loaders, Query};
+use crate::gui::recent::Recent;
 use crate::jobs::Job;
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
@@ -18,6 +19,7 @@ use geomvla_viewer::calibration_overlay::CalibrationOverlay;
 use geomvla_viewer::debug_frame::DebugFrame;
 use geomvla_viewer::render3d::Layers;
 use geomvla_viewer::render3d::egui_view::ScenePanel;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// Frames per second while playing.
@@ -100,6 +102,11 @@ pub struct DebugScreen {
     panels: Vec<CameraPanel>,
     /// Whether the source is live (its one frame is read again and again).
     live: bool,
+    /// Episodes and checkpoints opened lately (kept in a file only after `keep_recent`).
+    pub recent: Recent,
+    /// The episode and checkpoint being opened, for the recent list once they open.
+    opening_episode: Option<PathBuf>,
+    loading_checkpoint: Option<PathBuf>,
     /// The last error, shown until the next action.
     pub error: Option<String>,
     status: Option<String>,
@@ -151,8 +158,37 @@ impl DebugScreen {
             scene_ms: 0.0,
             panels: Vec::new(),
             live: false,
+            recent: Recent::default(),
+            opening_episode: None,
+            loading_checkpoint: None,
             error: None,
             status: None,
+        }
+    }
+
+    /// Keeps the recent episodes and checkpoints in `file` (read now, written on each open).
+    pub fn keep_recent(&mut self, file: &Path) {
+        let (recent, err) = Recent::load(file);
+        self.recent = recent;
+        if err.is_some() {
+            self.error = err;
+        }
+    }
+
+    /// Opens a path dropped on the window: an `.mcap` episode, or a checkpoint folder (one
+    /// holding `config.json`).
+    pub fn open_dropped(&mut self, path: &Path) {
+        if path.is_dir() && path.join("config.json").is_file() {
+            self.checkpoint_path = path.display().to_string();
+            self.load_policy();
+        } else if path.extension().is_some_and(|e| e == "mcap") {
+            self.episode_path = path.display().to_string();
+            self.open_episode();
+        } else {
+            self.error = Some(format!(
+                "{}: not an episode (.mcap) nor a checkpoint folder (with config.json)",
+                path.display()
+            ));
         }
     }
 

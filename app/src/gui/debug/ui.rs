@@ -11,6 +11,24 @@ use geomvla_viewer::render3d::scene::{
     OTHER_INSTRUCTION_COLOR, RESAMPLED_COLOR, SECOND_CHECKPOINT_COLOR,
 };
 
+/// A menu of `paths` (newest first), shown when there are any; the path picked.
+fn recent_menu(ui: &mut egui::Ui, title: &str, paths: &[std::path::PathBuf]) -> Option<String> {
+    if paths.is_empty() {
+        return None;
+    }
+    let mut picked = None;
+    ui.menu_button(title, |ui| {
+        for p in paths {
+            let text = p.display().to_string();
+            if ui.button(&text).clicked() {
+                picked = Some(text);
+                ui.close();
+            }
+        }
+    });
+    picked
+}
+
 fn color(c: [u8; 3]) -> egui::Color32 {
     egui::Color32::from_rgb(c[0], c[1], c[2])
 }
@@ -18,6 +36,16 @@ fn color(c: [u8; 3]) -> egui::Color32 {
 impl DebugScreen {
     /// Draws the screen.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
+        let dropped: Vec<std::path::PathBuf> = ui.input(|i| {
+            i.raw
+                .dropped_files
+                .iter()
+                .map(|f| f.path().to_path_buf())
+                .collect()
+        });
+        for path in dropped {
+            self.open_dropped(&path);
+        }
         self.poll_jobs();
         let now = ui.input(|i| i.time);
         if self.playing && self.frame_job.is_none() && now - self.last_advance >= 1.0 / PLAY_FPS {
@@ -112,6 +140,10 @@ impl DebugScreen {
                 {
                     self.open_episode();
                 }
+                if let Some(p) = recent_menu(ui, "Recent episodes", &self.recent.episodes) {
+                    self.episode_path = p;
+                    self.open_episode();
+                }
             });
         }
         if self.loaders.load_policy.is_some() {
@@ -129,6 +161,10 @@ impl DebugScreen {
                     )
                     .clicked()
                 {
+                    self.load_policy();
+                }
+                if let Some(p) = recent_menu(ui, "Recent checkpoints", &self.recent.checkpoints) {
+                    self.checkpoint_path = p;
                     self.load_policy();
                 }
                 let seed = labelled(ui, "policy seed", |ui| {
