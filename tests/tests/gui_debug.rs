@@ -503,3 +503,47 @@ fn dropped_episodes_and_checkpoints_open_and_are_offered_again_from_the_recent_l
     assert!(h.state().error.is_none(), "{:?}", h.state().error);
     assert_eq!(h.state().episode_path, episode.display().to_string());
 }
+
+#[test]
+fn the_picker_opens_an_episode_from_a_folder_and_names_a_folder_that_is_not_there() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
+        seed: 2,
+        station: Some(write_small_station(dir.path())),
+        episode_time: 0.2,
+        fast: true,
+        ..geomvla_app::recording::SessionOptions::scripted(
+            "stack_blocks",
+            dir.path().join("session"),
+        )
+    })
+    .unwrap();
+    let mut h = harness([1000.0, 700.0], screen(app_loaders()), |ui, s| s.ui(ui));
+    // The picker starts in the folder typed in the field.
+    h.state_mut().episode_path = dir.path().display().to_string();
+    h.step();
+    h.get_by_label("Browse episodes…").click();
+    // A window's first frame only measures it.
+    h.run_steps(4);
+    // A folder that is not there: named in the picker, which stays where it was.
+    let missing = dir.path().join("no such folder");
+    h.get_by_label("Go to:").focus();
+    h.get_by_label("Go to:")
+        .type_text(&missing.display().to_string());
+    h.get_by_label("Go").click();
+    h.run_steps(2);
+    let err = h.state_mut().picker_mut().unwrap().error.clone().unwrap();
+    assert!(err.contains("no such folder"), "{err}");
+    h.get_by_label_contains("no such folder: ");
+    // Into the session folder, then the episode.
+    h.get_by_label("session/").click();
+    h.run_steps(2);
+    h.get_by_label(report.episodes[0].file.as_str()).click();
+    step_until(&mut h, MINUTE, "the picked episode", |s| {
+        !s.busy() && s.frame().is_some_and(|f| !f.cameras.is_empty())
+    });
+    assert!(h.state_mut().picker_mut().is_none(), "the picker closes");
+    let episode = dir.path().join("session").join(&report.episodes[0].file);
+    assert_eq!(h.state().episode_path, episode.display().to_string());
+    assert!(h.state().error.is_none(), "{:?}", h.state().error);
+}

@@ -2,6 +2,7 @@
 
 pub mod collect;
 pub mod debug;
+pub mod file_picker;
 pub mod panels;
 pub mod recent;
 pub mod session;

@@ -11,6 +11,7 @@ mod ui;
 
 use super::panels::CameraPanel;
 use crate::frames::{Annotator, FrameSource, Loaders, Query};
+use crate::gui::file_picker::{FilePicker, PickKind, Picked};
 use crate::gui::recent::Recent;
 use crate::jobs::Job;
 use geomvla_recorder::sim::Task;
@@ -39,6 +40,14 @@ type FrameResult = (Option<Loaded>, usize, Result<DebugFrame, String>, f64);
 /// An action-error sweep's result: the source back, `(frame, error mm)` per query, and
 /// the error that stopped it early.
 type SweepResult = (Option<Loaded>, Vec<(usize, f64)>, Option<String>);
+
+/// Which field a file picker fills.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum PickTarget {
+    Episode,
+    Checkpoint,
+    SecondCheckpoint,
+}
 
 /// The Debug screen's state.
 pub struct DebugScreen {
@@ -107,6 +116,8 @@ pub struct DebugScreen {
     /// The episode and checkpoint being opened, for the recent list once they open.
     opening_episode: Option<PathBuf>,
     loading_checkpoint: Option<PathBuf>,
+    /// The file picker open, and the field it fills.
+    picker: Option<(PickTarget, FilePicker)>,
     /// The last error, shown until the next action.
     pub error: Option<String>,
     status: Option<String>,
@@ -159,6 +170,7 @@ impl DebugScreen {
             panels: Vec::new(),
             live: false,
             recent: Recent::default(),
+            picker: None,
             opening_episode: None,
             loading_checkpoint: None,
             error: None,
@@ -172,6 +184,50 @@ impl DebugScreen {
         self.recent = recent;
         if err.is_some() {
             self.error = err;
+        }
+    }
+
+    /// The open file picker (tests type into it).
+    pub fn picker_mut(&mut self) -> Option<&mut FilePicker> {
+        self.picker.as_mut().map(|(_, p)| p)
+    }
+
+    fn open_picker(&mut self, target: PickTarget) {
+        let (kind, field) = match target {
+            PickTarget::Episode => (PickKind::Episode, &self.episode_path),
+            PickTarget::Checkpoint => (PickKind::Checkpoint, &self.checkpoint_path),
+            PickTarget::SecondCheckpoint => (PickKind::Checkpoint, &self.second_checkpoint_path),
+        };
+        let start = PathBuf::from(field.trim());
+        self.picker = Some((target, FilePicker::new(kind, &start)));
+    }
+
+    fn show_picker(&mut self, ctx: &egui::Context) {
+        let Some((target, picker)) = &mut self.picker else {
+            return;
+        };
+        let target = *target;
+        match picker.show(ctx) {
+            Picked::Nothing => {}
+            Picked::Cancelled => self.picker = None,
+            Picked::Path(path) => {
+                self.picker = None;
+                let text = path.display().to_string();
+                match target {
+                    PickTarget::Episode => {
+                        self.episode_path = text;
+                        self.open_episode();
+                    }
+                    PickTarget::Checkpoint => {
+                        self.checkpoint_path = text;
+                        self.load_policy();
+                    }
+                    PickTarget::SecondCheckpoint => {
+                        self.second_checkpoint_path = text;
+                        self.load_second_policy();
+                    }
+                }
+            }
         }
     }
 

@@ -1,7 +1,7 @@
 //! Drawing the Debug screen: the source bar, the side panel (layers, policy, timings), the
 //! timeline with the camera panels, the 3D view, and the keys (space, arrows).
 
-use super::{DebugScreen, PLAY_FPS};
+use super::{DebugScreen, PLAY_FPS, PickTarget};
 use crate::gui::labelled;
 use crate::gui::panels::show_row;
 use geomvla_recorder::sim::Task;
@@ -46,6 +46,7 @@ impl DebugScreen {
         for path in dropped {
             self.open_dropped(&path);
         }
+        self.show_picker(ui.ctx());
         self.poll_jobs();
         let now = ui.input(|i| i.time);
         if self.playing && self.frame_job.is_none() && now - self.last_advance >= 1.0 / PLAY_FPS {
@@ -140,6 +141,9 @@ impl DebugScreen {
                 {
                     self.open_episode();
                 }
+                if ui.button("Browse episodes…").clicked() {
+                    self.open_picker(PickTarget::Episode);
+                }
                 if let Some(p) = recent_menu(ui, "Recent episodes", &self.recent.episodes) {
                     self.episode_path = p;
                     self.open_episode();
@@ -162,6 +166,9 @@ impl DebugScreen {
                     .clicked()
                 {
                     self.load_policy();
+                }
+                if ui.button("Browse checkpoints…").clicked() {
+                    self.open_picker(PickTarget::Checkpoint);
                 }
                 if let Some(p) = recent_menu(ui, "Recent checkpoints", &self.recent.checkpoints) {
                     self.checkpoint_path = p;
@@ -208,6 +215,9 @@ impl DebugScreen {
                     .clicked()
                 {
                     self.load_second_policy();
+                }
+                if ui.button("Browse…").clicked() {
+                    self.open_picker(PickTarget::SecondCheckpoint);
                 }
                 if self.second_name.is_some() && ui.button("Drop second").clicked() {
                     self.drop_second_policy();
