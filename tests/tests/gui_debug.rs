@@ -138,6 +138,39 @@ fn view3d_draws_only_when_the_scene_or_the_camera_changes() {
     );
 }
 
+/// The Debug screen (1280×800, the app's loaders) with the checkpoint at `ckpt` loaded,
+/// showing the first frame of a simulated demonstration with its prediction.
+fn predicting_screen(ckpt: &std::path::Path) -> egui_kittest::Harness<'static, DebugScreen> {
+    let loaders = geomvla_app::gui::loaders(
+        &small_station(),
+        geomvla_viewer::rerun_log::SinkSpec::Memory,
+    );
+    let mut h = harness([1280.0, 800.0], screen(loaders), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().checkpoint_path = ckpt.display().to_string();
+    h.get_by_label("Load checkpoint").click();
+    h.step();
+    h.get_by_label("Run").click();
+    step_until(&mut h, MINUTE, "a predicted frame", |s| {
+        !s.busy() && s.frame().is_some_and(|f| f.prediction.is_some())
+    });
+    h
+}
+
+/// One scripted stack_blocks episode of `seconds` (layout seed 2) on the small station,
+/// recorded under `dir/session`: its path.
+fn record_episode(dir: &std::path::Path, seconds: f64) -> std::path::PathBuf {
+    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
+        seed: 2,
+        station: Some(write_small_station(dir)),
+        episode_time: seconds,
+        fast: true,
+        ..geomvla_app::recording::SessionOptions::scripted("stack_blocks", dir.join("session"))
+    })
+    .unwrap();
+    dir.join("session").join(&report.episodes[0].file)
+}
+
 /// The app's own loaders (the viewer's episode source and policy runner), Rerun in memory.
 fn app_loaders() -> Loaders {
     geomvla_app::gui::loaders(
@@ -189,19 +222,7 @@ fn a_checkpoint_of_the_wrong_preset_shows_an_error() {
 fn debug_screen_with_a_tiny_model() {
     let dir = tempfile::tempdir().unwrap();
     checkpoint::init_random("tiny", 3, dir.path()).unwrap();
-    let loaders = geomvla_app::gui::loaders(
-        &small_station(),
-        geomvla_viewer::rerun_log::SinkSpec::Memory,
-    );
-    let mut h = harness([1280.0, 800.0], screen(loaders), |ui, s| s.ui(ui));
-    h.step();
-    h.state_mut().checkpoint_path = dir.path().display().to_string();
-    h.get_by_label("Load checkpoint").click();
-    h.step();
-    h.get_by_label("Run").click();
-    step_until(&mut h, MINUTE, "a predicted frame", |s| {
-        !s.busy() && s.frame().is_some_and(|f| f.prediction.is_some())
-    });
+    let mut h = predicting_screen(dir.path());
     assert!(h.state().error.is_none(), "{:?}", h.state().error);
     let p = h.state().frame().unwrap().prediction.clone().unwrap();
     assert!(!p.anchors.is_empty() && !p.actions[0].is_empty());
@@ -221,18 +242,7 @@ fn debug_screen_with_a_tiny_model() {
 #[test]
 fn a_recorded_episode_opens_with_its_prediction_error_and_goes_to_rerun() {
     let dir = tempfile::tempdir().unwrap();
-    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
-        seed: 2,
-        station: Some(write_small_station(dir.path())),
-        episode_time: 0.4,
-        fast: true,
-        ..geomvla_app::recording::SessionOptions::scripted(
-            "stack_blocks",
-            dir.path().join("session"),
-        )
-    })
-    .unwrap();
-    let episode = dir.path().join("session").join(&report.episodes[0].file);
+    let episode = record_episode(dir.path(), 0.4);
     let ckpt = dir.path().join("tiny");
     checkpoint::init_random("tiny", 0, &ckpt).unwrap();
 
@@ -269,19 +279,7 @@ fn a_recorded_episode_opens_with_its_prediction_error_and_goes_to_rerun() {
 fn the_debug_screen_samples_more_seeds_and_asks_another_instruction() {
     let dir = tempfile::tempdir().unwrap();
     checkpoint::init_random("tiny", 3, dir.path()).unwrap();
-    let loaders = geomvla_app::gui::loaders(
-        &small_station(),
-        geomvla_viewer::rerun_log::SinkSpec::Memory,
-    );
-    let mut h = harness([1280.0, 800.0], screen(loaders), |ui, s| s.ui(ui));
-    h.step();
-    h.state_mut().checkpoint_path = dir.path().display().to_string();
-    h.get_by_label("Load checkpoint").click();
-    h.step();
-    h.get_by_label("Run").click();
-    step_until(&mut h, MINUTE, "a predicted frame", |s| {
-        !s.busy() && s.frame().is_some_and(|f| f.prediction.is_some())
-    });
+    let mut h = predicting_screen(dir.path());
     assert!(h.state().frame().unwrap().alternatives.is_empty());
     // Four samples: the prediction and seeds 1, 2, 3 beside it, each chunk its own.
     h.state_mut().set_policy_samples(4);
@@ -323,19 +321,7 @@ fn a_second_checkpoint_predicts_beside_the_first_until_dropped() {
     let (first, second) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     checkpoint::init_random("tiny", 3, first.path()).unwrap();
     checkpoint::init_random("tiny", 4, second.path()).unwrap();
-    let loaders = geomvla_app::gui::loaders(
-        &small_station(),
-        geomvla_viewer::rerun_log::SinkSpec::Memory,
-    );
-    let mut h = harness([1280.0, 800.0], screen(loaders), |ui, s| s.ui(ui));
-    h.step();
-    h.state_mut().checkpoint_path = first.path().display().to_string();
-    h.get_by_label("Load checkpoint").click();
-    h.step();
-    h.get_by_label("Run").click();
-    step_until(&mut h, MINUTE, "a predicted frame", |s| {
-        !s.busy() && s.frame().is_some_and(|f| f.prediction.is_some())
-    });
+    let mut h = predicting_screen(first.path());
     let label = second.path().display().to_string();
     h.state_mut().second_checkpoint_path = label.clone();
     h.get_by_label("Load second checkpoint").click();
@@ -369,18 +355,7 @@ fn a_second_checkpoint_predicts_beside_the_first_until_dropped() {
 #[test]
 fn a_sweep_plots_each_querys_action_error_and_a_click_jumps_there() {
     let dir = tempfile::tempdir().unwrap();
-    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
-        seed: 2,
-        station: Some(write_small_station(dir.path())),
-        episode_time: 0.4,
-        fast: true,
-        ..geomvla_app::recording::SessionOptions::scripted(
-            "stack_blocks",
-            dir.path().join("session"),
-        )
-    })
-    .unwrap();
-    let episode = dir.path().join("session").join(&report.episodes[0].file);
+    let episode = record_episode(dir.path(), 0.4);
     let ckpt = dir.path().join("tiny");
     checkpoint::init_random("tiny", 0, &ckpt).unwrap();
     let mut h = harness([1000.0, 700.0], screen(app_loaders()), |ui, s| s.ui(ui));
@@ -448,18 +423,7 @@ fn drop_on(h: &mut egui_kittest::Harness<'_, DebugScreen>, path: &std::path::Pat
 #[test]
 fn dropped_episodes_and_checkpoints_open_and_are_offered_again_from_the_recent_list() {
     let dir = tempfile::tempdir().unwrap();
-    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
-        seed: 2,
-        station: Some(write_small_station(dir.path())),
-        episode_time: 0.2,
-        fast: true,
-        ..geomvla_app::recording::SessionOptions::scripted(
-            "stack_blocks",
-            dir.path().join("session"),
-        )
-    })
-    .unwrap();
-    let episode = dir.path().join("session").join(&report.episodes[0].file);
+    let episode = record_episode(dir.path(), 0.2);
     let ckpt = dir.path().join("tiny");
     checkpoint::init_random("tiny", 0, &ckpt).unwrap();
     let recent_file = dir.path().join("config").join("recent.json");
@@ -507,17 +471,7 @@ fn dropped_episodes_and_checkpoints_open_and_are_offered_again_from_the_recent_l
 #[test]
 fn the_picker_opens_an_episode_from_a_folder_and_names_a_folder_that_is_not_there() {
     let dir = tempfile::tempdir().unwrap();
-    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
-        seed: 2,
-        station: Some(write_small_station(dir.path())),
-        episode_time: 0.2,
-        fast: true,
-        ..geomvla_app::recording::SessionOptions::scripted(
-            "stack_blocks",
-            dir.path().join("session"),
-        )
-    })
-    .unwrap();
+    let episode = record_episode(dir.path(), 0.2);
     let mut h = harness([1000.0, 700.0], screen(app_loaders()), |ui, s| s.ui(ui));
     // The picker starts in the folder typed in the field.
     h.state_mut().episode_path = dir.path().display().to_string();
@@ -538,12 +492,12 @@ fn the_picker_opens_an_episode_from_a_folder_and_names_a_folder_that_is_not_ther
     // Into the session folder, then the episode.
     h.get_by_label("session/").click();
     h.run_steps(2);
-    h.get_by_label(report.episodes[0].file.as_str()).click();
+    let name = episode.file_name().unwrap().to_string_lossy().into_owned();
+    h.get_by_label(&name).click();
     step_until(&mut h, MINUTE, "the picked episode", |s| {
         !s.busy() && s.frame().is_some_and(|f| !f.cameras.is_empty())
     });
     assert!(h.state_mut().picker_mut().is_none(), "the picker closes");
-    let episode = dir.path().join("session").join(&report.episodes[0].file);
     assert_eq!(h.state().episode_path, episode.display().to_string());
     assert!(h.state().error.is_none(), "{:?}", h.state().error);
 }
