@@ -174,6 +174,19 @@ impl DebugScreen {
                     self.checkpoint_path = p;
                     self.load_policy();
                 }
+            });
+            ui.horizontal(|ui| {
+                let field = labelled(ui, "Compare with instruction:", |ui| {
+                    ui.add(
+                        egui::TextEdit::singleline(&mut self.other_instruction)
+                            .hint_text("another instruction (empty: none)"),
+                    )
+                });
+                let entered = field.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter));
+                if ui.button("Ask").clicked() || entered {
+                    self.compare_instruction();
+                }
+                ui.separator();
                 let seed = labelled(ui, "policy seed", |ui| {
                     ui.add(egui::DragValue::new(&mut self.policy_seed))
                 });
@@ -186,18 +199,6 @@ impl DebugScreen {
                 }
                 if seed.changed() || samples.changed() {
                     self.shown = None;
-                }
-            });
-            ui.horizontal(|ui| {
-                let field = labelled(ui, "Compare with instruction:", |ui| {
-                    ui.add(
-                        egui::TextEdit::singleline(&mut self.other_instruction)
-                            .hint_text("another instruction (empty: none)"),
-                    )
-                });
-                let entered = field.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter));
-                if ui.button("Ask").clicked() || entered {
-                    self.compare_instruction();
                 }
             });
             ui.horizontal(|ui| {
