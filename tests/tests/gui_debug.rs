@@ -501,3 +501,55 @@ fn the_picker_opens_an_episode_from_a_folder_and_names_a_folder_that_is_not_ther
     assert_eq!(h.state().episode_path, episode.display().to_string());
     assert!(h.state().error.is_none(), "{:?}", h.state().error);
 }
+
+#[test]
+fn clicking_an_anchor_picks_its_trajectory_and_says_how_far_it_moves() {
+    use geomvla_viewer::render3d::anchor_pick::anchor_at;
+    let dir = tempfile::tempdir().unwrap();
+    checkpoint::init_random("tiny", 3, dir.path()).unwrap();
+    let mut h = predicting_screen(dir.path());
+    let p = h.state().frame().unwrap().prediction.clone().unwrap();
+    let rect = h.state().view_rect.unwrap();
+    let camera = h.state().view_camera();
+    let (w, hgt) = (rect.width().round() as u32, rect.height().round() as u32);
+    // An anchor that is the one picked at its own pixel (not hidden by a nearer one).
+    let (i, at) = (0..p.anchors.len())
+        .find_map(|i| {
+            let a = p.anchors[i];
+            let s = camera.project(
+                &nalgebra::Point3::new(a[0] as f64, a[1] as f64, a[2] as f64),
+                w,
+                hgt,
+            )?;
+            (anchor_at(&p, &camera, w, hgt, s, 8.0) == Some(i)
+                && s[0] > 20.0
+                && s[1] > 20.0
+                && s[0] < w as f64 - 20.0
+                && s[1] < hgt as f64 - 20.0)
+                .then_some((i, rect.left_top() + egui::vec2(s[0] as f32, s[1] as f32)))
+        })
+        .unwrap();
+    h.hover_at(at);
+    h.step();
+    h.drag_at(at);
+    h.step();
+    h.drop_at(at);
+    h.run_steps(2);
+    assert_eq!(h.state().picked_anchor, Some(i));
+    let grid = (p.anchors.len() as f64).sqrt().round() as usize;
+    h.get_by_label_contains(&format!(
+        "anchor {i} (row {}, column {})",
+        i / grid,
+        i % grid
+    ));
+    h.get_by_label_contains("(picked; click elsewhere to drop)");
+    // A click on an empty corner of the view drops it.
+    let empty = rect.left_top() + egui::vec2(3.0, 3.0);
+    h.hover_at(empty);
+    h.step();
+    h.drag_at(empty);
+    h.step();
+    h.drop_at(empty);
+    h.run_steps(2);
+    assert_eq!(h.state().picked_anchor, None);
+}

@@ -2,6 +2,7 @@
 //! [`crate::debug_frame::DebugFrame`], drawn offscreen for snapshots ([`OffscreenRenderer`],
 //! [`snapshot`]) and inside egui for the GUI ([`egui_view`]).
 
+pub mod anchor_pick;
 pub mod camera;
 pub mod egui_view;
 pub mod fixture;

@@ -116,6 +116,12 @@ pub struct DebugScreen {
     /// The episode and checkpoint being opened, for the recent list once they open.
     opening_episode: Option<PathBuf>,
     loading_checkpoint: Option<PathBuf>,
+    /// The anchor clicked in the 3D view (kept across frames: the same grid cell) and the
+    /// one under the pointer.
+    pub picked_anchor: Option<usize>,
+    hovered_anchor: Option<usize>,
+    /// Where the 3D view was drawn last (tests point into it).
+    pub view_rect: Option<egui::Rect>,
     /// The file picker open, and the field it fills.
     picker: Option<(PickTarget, FilePicker)>,
     /// The last error, shown until the next action.
@@ -171,6 +177,9 @@ impl DebugScreen {
             live: false,
             recent: Recent::default(),
             picker: None,
+            picked_anchor: None,
+            hovered_anchor: None,
+            view_rect: None,
             opening_episode: None,
             loading_checkpoint: None,
             error: None,
@@ -311,6 +320,11 @@ impl DebugScreen {
         let text = self.other_instruction.trim();
         self.compared_instruction = (!text.is_empty()).then(|| text.to_string());
         self.shown = None;
+    }
+
+    /// The 3D view's camera now.
+    pub fn view_camera(&self) -> geomvla_viewer::render3d::VirtualCamera {
+        self.view.camera.camera()
     }
 
     /// Moves to frame `index` (clamped).

@@ -7,6 +7,7 @@ use crate::gui::panels::show_row;
 use geomvla_recorder::sim::Task;
 use geomvla_viewer::action_error::action_error;
 use geomvla_viewer::prediction_compare::{chunk_spread, instruction_shift, shift};
+use geomvla_viewer::render3d::anchor_pick::{anchor_at, anchor_motion};
 use geomvla_viewer::render3d::scene::{
     OTHER_INSTRUCTION_COLOR, RESAMPLED_COLOR, SECOND_CHECKPOINT_COLOR,
 };
@@ -73,13 +74,60 @@ impl DebugScreen {
         egui::Panel::bottom("debug_timeline").show(ui, |ui| self.timeline_ui(ui));
         egui::CentralPanel::default().show(ui, |ui| {
             if self.frame.is_some() {
-                self.view.show(ui);
+                let response = self.view.show(ui);
+                self.question_anchor(ui, &response);
             } else {
                 ui.centered_and_justified(|ui| {
                     ui.label("Run a simulated episode or open an episode to see it in 3D.");
                 });
             }
         });
+    }
+
+    /// The anchor under the pointer (or clicked) in the 3D view: its trajectory drawn on top
+    /// in white; the side panel says where it starts, ends and how far it moves.
+    fn question_anchor(&mut self, ui: &egui::Ui, response: &egui::Response) {
+        let rect = response.rect;
+        self.view_rect = Some(rect);
+        let Some(p) = self.frame.as_ref().and_then(|f| f.prediction.clone()) else {
+            self.hovered_anchor = None;
+            return;
+        };
+        let camera = self.view.camera.camera();
+        let (w, h) = (
+            rect.width().round().max(1.0) as u32,
+            rect.height().round().max(1.0) as u32,
+        );
+        let pointer = response
+            .hover_pos()
+            .map(|q| [(q.x - rect.left()) as f64, (q.y - rect.top()) as f64]);
+        self.hovered_anchor = pointer.and_then(|q| anchor_at(&p, &camera, w, h, q, 8.0));
+        if response.clicked() {
+            self.picked_anchor = self.hovered_anchor;
+        }
+        let Some(t) = self
+            .hovered_anchor
+            .or(self.picked_anchor)
+            .and_then(|i| p.trajectories.get(i))
+        else {
+            return;
+        };
+        let points: Vec<egui::Pos2> = t
+            .iter()
+            .filter_map(|q| {
+                let q = nalgebra::Point3::new(q[0] as f64, q[1] as f64, q[2] as f64);
+                camera.project(&q, w, h)
+            })
+            .map(|s| rect.left_top() + egui::vec2(s[0] as f32, s[1] as f32))
+            .collect();
+        let painter = ui.painter_at(rect);
+        painter.add(egui::Shape::line(
+            points.clone(),
+            egui::Stroke::new(3.0, egui::Color32::WHITE),
+        ));
+        if let Some(start) = points.first() {
+            painter.circle_filled(*start, 4.0, egui::Color32::WHITE);
+        }
     }
 
     fn keys(&mut self, ui: &egui::Ui) {
@@ -284,6 +332,29 @@ impl DebugScreen {
                     e.translation_m * 1e3,
                     e.rotation_deg,
                     e.gripper
+                ));
+            }
+            if let Some((i, m)) = self
+                .hovered_anchor
+                .or(self.picked_anchor)
+                .and_then(|i| Some((i, anchor_motion(f.prediction.as_ref()?, i)?)))
+            {
+                let grid = f.prediction.as_ref().map_or(20, |p| {
+                    (p.anchors.len() as f64).sqrt().round().max(1.0) as usize
+                });
+                ui.label(format!(
+                    "anchor {i} (row {}, column {}): from ({:.3}, {:.3}, {:.3}) to ({:.3}, {:.3}, {:.3}) m, \
+                     moves {:.1} mm{}",
+                    i / grid,
+                    i % grid,
+                    m.start[0],
+                    m.start[1],
+                    m.start[2],
+                    m.end[0],
+                    m.end[1],
+                    m.end[2],
+                    m.displacement_m * 1e3,
+                    if self.picked_anchor == Some(i) { " (picked; click elsewhere to drop)" } else { "" }
                 ));
             }
             if let Some(s) = chunk_spread(f) {
