@@ -334,7 +334,11 @@ fn a_second_checkpoint_predicts_beside_the_first_until_dropped() {
         panic!("one alternative, got {}", f.alternatives.len());
     };
     assert_eq!(a.checkpoint.as_deref(), Some(label.as_str()));
+    // The first checkpoint's prediction and its error stay the frame's own.
     let main = f.prediction.as_ref().unwrap();
+    let own = geomvla_viewer::action_error::action_error(&main.actions, &f.recorded_future);
+    assert!(own.is_some());
+    assert_eq!(f.action_error, own);
     // Other weights, same frame and seed: another chunk and other trajectories.
     assert_ne!(a.prediction.actions, main.actions);
     assert_ne!(a.prediction.trajectories, main.trajectories);

@@ -76,20 +76,24 @@ pub struct Loaders {
 }
 
 /// Adds `second`'s prediction on `frame` (same seed) to the frame's alternatives;
-/// `label` names it.
+/// `label` names it. The frame's own prediction, error and alternatives are kept.
 pub fn compare_checkpoint(
     second: &mut dyn Annotator,
     label: &str,
     frame: &mut DebugFrame,
     seed: u64,
 ) -> Result<(), String> {
-    let mut copy = DebugFrame {
-        prediction: None,
-        alternatives: Vec::new(),
-        ..frame.clone()
-    };
-    second.annotate(&mut copy, &Query::seed(seed))?;
-    if let Some(prediction) = copy.prediction {
+    // The second policy annotates the frame in place (no copy of its images and cloud);
+    // what the first put there is set aside and put back, whatever the query gave.
+    let first = frame.prediction.take();
+    let first_error = frame.action_error.take();
+    let alternatives = std::mem::take(&mut frame.alternatives);
+    let asked = second.annotate(frame, &Query::seed(seed));
+    let prediction = std::mem::replace(&mut frame.prediction, first);
+    frame.action_error = first_error;
+    frame.alternatives = alternatives;
+    asked?;
+    if let Some(prediction) = prediction {
         frame.alternatives.push(AlternativePrediction {
             seed,
             instruction: None,

@@ -89,7 +89,9 @@ impl DebugScreen {
     fn question_anchor(&mut self, ui: &egui::Ui, response: &egui::Response) {
         let rect = response.rect;
         self.view_rect = Some(rect);
-        let Some(p) = self.frame.as_ref().and_then(|f| f.prediction.clone()) else {
+        // The frame is shared (`Arc`): held here without copying its prediction.
+        let frame = self.frame.clone();
+        let Some(p) = frame.as_ref().and_then(|f| f.prediction.as_ref()) else {
             self.hovered_anchor = None;
             return;
         };
@@ -101,7 +103,7 @@ impl DebugScreen {
         let pointer = response
             .hover_pos()
             .map(|q| [(q.x - rect.left()) as f64, (q.y - rect.top()) as f64]);
-        self.hovered_anchor = pointer.and_then(|q| anchor_at(&p, &camera, w, h, q, 8.0));
+        self.hovered_anchor = pointer.and_then(|q| anchor_at(p, &camera, w, h, q, 8.0));
         if response.clicked() {
             self.picked_anchor = self.hovered_anchor;
         }
