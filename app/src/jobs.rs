@@ -66,6 +66,11 @@ impl<T: Send + 'static> Job<T> {
         }
     }
 
+    /// Blocks until the result is there; a job whose thread died gives `None`.
+    pub fn wait(self) -> Option<T> {
+        self.rx.recv().ok()
+    }
+
     /// A progress bar (or spinner while the total is unknown) with the label.
     pub fn show(&self, ui: &mut egui::Ui) {
         ui.horizontal(|ui| match self.progress.fraction() {

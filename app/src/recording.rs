@@ -137,6 +137,7 @@ pub fn recorder(
 ) -> Result<(Recorder, bool)> {
     let station = crate::station::load_station(args.station.as_deref())?;
     let sim_task = Task::from_name(&args.task).ok();
+    let options = record_options(args)?;
     let rig = match &args.rig {
         Some(p) => Some(RigConfig::load(p)?),
         None => None,
@@ -158,15 +159,6 @@ pub fn recorder(
             "--fast is only for --robot sim with --leader scripted or sweep (teleop runs in real time)"
         );
     }
-    let instruction = match (&args.instruction, sim_task) {
-        (Some(i), _) => i.clone(),
-        (None, _) if sweep => SWEEP_INSTRUCTION.to_string(),
-        (None, Some(t)) => t.instruction().to_string(),
-        (None, None) => bail!(
-            "task `{}` is not a simulated task: give --instruction",
-            args.task
-        ),
-    };
     let arm = &station.arms[0];
     let mut gripper = arm.gripper;
     let robot: Box<dyn Robot> = match args.robot {
@@ -233,6 +225,37 @@ pub fn recorder(
             ))
         }
     };
+    let control_hz = station.control_hz;
+    let station_for_cameras = station.clone();
+    let control = ControlLoop::new(robot, leader, gripper, control_hz);
+    let mut recorder = Recorder::new(station, control, options).with_status(status);
+    if args.robot == RobotKind::Sim {
+        if !args.cameras.is_empty() {
+            bail!("--camera is for --robot aloha; the simulated station renders its own cameras");
+        }
+        recorder = recorder.with_sim_cameras();
+    }
+    for camera in crate::camera_args::open(&args.cameras, &station_for_cameras, recorder.clock())? {
+        recorder = recorder.add_camera(camera);
+    }
+    Ok((recorder, keyboard_events))
+}
+
+/// What a session of `args` records (task, instruction, lifecycle, pacing, directory): the
+/// options [`recorder`] builds with, and those a previewing station begins with.
+pub fn record_options(args: &SessionOptions) -> Result<RecordOptions> {
+    let sim_task = Task::from_name(&args.task).ok();
+    let scripted = args.leader == LeaderKind::Scripted;
+    let sweep = args.leader == LeaderKind::Sweep;
+    let instruction = match (&args.instruction, sim_task) {
+        (Some(i), _) => i.clone(),
+        (None, _) if sweep => SWEEP_INSTRUCTION.to_string(),
+        (None, Some(t)) => t.instruction().to_string(),
+        (None, None) => bail!(
+            "task `{}` is not a simulated task: give --instruction",
+            args.task
+        ),
+    };
     // Scripted leaders start at once on the simulator; the sweep on a real arm gives the
     // operator a countdown, and needs no reset (it returns to where it started).
     let idle = if scripted || (sweep && args.robot == RobotKind::Sim) {
@@ -250,9 +273,7 @@ pub fn recorder(
         )?,
         episodes: args.episodes,
     };
-    let control_hz = station.control_hz;
-    let station_for_cameras = station.clone();
-    let options = RecordOptions {
+    Ok(RecordOptions {
         task: args.task.clone(),
         instruction,
         sim_task,
@@ -273,17 +294,5 @@ pub fn recorder(
         },
         write: true,
         out: args.out.clone(),
-    };
-    let control = ControlLoop::new(robot, leader, gripper, control_hz);
-    let mut recorder = Recorder::new(station, control, options).with_status(status);
-    if args.robot == RobotKind::Sim {
-        if !args.cameras.is_empty() {
-            bail!("--camera is for --robot aloha; the simulated station renders its own cameras");
-        }
-        recorder = recorder.with_sim_cameras();
-    }
-    for camera in crate::camera_args::open(&args.cameras, &station_for_cameras, recorder.clock())? {
-        recorder = recorder.add_camera(camera);
-    }
-    Ok((recorder, keyboard_events))
+    })
 }

@@ -20,15 +20,56 @@ use std::time::Duration;
 
 const TIMEOUT: Duration = Duration::from_secs(90);
 
+/// Before a session the station previews: the camera panels fill, the follower is posed
+/// from the simulated station's joint states (its start pose, not the all-zero one), the 3D
+/// view holds the scene's cloud and the plots run on the preview's clock, while nothing is
+/// recorded and no session directory is made.
 #[test]
 fn collect_screen_before_a_session() {
-    let mut h = harness(
-        [1280.0, 800.0],
-        CollectScreen::new(small_station()),
-        |ui, s| s.ui(ui),
+    // A fixed relative path: it is shown in the golden.
+    let out = std::path::PathBuf::from("collect-preview-never-created");
+    assert!(!out.exists());
+    let mut screen = CollectScreen::new(small_station());
+    screen.args.out = out.clone();
+    let mut h = harness([1280.0, 800.0], screen, |ui, s| s.ui(ui));
+    step_until(&mut h, TIMEOUT, "the preview's cameras and ticks", |s| {
+        s.camera_names().len() == 3 && s.plot_span().is_some_and(|(a, b)| b > a + 0.2)
+    });
+    let s = h.state();
+    assert!(s.previewing() && !s.running());
+    assert!(s.error.is_none(), "{:?}", s.error);
+    let station: Vec<String> = small_station()
+        .cameras
+        .into_iter()
+        .map(|c| c.name)
+        .collect();
+    assert_eq!(s.camera_names(), station);
+    assert!(s.cloud_points() > 1000, "{} points", s.cloud_points());
+    assert_eq!(s.plot_time_label(), "time since the preview started (s)");
+    let (first, last) = s.plot_span().unwrap();
+    assert!(first >= 0.0 && last < 60.0, "{first} … {last} s");
+    let start = geomvla_recorder::sim::SimWorld::new(small_station(), Vec::new()).arms[0].position;
+    let posed = s.arms()[0].joints;
+    assert!(
+        posed.iter().zip(&start).all(|(a, b)| (a - b).abs() < 1e-3),
+        "{posed:?} against the start pose {start:?}"
     );
-    h.run_steps(3);
-    h.snapshot_options("collect_screen", &snapshot_options());
+    assert!(posed.iter().take(6).any(|q| q.abs() > 0.1), "{posed:?}");
+    assert!(!out.exists(), "the preview made {}", out.display());
+    // The plots' axes move with the clock: they are masked; everything else is the golden.
+    h.run_steps(2);
+    let rects = h.state().plot_rects().to_vec();
+    let mut image = h.render().unwrap();
+    let scale = image.width() as f32 / 1280.0;
+    for r in rects {
+        let r = r.expand(2.0);
+        for y in (r.top() * scale) as u32..((r.bottom() * scale) as u32).min(image.height()) {
+            for x in (r.left() * scale) as u32..((r.right() * scale) as u32).min(image.width()) {
+                image.put_pixel(x, y, image::Rgba([255, 0, 255, 255]));
+            }
+        }
+    }
+    egui_kittest::image_snapshot_options(&image, "collect_screen", &snapshot_options());
 }
 
 #[test]
@@ -71,17 +112,20 @@ fn record_next_rerecord_stop_leaves_the_kept_episodes() {
         },
     );
     std::thread::sleep(Duration::from_millis(400));
-    // Q stops the session, the same key as in `geomvla record`.
-    h.event(egui::Event::Text("Q".into()));
-    step_until(&mut h, TIMEOUT, "the session to end", |s| !s.running());
+    h.step();
+    // The plots run on the episode's clock (seconds from its start), not the epoch.
     let s = h.state();
-    assert!(s.error.is_none(), "{:?}", s.error);
-    // The plots run on the session's clock (seconds from its first tick), not the epoch.
+    assert_eq!(s.plot_time_label(), "time since episode 1 started (s)");
     let (first, last) = s.plot_span().unwrap();
     assert!(
         first >= 0.0 && last > first && last < 300.0,
         "{first} … {last} s"
     );
+    // Q stops the session, the same key as in `geomvla record`.
+    h.event(egui::Event::Text("Q".into()));
+    step_until(&mut h, TIMEOUT, "the session to end", |s| !s.running());
+    let s = h.state();
+    assert!(s.error.is_none(), "{:?}", s.error);
     assert_eq!(
         s.episodes.iter().map(|e| e.episode).collect::<Vec<_>>(),
         [0, 1],

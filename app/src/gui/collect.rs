@@ -1,6 +1,9 @@
 //! The Collect screen: set up a session (station, leader, task, instruction), then record it
 //! with the recorder's own lifecycle — countdown, record, next, re-record, success marks,
-//! stop — watching the cameras, the posed follower and the joints live.
+//! stop — watching the cameras, the posed follower, the scene and the joints live. The
+//! station runs from the moment it is chosen (a preview: nothing recorded, no directory made),
+//! so framing, lighting and the robot can be checked before recording; changing the station,
+//! leader, rig or task restarts it.
 
 use super::labelled;
 use super::panels::{CameraPanel, show_row};
@@ -14,7 +17,7 @@ use geomvla_recorder::sim::{SimWorld, Task};
 use geomvla_recorder::station::StationConfig;
 use geomvla_recorder::station::arm::{ARM_JOINTS, JOINT_NAMES};
 use geomvla_viewer::cloud::SIM_GUI_CLOUD_STRIDE;
-use geomvla_viewer::debug_frame::{ArmPose, CameraFrame, DebugFrame};
+use geomvla_viewer::debug_frame::{ArmPose, CameraFrame, DebugFrame, PointCloud};
 use geomvla_viewer::render3d::egui_view::ScenePanel;
 use geomvla_viewer::render3d::sim_frame::lift_cloud;
 use geomvla_viewer::render3d::{Layers, Scene3d};
@@ -45,10 +48,19 @@ pub struct CollectScreen {
     pub finished: Option<String>,
     /// The last error.
     pub error: Option<String>,
-    /// Joint history: seconds since the session's first tick, joint angles.
+    /// Joint history: seconds since the preview or the episode started, joint angles.
     history: VecDeque<(f64, [f64; 7])>,
-    /// Stamp of the session's first tick (the plots' time origin), nanoseconds.
+    /// Stamp of the first tick of the preview or episode (the plots' time origin), ns.
     history_origin_ns: Option<u64>,
+    /// The episode the plots' time counts from (`None`: the preview's start).
+    plot_episode: Option<u32>,
+    /// Where the plots were drawn last frame (the golden test masks their moving axes).
+    plot_rects: Vec<egui::Rect>,
+    /// The station settings of the running preview, or of the one that failed to start (not
+    /// tried again until they change or "Start session" is pressed).
+    preview_key: Option<String>,
+    /// The cloud lifted from the latest camera frames.
+    cloud: PointCloud,
     last_tick: Option<Tick>,
     panels: Vec<CameraPanel>,
     view: ScenePanel,
@@ -85,6 +97,10 @@ impl CollectScreen {
             error: None,
             history: VecDeque::new(),
             history_origin_ns: None,
+            plot_episode: None,
+            plot_rects: Vec::new(),
+            preview_key: None,
+            cloud: PointCloud::default(),
             last_tick: None,
             panels: Vec::new(),
             view: ScenePanel::default(),
@@ -96,37 +112,122 @@ impl CollectScreen {
         screen
     }
 
-    /// Whether a session is running.
+    /// Whether a session is running (begun, not a preview).
     pub fn running(&self) -> bool {
-        self.session.is_some()
+        self.session.as_ref().is_some_and(CollectSession::begun)
     }
 
-    /// Starts the session with the current settings.
+    /// Whether the station is previewing (running, no session begun).
+    pub fn previewing(&self) -> bool {
+        self.session.as_ref().is_some_and(|s| !s.begun())
+    }
+
+    /// The settings a preview depends on: a change restarts it.
+    fn station_key(&self) -> String {
+        let a = &self.args;
+        format!(
+            "{:?}|{:?}|{}|{}|{}|{}|{:?}",
+            a.robot, a.leader, self.rig_path, self.station_path, a.task, a.seed, a.cameras
+        )
+    }
+
+    fn apply_paths(&mut self) {
+        let path = |s: &str| (!s.trim().is_empty()).then(|| PathBuf::from(s.trim()));
+        self.args.rig = path(&self.rig_path);
+        self.args.station = path(&self.station_path);
+    }
+
+    /// Starts the station preview with the current settings (an error is shown and not
+    /// retried until the settings change). `true` when it runs.
+    fn start_preview(&mut self) -> bool {
+        self.apply_paths();
+        self.preview_key = Some(self.station_key());
+        let station = match crate::station::load_station(self.args.station.as_deref()) {
+            Ok(s) => s,
+            Err(e) => {
+                self.error = Some(format!("{e:#}"));
+                return false;
+            }
+        };
+        match CollectSession::preview(&self.args) {
+            Ok(s) => {
+                self.error = None;
+                self.station = station;
+                self.session = Some(s);
+                self.panels.clear();
+                self.cameras.clear();
+                self.cloud = PointCloud::default();
+                self.clear_history(None);
+                self.phase = "previewing (not recording)".into();
+                true
+            }
+            Err(e) => {
+                self.error = Some(format!("{e:#}"));
+                false
+            }
+        }
+    }
+
+    /// Keeps the preview running with the current settings: started when none runs, restarted
+    /// (once the old one has closed its devices) when the station settings changed.
+    fn keep_previewing(&mut self, ctx: &egui::Context) {
+        if ctx.egui_wants_keyboard_input() {
+            return; // a path being typed: wait until it is done
+        }
+        let key = self.station_key();
+        match &mut self.session {
+            Some(s) if !s.begun() && self.preview_key.as_ref() != Some(&key) => s.end_preview(),
+            Some(_) => {}
+            None if self.preview_key.as_ref() != Some(&key) => {
+                self.start_preview();
+            }
+            None => {}
+        }
+    }
+
+    /// Ends a preview (another screen is shown: its cameras would only cost CPU there); the
+    /// Collect screen starts it again when shown.
+    pub fn pause_preview(&mut self) {
+        if let Some(s) = &mut self.session
+            && !s.begun()
+        {
+            s.end_preview();
+            self.preview_key = None;
+        }
+    }
+
+    /// Starts the session with the current settings: the preview becomes the session (the
+    /// station's devices stay open); without a preview, one is started and begun at once.
     pub fn start(&mut self) {
         self.error = None;
         self.finished = None;
         self.episodes.clear();
         self.log.clear();
-        self.history.clear();
-        self.history_origin_ns = None;
-        let path = |s: &str| (!s.trim().is_empty()).then(|| PathBuf::from(s.trim()));
-        self.args.rig = path(&self.rig_path);
-        self.args.station = path(&self.station_path);
-        let station = match crate::station::load_station(self.args.station.as_deref()) {
-            Ok(s) => s,
-            Err(e) => {
-                self.error = Some(format!("{e:#}"));
+        if !self.previewing() || self.preview_key.as_ref() != Some(&self.station_key()) {
+            if let Some(s) = &mut self.session {
+                s.end_preview();
+            }
+            // The old preview's devices must close before the new one opens them.
+            if let Some(s) = self.session.take() {
+                let _ = s.done.wait();
+            }
+            if !self.start_preview() {
                 return;
             }
-        };
-        match CollectSession::start(&self.args) {
-            Ok(s) => {
-                self.station = station;
-                self.session = Some(s);
-                self.phase = "starting".into();
-            }
+        }
+        self.apply_paths();
+        let args = self.args.clone();
+        let Some(s) = &mut self.session else { return };
+        match s.begin(&args) {
+            Ok(()) => self.phase = "starting".into(),
             Err(e) => self.error = Some(format!("{e:#}")),
         }
+    }
+
+    fn clear_history(&mut self, episode: Option<u32>) {
+        self.history.clear();
+        self.history_origin_ns = None;
+        self.plot_episode = episode;
     }
 
     /// Sends a lifecycle event to the running session.
@@ -148,7 +249,12 @@ impl CollectScreen {
                     files.join(", ")
                 ),
                 RecorderStatus::Countdown { slot } => format!("countdown to episode {slot}"),
-                RecorderStatus::Recording { episode } => format!("recording episode {episode}"),
+                RecorderStatus::Recording { episode } => {
+                    self.history.clear();
+                    self.history_origin_ns = None;
+                    self.plot_episode = Some(episode);
+                    format!("recording episode {episode}")
+                }
                 RecorderStatus::Saved(e) => {
                     let text = format!("saved {}", e.file);
                     self.episodes.push(e);
@@ -175,7 +281,7 @@ impl CollectScreen {
             self.log.push(self.phase.clone());
         }
         let mut moved = false;
-        for t in s.ticks.try_iter() {
+        for t in s.live.ticks.try_iter() {
             if let Some(a) = t.arms.first() {
                 let origin = *self.history_origin_ns.get_or_insert(t.stamp_ns);
                 let since = t.stamp_ns.saturating_sub(origin) as f64 * 1e-9;
@@ -195,7 +301,7 @@ impl CollectScreen {
         }
         let mut updated = false;
         let mut latest: Vec<Option<_>> = vec![None; self.station.cameras.len()];
-        for f in s.frames.try_iter() {
+        for f in s.live.frames.try_iter() {
             if let Some(i) = self.station.cameras.iter().position(|c| c.name == f.camera) {
                 latest[i] = Some(f);
             }
@@ -225,11 +331,21 @@ impl CollectScreen {
                 Some(c) => *c = cam,
                 None => self.cameras.push(cam),
             }
+            // In the station's order, whichever camera's frame came first.
+            let order = |name: &str| self.station.cameras.iter().position(|c| c.name == name);
+            self.panels.sort_by_key(|p| order(&p.name));
+            self.cameras.sort_by_key(|c| order(&c.name));
             updated = true;
         }
+        let begun = s.begun();
         let done = s.done.poll(|| Err("the recorder thread crashed".into()));
+        if updated {
+            self.cloud = lift_cloud(&self.cameras, SIM_GUI_CLOUD_STRIDE);
+        }
         if moved {
             self.pose_follower();
+        } else if updated {
+            self.show_scene();
         }
         // Only while the Debug screen is attached: lifting the cloud costs a few ms.
         if updated && Arc::strong_count(&self.live) > 1 {
@@ -238,6 +354,12 @@ impl CollectScreen {
         if let Some(r) = done {
             self.session = None;
             match r {
+                // A preview ended (settings changed, another screen): nothing to report.
+                Ok(_) if !begun => {}
+                Err(e) if !begun => {
+                    self.error = Some(e);
+                    self.phase = "preview failed".into();
+                }
                 Ok(report) => {
                     let unhealthy = report.episodes.iter().filter(|e| !e.health.healthy).count();
                     self.finished = Some(format!(
@@ -247,6 +369,8 @@ impl CollectScreen {
                     ));
                     self.episodes = report.episodes;
                     self.phase = "stopped".into();
+                    // The next preview starts when the screen is drawn again.
+                    self.preview_key = None;
                 }
                 Err(e) => {
                     self.error = Some(e);
@@ -290,8 +414,16 @@ impl CollectScreen {
             })
             .collect();
         self.arms = arms;
+        self.show_scene();
+    }
+
+    /// The 3D view: the posed followers, the cameras and the cloud lifted from their latest
+    /// frames (the table and objects of the simulator, whatever an RGB-D camera sees).
+    fn show_scene(&mut self) {
         let frame = DebugFrame {
             arms: self.arms.clone(),
+            cameras: self.cameras.clone(),
+            cloud: self.cloud.clone(),
             ..Default::default()
         };
         self.view
@@ -316,7 +448,7 @@ impl CollectScreen {
             frame,
             time_s,
             instruction,
-            cloud: lift_cloud(&self.cameras, SIM_GUI_CLOUD_STRIDE),
+            cloud: self.cloud.clone(),
             cameras: self.cameras.clone(),
             arms: self.arms.clone(),
             ..Default::default()
@@ -349,6 +481,7 @@ impl CollectScreen {
     /// Draws the screen.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         self.poll(ui.ctx());
+        self.keep_previewing(ui.ctx());
         self.keys(ui);
         if self.session.is_some() {
             ui.ctx().request_repaint();
@@ -367,7 +500,7 @@ impl CollectScreen {
     }
 
     fn setup_ui(&mut self, ui: &mut egui::Ui) {
-        let idle = self.session.is_none();
+        let idle = !self.running();
         ui.add_enabled_ui(idle, |ui| {
             ui.horizontal(|ui| {
                 ui.label("Station:");
@@ -446,7 +579,7 @@ impl CollectScreen {
             {
                 self.start();
             }
-            let live = !idle;
+            let live = self.running();
             for (label, event) in [
                 ("Next (N)", LifecycleEvent::Next),
                 ("Re-record (R)", LifecycleEvent::ReRecord),
@@ -500,18 +633,50 @@ impl CollectScreen {
             });
     }
 
-    /// The plots' time span, seconds since the session's first tick; `None` before any.
+    /// The plots' time span, seconds since the preview or the episode started; `None`
+    /// before any tick.
     pub fn plot_span(&self) -> Option<(f64, f64)> {
         Some((self.history.front()?.0, self.history.back()?.0))
     }
 
-    fn plots_ui(&self, ui: &mut egui::Ui) {
+    /// The cameras shown in the panels, in order.
+    pub fn camera_names(&self) -> Vec<&str> {
+        self.panels.iter().map(|p| p.name.as_str()).collect()
+    }
+
+    /// The followers as the 3D view poses them.
+    pub fn arms(&self) -> &[ArmPose] {
+        &self.arms
+    }
+
+    /// Points of the cloud in the 3D view.
+    pub fn cloud_points(&self) -> usize {
+        self.cloud.len()
+    }
+
+    /// The plots' time axis label.
+    pub fn plot_time_label(&self) -> String {
+        match self.plot_episode {
+            Some(e) => format!("time since episode {e} started (s)"),
+            None => "time since the preview started (s)".into(),
+        }
+    }
+
+    /// Where the joint and gripper plots were drawn in the last frame (points): each plot's
+    /// area, then their row with axes and labels.
+    pub fn plot_rects(&self) -> &[egui::Rect] {
+        &self.plot_rects
+    }
+
+    fn plots_ui(&mut self, ui: &mut egui::Ui) {
         use egui_plot::{Legend, Line, Plot, PlotPoints};
-        let time = "time since the session started (s)";
+        let time = self.plot_time_label();
+        let time = time.as_str();
         let gripper = self.station.arms.first().map(|a| a.gripper);
-        ui.horizontal(|ui| {
+        let mut rects = Vec::new();
+        let row = ui.horizontal(|ui| {
             let width = (ui.available_width() / 2.0 - 8.0).max(100.0);
-            Plot::new("collect_joints")
+            let joints = Plot::new("collect_joints")
                 .legend(Legend::default())
                 .x_axis_label(time)
                 .y_axis_label("rad")
@@ -524,7 +689,8 @@ impl CollectScreen {
                         plot.line(Line::new(format!("{name} (rad)"), pts));
                     }
                 });
-            Plot::new("collect_gripper")
+            rects.push(joints.response.rect);
+            let grip = Plot::new("collect_gripper")
                 .legend(Legend::default())
                 .x_axis_label(time)
                 .width(width)
@@ -541,6 +707,10 @@ impl CollectScreen {
                         plot.line(Line::new("gripper openness (0 closed, 1 open)", pts));
                     }
                 });
+            rects.push(grip.response.rect);
         });
+        // With their axes, labels and legends.
+        rects.push(row.response.rect);
+        self.plot_rects = rects;
     }
 }

@@ -60,7 +60,9 @@ impl Gui {
         match self.screen {
             Screen::Collect => self.collect.ui(ui),
             Screen::Debug => {
-                // The session keeps recording (and feeding an attached Debug view) off screen.
+                // The session keeps recording (and feeding an attached Debug view) off screen;
+                // a preview stops until Collect is shown again.
+                self.collect.pause_preview();
                 self.collect.poll(ui.ctx());
                 if self.collect.running() {
                     ui.ctx().request_repaint();

@@ -45,6 +45,7 @@ mod chunk_decode;
 pub mod error;
 pub mod health;
 pub mod jpeg;
+pub mod live_tap;
 mod mcap_file;
 pub mod messages;
 pub mod meta;
@@ -68,6 +69,7 @@ pub mod writer;
 
 pub use error::EpisodeError;
 pub use health::{HEALTHY_FRACTION, Health, MAX_GAP_PERIODS};
+pub use live_tap::{LiveFeed, LiveTap, live_tap};
 pub use mcap_file::EpisodeAttachment;
 pub use messages::{BodyPose, Transform, arm_base_frame_id, camera_frame_id};
 pub use meta::{CameraSpec, EPISODE_METADATA, EpisodeMeta, EpisodeStatus};

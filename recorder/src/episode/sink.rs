@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use crossbeam_channel::{Receiver, Sender, bounded};
 
-use super::{BodyPose, EpisodeError, EpisodeWriter, Tick, Transform};
+use super::{BodyPose, EpisodeError, EpisodeWriter, LiveTap, Tick, Transform};
 use crate::station::frame::RgbdFrame;
 
 struct Open {
@@ -36,6 +36,7 @@ pub struct RecordingSink {
     failed: AtomicBool,
     tick_tap: Mutex<Option<Sender<Tick>>>,
     frame_tap: Mutex<Option<Sender<RgbdFrame>>>,
+    live: Mutex<Option<LiveTap>>,
 }
 
 /// Side-queue length: about five seconds of the control thread's items at 50 Hz.
@@ -84,6 +85,7 @@ impl Default for RecordingSink {
             failed: AtomicBool::new(false),
             tick_tap: Mutex::default(),
             frame_tap: Mutex::default(),
+            live: Mutex::default(),
         }
     }
 }
@@ -93,6 +95,20 @@ impl RecordingSink {
     pub fn tap(&self, ticks: Sender<Tick>, frames: Sender<RgbdFrame>) {
         *self.tick_tap.lock().expect("sink poisoned") = Some(ticks);
         *self.frame_tap.lock().expect("sink poisoned") = Some(frames);
+    }
+
+    /// Sends every tick and frame to `tap` from now on, whether an episode is open or not
+    /// (a live display; see [`LiveTap`]).
+    pub fn set_live_tap(&self, tap: LiveTap) {
+        *self.live.lock().expect("sink poisoned") = Some(tap);
+    }
+
+    /// Offers the control thread's tick of this period to the live tap (built only when one
+    /// is set and has room). The control thread calls it every tick, in every phase.
+    pub fn offer_live_tick(&self, make: impl FnOnce() -> Tick) {
+        if let Some(t) = self.live.lock().expect("sink poisoned").as_ref() {
+            t.offer_tick(make);
+        }
     }
 
     /// Simulated pacing: wait for room in the writer's queue instead of dropping (nothing runs
@@ -232,6 +248,9 @@ impl RecordingSink {
     /// Queues a frame: `None` without an open episode or on a writer error (see
     /// [`Self::failure`]), `Some(false)` when dropped.
     pub fn record_frame(&self, frame: RgbdFrame) -> Option<bool> {
+        if let Some(t) = self.live.lock().expect("sink poisoned").as_ref() {
+            t.offer_frame(&frame);
+        }
         let tap = self.frame_tap.lock().expect("sink poisoned").clone();
         let copy = tap.as_ref().map(|_| frame.clone());
         let r = self.with(frame.stamp_ns, |w| w.record_frame(frame));

@@ -9,7 +9,7 @@ use crossbeam_channel::Sender;
 
 use super::threads::panic_text;
 use super::{RecordError, RecordOptions, RecorderStatus};
-use crate::clock::{Clock, Pacing, Ticker};
+use crate::clock::{TickTiming, Ticker};
 use crate::devices::cameras::SnapshotBoard;
 use crate::episode::RecordingSink;
 use crate::episode::{EpisodeError, EpisodeMeta, EpisodeSummary, IndexEntry, Session};
@@ -24,7 +24,6 @@ pub(super) struct ControlThread {
     pub(super) events: Vec<Box<dyn EventSource>>,
     pub(super) sink: Arc<RecordingSink>,
     pub(super) status: Option<Sender<RecorderStatus>>,
-    pub(super) clock: Clock,
     pub(super) board: Arc<SnapshotBoard>,
     pub(super) lockstep_cameras: usize,
     pub(super) session: Session,
@@ -65,18 +64,14 @@ impl ControlThread {
         Ok(())
     }
 
-    pub(super) fn run(mut self) -> Result<(Session, ControlReport), RecordError> {
-        let hz = self.station.control_hz;
-        let realtime = (self.options.pacing == Pacing::RealTime).then(|| {
-            crate::teleop::realtime::make_realtime(crate::teleop::realtime::CONTROL_PRIORITY)
-        });
-        let mut ticker = Ticker::new(self.clock, hz, self.options.pacing);
-        let mut report = ControlReport {
-            jitter: crate::clock::JitterStats::new(hz),
-            realtime,
-            ..Default::default()
-        };
-        let first = ticker.wait();
+    /// Runs the session from the tick of `first` on (the ticker, and the report of the ticks
+    /// before it, come from the preview when there was one).
+    pub(super) fn run(
+        mut self,
+        mut ticker: Ticker,
+        first: TickTiming,
+        mut report: ControlReport,
+    ) -> Result<(Session, ControlReport), RecordError> {
         let (mut lifecycle, mut actions) = Lifecycle::start(self.options.lifecycle, first.stamp_ns);
         let mut ep = Episodes::default();
         let mut leader_done = false;
@@ -102,6 +97,7 @@ impl ControlThread {
                 }
                 let recording = lifecycle.recording();
                 let rec = self.control.tick(stamp, recording)?;
+                self.sink.offer_live_tick(|| rec.to_tick());
                 if let Some(why) = &rec.rejected {
                     report.rejected_ticks += 1;
                     report.first_rejection.get_or_insert_with(|| why.clone());
@@ -116,6 +112,8 @@ impl ControlThread {
                     if let Some(why) = self.sink.failure() {
                         return Err(self.writer_failed(why, &mut ep));
                     }
+                } else {
+                    self.show_world(stamp, timing.index, ep.layout);
                 }
                 self.control.advance();
                 timing = ticker.wait();

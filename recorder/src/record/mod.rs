@@ -30,6 +30,7 @@ use crate::teleop::{ControlReport, TeleopError};
 
 mod actions;
 mod control_thread;
+mod preview;
 mod recorder;
 mod threads;
 mod world_log;

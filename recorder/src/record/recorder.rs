@@ -5,18 +5,19 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use crossbeam_channel::Sender;
+use crossbeam_channel::{Receiver, Sender};
 
 use super::control_thread::ControlThread;
+use super::preview::PreviewRun;
 use super::threads::{joined_camera, panic_text};
 use super::{RecordError, RecordOptions, RecorderStatus, SessionReport};
-use crate::clock::{Clock, Pacing};
+use crate::clock::{Clock, Pacing, Ticker};
 use crate::devices::cameras::{self, Camera, CameraStats, SimCamera, SnapshotBoard};
 use crate::episode::RecordingSink;
-use crate::episode::{EpisodeMeta, EpisodeStatus, Session};
+use crate::episode::{CameraSpec, EpisodeMeta, EpisodeStatus, Session};
 use crate::lifecycle::EventSource;
 use crate::station::StationConfig;
-use crate::teleop::ControlLoop;
+use crate::teleop::{ControlLoop, ControlReport};
 
 /// A recording session, configured then [`Recorder::run`].
 pub struct Recorder {
@@ -29,6 +30,7 @@ pub struct Recorder {
     sink: Arc<RecordingSink>,
     status: Option<Sender<RecorderStatus>>,
     clock: Clock,
+    preview: Option<Receiver<RecordOptions>>,
 }
 
 impl Recorder {
@@ -44,6 +46,7 @@ impl Recorder {
             sink: Arc::new(RecordingSink::default()),
             status: None,
             clock: Clock::new(),
+            preview: None,
         }
     }
 
@@ -71,6 +74,16 @@ impl Recorder {
         self
     }
 
+    /// Starts with a preview (real-time pacing only): the station runs, teleop on and the
+    /// cameras capturing, with nothing recorded and no session directory, until `begin`
+    /// brings the session's options (they replace the ones given to [`Recorder::new`]; the
+    /// station's devices stay open) or is dropped, which ends the run with no session. A
+    /// display watches it through the sink's live tap ([`RecordingSink::set_live_tap`]).
+    pub fn with_preview(mut self, begin: Receiver<RecordOptions>) -> Self {
+        self.preview = Some(begin);
+        self
+    }
+
     /// The clock that stamps ticks (give it to real cameras).
     pub fn clock(&self) -> Clock {
         self.clock
@@ -82,19 +95,22 @@ impl Recorder {
     }
 
     /// Runs the session to its end: the control loop on its own thread, one thread per camera.
+    /// A preview that ended without a session reports no episodes and creates nothing.
     pub fn run(mut self) -> Result<SessionReport, RecordError> {
         if self.options.pacing == Pacing::Simulated && self.control.robot.world().is_none() {
             return Err(RecordError::Setup(
                 "simulated pacing needs the simulated station (--robot sim)".into(),
             ));
         }
-        let session = Session::create(&self.options.out)?;
-        let unindexed = session.unindexed()?;
-        if !unindexed.is_empty()
-            && let Some(tx) = &self.status
-        {
-            let _ = tx.send(RecorderStatus::Unindexed(unindexed));
+        if self.preview.is_some() && self.options.pacing != Pacing::RealTime {
+            return Err(RecordError::Setup(
+                "a preview runs in real time (not with --fast)".into(),
+            ));
         }
+        let session = match self.preview {
+            Some(_) => None,
+            None => Some(open_session(&self.options, self.status.as_ref())?),
+        };
         self.sink
             .set_wait_for_room(self.options.pacing == Pacing::Simulated);
         let stop = Arc::new(AtomicBool::new(false));
@@ -127,6 +143,112 @@ impl Recorder {
                 .map_err(|e| RecordError::Setup(format!("camera thread: {e}")))?;
             camera_threads.push((name, handle));
         }
+        let out = self.options.out.clone();
+        let start = SessionStart {
+            station: self.station,
+            control: self.control,
+            options: self.options,
+            events: self.events,
+            sink: self.sink.clone(),
+            status: self.status,
+            clock: self.clock,
+            board: board.clone(),
+            lockstep_cameras,
+            specs,
+            session,
+            preview: self.preview,
+        };
+        let control = std::thread::Builder::new()
+            .name("control".into())
+            .spawn(move || start.run())
+            .map_err(|e| RecordError::Setup(format!("control thread: {e}")))?;
+        let result = control.join();
+        stop.store(true, Ordering::Relaxed);
+        board.close();
+        let cameras: Vec<CameraStats> = camera_threads
+            .into_iter()
+            .map(|(camera, h)| joined_camera(camera, h.join()))
+            .collect();
+        let (session, control) = result.map_err(|e| RecordError::Thread(panic_text(&e)))??;
+        Ok(SessionReport {
+            dir: session.as_ref().map_or(out, |s| s.dir().to_path_buf()),
+            episodes: session.map(|s| s.entries().to_vec()).unwrap_or_default(),
+            control,
+            cameras,
+        })
+    }
+}
+
+/// Creates (or reopens) the session directory of `options` and reports episode files its
+/// index does not know.
+fn open_session(
+    options: &RecordOptions,
+    status: Option<&Sender<RecorderStatus>>,
+) -> Result<Session, RecordError> {
+    let session = Session::create(&options.out)?;
+    let unindexed = session.unindexed()?;
+    if !unindexed.is_empty()
+        && let Some(tx) = status
+    {
+        let _ = tx.send(RecorderStatus::Unindexed(unindexed));
+    }
+    Ok(session)
+}
+
+/// Everything the control thread starts from: the preview when there is one, then the session.
+struct SessionStart {
+    station: StationConfig,
+    control: ControlLoop,
+    options: RecordOptions,
+    events: Vec<Box<dyn EventSource>>,
+    sink: Arc<RecordingSink>,
+    status: Option<Sender<RecorderStatus>>,
+    clock: Clock,
+    board: Arc<SnapshotBoard>,
+    lockstep_cameras: usize,
+    specs: Vec<CameraSpec>,
+    /// Opened already when there is no preview.
+    session: Option<Session>,
+    preview: Option<Receiver<RecordOptions>>,
+}
+
+impl SessionStart {
+    fn run(mut self) -> Result<(Option<Session>, ControlReport), RecordError> {
+        let hz = self.station.control_hz;
+        let realtime = (self.options.pacing == Pacing::RealTime).then(|| {
+            crate::teleop::realtime::make_realtime(crate::teleop::realtime::CONTROL_PRIORITY)
+        });
+        let mut ticker = Ticker::new(self.clock, hz, self.options.pacing);
+        let mut report = ControlReport {
+            jitter: crate::clock::JitterStats::new(hz),
+            realtime,
+            ..Default::default()
+        };
+        let mut first = ticker.wait();
+        if let Some(begin) = self.preview.take() {
+            let preview = PreviewRun {
+                control: &mut self.control,
+                events: &mut self.events,
+                sink: &self.sink,
+                board: &self.board,
+                seed: self.options.seed,
+            };
+            match preview.run(&mut ticker, first, &begin, &mut report)? {
+                Some((options, timing)) => {
+                    // The devices, cameras and pacing are the preview's.
+                    self.options = RecordOptions {
+                        pacing: self.options.pacing,
+                        ..options
+                    };
+                    first = timing;
+                }
+                None => return Ok((None, report)),
+            }
+        }
+        let session = match self.session.take() {
+            Some(s) => s,
+            None => open_session(&self.options, self.status.as_ref())?,
+        };
         let meta = EpisodeMeta {
             episode: 0,
             task: self.options.task.clone(),
@@ -134,7 +256,7 @@ impl Recorder {
             robot: self.options.robot.clone(),
             station: self.station.name.clone(),
             arms: vec![self.control.robot.arm_name().to_string()],
-            cameras: specs,
+            cameras: self.specs,
             control_hz: self.station.control_hz,
             camera_fps: self.station.camera_hz,
             status: EpisodeStatus::Recording,
@@ -146,31 +268,14 @@ impl Recorder {
             control: self.control,
             options: self.options,
             events: self.events,
-            sink: self.sink.clone(),
+            sink: self.sink,
             status: self.status,
-            clock: self.clock,
-            board: board.clone(),
-            lockstep_cameras,
+            board: self.board,
+            lockstep_cameras: self.lockstep_cameras,
             session,
             meta,
         };
-        let control = std::thread::Builder::new()
-            .name("control".into())
-            .spawn(move || thread.run())
-            .map_err(|e| RecordError::Setup(format!("control thread: {e}")))?;
-        let result = control.join();
-        stop.store(true, Ordering::Relaxed);
-        board.close();
-        let cameras: Vec<CameraStats> = camera_threads
-            .into_iter()
-            .map(|(camera, h)| joined_camera(camera, h.join()))
-            .collect();
-        let (session, control) = result.map_err(|e| RecordError::Thread(panic_text(&e)))??;
-        Ok(SessionReport {
-            dir: session.dir().to_path_buf(),
-            episodes: session.entries().to_vec(),
-            control,
-            cameras,
-        })
+        let (session, report) = thread.run(ticker, first, report)?;
+        Ok((Some(session), report))
     }
 }

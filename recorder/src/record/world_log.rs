@@ -4,9 +4,26 @@
 
 use super::control_thread::ControlThread;
 use super::{BASE_FRAME, RecordError};
-use crate::devices::cameras::WorldSnapshot;
+use crate::devices::cameras::{SnapshotBoard, WorldSnapshot};
 use crate::episode::{BodyPose, Transform, arm_base_frame_id, camera_frame_id};
-use crate::sim::camera_due;
+use crate::sim::{SimWorld, camera_due};
+
+/// Hands the simulated cameras `world` as it stands at `stamp` (tick `tick` of layout
+/// `layout`) to render.
+pub(super) fn publish_world(
+    board: &SnapshotBoard,
+    world: &SimWorld,
+    stamp: u64,
+    tick: u64,
+    layout: u64,
+) {
+    board.publish(WorldSnapshot {
+        world: world.clone(),
+        stamp_ns: stamp,
+        tick,
+        layout,
+    });
+}
 
 impl ControlThread {
     /// Publishes the world for the cameras and records `/tf` and body poses.
@@ -46,13 +63,7 @@ impl ControlThread {
             })
             .collect();
         if !lockstep || due {
-            let snapshot = WorldSnapshot {
-                world: world.clone(),
-                stamp_ns: stamp,
-                tick,
-                layout,
-            };
-            self.board.publish(snapshot);
+            publish_world(&self.board, world, stamp, tick, layout);
         }
         self.sink.record_transforms(stamp, transforms);
         self.sink.record_body_poses(stamp, BASE_FRAME, bodies);
@@ -65,5 +76,15 @@ impl ControlThread {
             }
         }
         Ok(())
+    }
+
+    /// Outside recording in real time (countdown, reset) the simulated cameras still render
+    /// the world as it is, for a live display; in lockstep they render recorded ticks only.
+    pub(super) fn show_world(&self, stamp: u64, tick: u64, layout: u64) {
+        if self.lockstep_cameras == 0
+            && let Some(world) = self.control.robot.world()
+        {
+            publish_world(&self.board, world, stamp, tick, layout);
+        }
     }
 }

@@ -61,7 +61,18 @@ pub fn leader_recorder(
         gripper,
         station.control_hz,
     );
-    let options = RecordOptions {
+    let options = record_options(task, out, lifecycle, pacing);
+    Recorder::new(station, control, options)
+}
+
+/// What the fixture's recorders record: `task` on layout seed 3 into `out`.
+pub fn record_options(
+    task: Task,
+    out: &Path,
+    lifecycle: LifecycleConfig,
+    pacing: Pacing,
+) -> RecordOptions {
+    RecordOptions {
         task: task.name().into(),
         instruction: task.instruction().into(),
         sim_task: Some(task),
@@ -75,8 +86,7 @@ pub fn leader_recorder(
         },
         write: true,
         out: out.to_path_buf(),
-    };
-    Recorder::new(station, control, options)
+    }
 }
 
 /// Records one episode of `leader` on the small station (stack_blocks layout, simulated
