@@ -557,3 +557,61 @@ fn clicking_an_anchor_picks_its_trajectory_and_says_how_far_it_moves() {
     h.run_steps(2);
     assert_eq!(h.state().picked_anchor, None);
 }
+
+#[test]
+fn trajectories_are_picked_by_the_object_they_start_on() {
+    use geomvla_viewer::anchor_bodies::anchors_by_body;
+    use geomvla_viewer::render3d::anchor_pick::anchor_motion;
+    let dir = tempfile::tempdir().unwrap();
+    checkpoint::init_random("tiny", 3, dir.path()).unwrap();
+    let mut h = predicting_screen(dir.path());
+    let f = h.state().frame().unwrap().clone();
+    let p = f.prediction.clone().unwrap();
+    // The simulated cameras' body ids name what each anchor starts on: every group is a
+    // body of the scene, no anchor is in two, and the table holds most of them.
+    let groups = anchors_by_body(&f, &p);
+    let mut all: Vec<usize> = groups.iter().flat_map(|g| g.anchors.clone()).collect();
+    all.sort();
+    all.dedup();
+    assert_eq!(
+        all.len(),
+        groups.iter().map(|g| g.anchors.len()).sum::<usize>()
+    );
+    assert!(groups.iter().all(|g| {
+        f.body_names
+            .iter()
+            .any(|(id, n)| *id == g.body && *n == g.name)
+    }));
+    let table = groups
+        .iter()
+        .find(|g| g.name == "table")
+        .expect("anchors on the table");
+    assert!(table.anchors.len() * 2 > p.anchors.len(), "{groups:?}");
+    // Picking it in the side panel names its anchors and their motion, and draws them.
+    let combo = || "Trajectories starting on:";
+    h.get_by_role_and_label(egui::accesskit::Role::ComboBox, combo())
+        .click();
+    h.run_steps(2);
+    h.get_by_label(&format!("table ({} anchors)", table.anchors.len()))
+        .click();
+    h.run_steps(2);
+    assert_eq!(h.state().picked_body.as_deref(), Some("table"));
+    let moves: Vec<f64> = table
+        .anchors
+        .iter()
+        .map(|&i| anchor_motion(&p, i).unwrap().displacement_m * 1e3)
+        .collect();
+    let mean = moves.iter().sum::<f64>() / moves.len() as f64;
+    h.get_by_label_contains(&format!(
+        "table: {} anchors, moving {mean:.1} mm on average",
+        table.anchors.len()
+    ));
+    // Back to none: the summary goes.
+    h.get_by_role_and_label(egui::accesskit::Role::ComboBox, combo())
+        .click();
+    h.run_steps(2);
+    h.get_by_label("none").click();
+    h.run_steps(2);
+    assert_eq!(h.state().picked_body, None);
+    assert!(h.query_by_label_contains("anchors, moving").is_none());
+}

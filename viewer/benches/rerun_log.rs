@@ -78,6 +78,7 @@ fn full_frame(i: u64) -> DebugFrame {
         instruction: Task::StackBlocks.instruction().into(),
         cameras,
         cloud,
+        body_names: Vec::new(),
         arms: vec![arm],
         prediction: Some(PolicyFrame {
             anchor_valid: vec![true; 400],

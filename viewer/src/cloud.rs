@@ -29,6 +29,7 @@ pub fn camera_frame(
         t_world_cam,
         rgb: frame.color.clone(),
         depth_mm: frame.depth_mm.clone(),
+        body_id: frame.body_id.clone(),
     }
 }
 
@@ -115,6 +116,7 @@ mod tests {
             ),
             rgb: (0..32 * 24 * 3).map(|i| (i % 251) as u8).collect(),
             depth_mm,
+            body_id: Vec::new(),
         }
     }
 

@@ -26,6 +26,9 @@ pub struct CameraFrame {
     pub rgb: Vec<u8>,
     /// Depth in millimetres, 0 = invalid, `width * height` values.
     pub depth_mm: Vec<u16>,
+    /// The body each pixel shows (`width * height` ids; simulated cameras only, else empty);
+    /// [`DebugFrame::body_names`] names them.
+    pub body_id: Vec<u16>,
 }
 
 /// The lifted point cloud: camera pixels unprojected with their depth into the world frame.
@@ -144,6 +147,9 @@ pub struct DebugFrame {
     pub cameras: Vec<CameraFrame>,
     /// The lifted cloud of all cameras.
     pub cloud: PointCloud,
+    /// Names of the simulated bodies the cameras' body-id images show, by id (empty off the
+    /// simulator).
+    pub body_names: Vec<(u16, String)>,
     /// Arms in episode order.
     pub arms: Vec<ArmPose>,
     /// The policy's prediction, on steps where it was queried.

@@ -4,7 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use geomvla_recorder::episode::{EpisodeMeta, EpisodeReader, Step};
+use geomvla_recorder::episode::messages::body_poses_from_msg;
+use geomvla_recorder::episode::schema::geomvla;
+use geomvla_recorder::episode::{EpisodeMeta, EpisodeReader, Step, topics};
 use geomvla_recorder::station::StationConfig;
 use geomvla_recorder::station::kinematics::ArmModel;
 use nalgebra::Isometry3;
@@ -23,6 +25,32 @@ pub struct EpisodeSource {
     steps: Vec<Step>,
     /// Episode arm index → station arm index.
     arm_index: Vec<usize>,
+    /// The simulated bodies' names by id (empty off the simulator).
+    body_names: Vec<(u16, String)>,
+}
+
+/// The names of the bodies in the episode's first `/sim/body_poses` message (they do not change
+/// within an episode); none when it has no body poses.
+fn body_names(reader: &EpisodeReader, path: &Path) -> Result<Vec<(u16, String)>, ViewerError> {
+    if reader
+        .channel(topics::BODY_POSES)
+        .is_none_or(|c| c.message_count == 0)
+    {
+        return Ok(Vec::new());
+    }
+    for msg in reader.messages() {
+        let msg = msg?;
+        if msg.channel.topic != topics::BODY_POSES {
+            continue;
+        }
+        let m: geomvla::BodyPoses = msg.decode(path)?;
+        let bodies = body_poses_from_msg(&m).map_err(|e| ViewerError::Mismatch {
+            path: path.to_path_buf(),
+            message: format!("{} at {} ns: {e}", topics::BODY_POSES, msg.log_time),
+        })?;
+        return Ok(bodies.into_iter().map(|b| (b.id, b.name)).collect());
+    }
+    Ok(Vec::new())
 }
 
 impl EpisodeSource {
@@ -33,6 +61,7 @@ impl EpisodeSource {
         let station = reader.station()?;
         let meta = reader.meta().clone();
         let steps = reader.steps().collect::<Result<Vec<_>, _>>()?;
+        let body_names = body_names(&reader, &path)?;
         let mismatch = |message: String| ViewerError::Mismatch {
             path: path.clone(),
             message,
@@ -63,6 +92,7 @@ impl EpisodeSource {
             models,
             steps,
             arm_index,
+            body_names,
         })
     }
 
@@ -145,6 +175,7 @@ impl EpisodeSource {
             instruction: self.meta.instruction.clone(),
             cameras,
             cloud,
+            body_names: self.body_names.clone(),
             arms,
             prediction: None,
             recorded_future: self.recorded_future(i, horizon),

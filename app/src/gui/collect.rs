@@ -321,6 +321,7 @@ impl CollectScreen {
                 t_world_cam,
                 rgb: f.color,
                 depth_mm: f.depth_mm,
+                body_id: f.body_id,
             };
             let panel = CameraPanel::new(ctx, &cam);
             match self.panels.iter_mut().find(|p| p.name == panel.name) {

@@ -51,6 +51,11 @@ pub fn world_frame(
         instruction: instruction.to_string(),
         cloud: lift_cloud(&cameras, cloud_stride),
         cameras,
+        body_names: world
+            .body_poses()
+            .into_iter()
+            .map(|b| (b.id, b.name))
+            .collect(),
         arms,
         prediction: None,
         recorded_future: Vec::new(),

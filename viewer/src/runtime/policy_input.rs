@@ -149,6 +149,7 @@ mod tests {
                     t_world_cam: Isometry3::translation(0.0, 0.0, 1.0),
                     rgb: vec![7; 48],
                     depth_mm: vec![1250; 16],
+                    body_id: Vec::new(),
                 })
                 .collect(),
             instruction: "stack".into(),

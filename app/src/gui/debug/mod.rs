@@ -120,6 +120,9 @@ pub struct DebugScreen {
     /// one under the pointer.
     pub picked_anchor: Option<usize>,
     hovered_anchor: Option<usize>,
+    /// The simulated body whose anchors' trajectories are highlighted (kept across frames by
+    /// name).
+    pub picked_body: Option<String>,
     /// Where the 3D view was drawn last (tests point into it).
     pub view_rect: Option<egui::Rect>,
     /// The file picker open, and the field it fills.
@@ -178,6 +181,7 @@ impl DebugScreen {
             recent: Recent::default(),
             picker: None,
             picked_anchor: None,
+            picked_body: None,
             hovered_anchor: None,
             view_rect: None,
             opening_episode: None,

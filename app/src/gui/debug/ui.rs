@@ -2,10 +2,14 @@
 //! timeline with the camera panels, the 3D view, and the keys (space, arrows).
 
 use super::{DebugScreen, PLAY_FPS, PickTarget};
+
+/// The trajectories of the anchors on the body picked in "Trajectories starting on".
+const PICKED_BODY_COLOR: egui::Color32 = egui::Color32::from_rgb(255, 230, 90);
 use crate::gui::labelled;
 use crate::gui::panels::show_row;
 use geomvla_recorder::sim::Task;
 use geomvla_viewer::action_error::action_error;
+use geomvla_viewer::anchor_bodies::anchors_by_body;
 use geomvla_viewer::prediction_compare::{chunk_spread, instruction_shift, shift};
 use geomvla_viewer::render3d::anchor_pick::{anchor_at, anchor_motion};
 use geomvla_viewer::render3d::scene::{
@@ -107,28 +111,39 @@ impl DebugScreen {
         if response.clicked() {
             self.picked_anchor = self.hovered_anchor;
         }
-        let Some(t) = self
+        let painter = ui.painter_at(rect);
+        let draw = |t: &[[f32; 3]], width: f32, color: egui::Color32| {
+            let points: Vec<egui::Pos2> = t
+                .iter()
+                .filter_map(|q| {
+                    let q = nalgebra::Point3::new(q[0] as f64, q[1] as f64, q[2] as f64);
+                    camera.project(&q, w, h)
+                })
+                .map(|s| rect.left_top() + egui::vec2(s[0] as f32, s[1] as f32))
+                .collect();
+            if let Some(start) = points.first() {
+                painter.circle_filled(*start, width + 1.0, color);
+            }
+            painter.add(egui::Shape::line(points, egui::Stroke::new(width, color)));
+        };
+        if let Some(name) = &self.picked_body
+            && let Some(f) = frame.as_ref()
+        {
+            let groups = anchors_by_body(f, p);
+            for i in groups
+                .iter()
+                .filter(|g| &g.name == name)
+                .flat_map(|g| &g.anchors)
+            {
+                draw(&p.trajectories[*i], 2.0, PICKED_BODY_COLOR);
+            }
+        }
+        if let Some(t) = self
             .hovered_anchor
             .or(self.picked_anchor)
             .and_then(|i| p.trajectories.get(i))
-        else {
-            return;
-        };
-        let points: Vec<egui::Pos2> = t
-            .iter()
-            .filter_map(|q| {
-                let q = nalgebra::Point3::new(q[0] as f64, q[1] as f64, q[2] as f64);
-                camera.project(&q, w, h)
-            })
-            .map(|s| rect.left_top() + egui::vec2(s[0] as f32, s[1] as f32))
-            .collect();
-        let painter = ui.painter_at(rect);
-        painter.add(egui::Shape::line(
-            points.clone(),
-            egui::Stroke::new(3.0, egui::Color32::WHITE),
-        ));
-        if let Some(start) = points.first() {
-            painter.circle_filled(*start, 4.0, egui::Color32::WHITE);
+        {
+            draw(t, 3.0, egui::Color32::WHITE);
         }
     }
 
@@ -292,6 +307,61 @@ impl DebugScreen {
         }
     }
 
+    /// Trajectories picked by the object they start on (simulated cameras' body ids): a
+    /// list of the bodies the anchors start on, and how far the picked one's anchors move.
+    fn body_pick_ui(&mut self, ui: &mut egui::Ui) {
+        let frame = self.frame.clone();
+        let Some((f, p)) = frame
+            .as_ref()
+            .and_then(|f| Some((f, f.prediction.as_ref()?)))
+        else {
+            return;
+        };
+        let groups = anchors_by_body(f, p);
+        if groups.is_empty() {
+            return;
+        }
+        let shown = self.picked_body.clone().unwrap_or_else(|| "none".into());
+        labelled(ui, "Trajectories starting on:", |ui| {
+            egui::ComboBox::from_id_salt("debug_body_pick")
+                .selected_text(shown)
+                .show_ui(ui, |ui| {
+                    ui.selectable_value(&mut self.picked_body, None, "none");
+                    for g in &groups {
+                        ui.selectable_value(
+                            &mut self.picked_body,
+                            Some(g.name.clone()),
+                            format!("{} ({} anchors)", g.name, g.anchors.len()),
+                        );
+                    }
+                })
+                .response
+        });
+        let Some(g) = self
+            .picked_body
+            .as_ref()
+            .and_then(|name| groups.iter().find(|g| &g.name == name))
+        else {
+            if let Some(name) = &self.picked_body {
+                ui.label(format!("no anchor starts on {name} in this frame"));
+            }
+            return;
+        };
+        let moves: Vec<f64> = g
+            .anchors
+            .iter()
+            .filter_map(|&i| anchor_motion(p, i))
+            .map(|m| m.displacement_m * 1e3)
+            .collect();
+        let mean = moves.iter().sum::<f64>() / moves.len().max(1) as f64;
+        let largest = moves.iter().copied().fold(0.0, f64::max);
+        ui.label(format!(
+            "{}: {} anchors, moving {mean:.1} mm on average, {largest:.1} mm at most",
+            g.name,
+            g.anchors.len()
+        ));
+    }
+
     fn side_ui(&mut self, ui: &mut egui::Ui) {
         ui.heading("Layers");
         for (label, on) in self.layers.entries() {
@@ -315,6 +385,7 @@ impl DebugScreen {
             Some(p) => ui.label(format!("policy: {p}")),
             None => ui.label("no policy loaded"),
         };
+        self.body_pick_ui(ui);
         if let Some(f) = &self.frame {
             if let Some(p) = &f.prediction
                 && !p.trained
