@@ -1,9 +1,10 @@
 //! Long work off the UI thread: a job runs on its own thread, reports progress, and the UI
 //! polls it every frame.
 
-use crossbeam_channel::{Receiver, TryRecvError};
+use crossbeam_channel::{Receiver, RecvTimeoutError, TryRecvError};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
 
 /// Progress of a job: `done` of `total` units (0 total = unknown).
 #[derive(Default)]
@@ -63,6 +64,19 @@ impl<T: Send + 'static> Job<T> {
             Ok(v) => Some(v),
             Err(TryRecvError::Empty) => None,
             Err(TryRecvError::Disconnected) => Some(on_panic()),
+        }
+    }
+
+    /// The result once it is there, waiting at most `wait` for it; a job whose thread died
+    /// gives `on_panic`.
+    pub fn poll_within(&self, wait: Duration, on_panic: impl FnOnce() -> T) -> Option<T> {
+        if wait.is_zero() {
+            return self.poll(on_panic);
+        }
+        match self.rx.recv_timeout(wait) {
+            Ok(v) => Some(v),
+            Err(RecvTimeoutError::Timeout) => None,
+            Err(RecvTimeoutError::Disconnected) => Some(on_panic()),
         }
     }
 

@@ -1,6 +1,8 @@
 //! Frame times of the GUI's Debug screen at 1600×1000 under egui_kittest on wgpu (Mesa's
 //! lavapipe where there is no GPU), on a scripted stack_blocks demonstration: idle (nothing
-//! changes between frames) and orbiting the 3D view (the camera moves every frame).
+//! changes between frames) and orbiting the 3D view (the camera moves every frame); then
+//! scrubbing a recorded episode of the built-in station (three 640×480 RGB-D cameras) one
+//! step at a time, each step's frame decoded, lifted and shown before the next.
 //!
 //! Run: `cargo bench --profile dev -p geomvla-tests --bench gui_frames`
 //!
@@ -43,6 +45,60 @@ fn time_frames(
     (ms[ms.len() / 2], mean)
 }
 
+/// Scrubs `STEPS` steps of a 4 s episode recorded on the built-in station: the time from each
+/// seek to its frame on screen, and the episode frames shown per second.
+fn scrub() {
+    const STEPS: usize = 40;
+    let dir = tempfile::tempdir().unwrap();
+    let report = geomvla_app::commands::record::record(geomvla_app::recording::SessionOptions {
+        seed: 1,
+        episode_time: 4.0,
+        fast: true,
+        ..geomvla_app::recording::SessionOptions::scripted("stack_blocks", dir.path().join("s"))
+    })
+    .unwrap();
+    let episode = dir.path().join("s").join(&report.episodes[0].file);
+    let station = geomvla_recorder::station::StationConfig::builtin_sim().unwrap();
+    let loaders = geomvla_app::gui::loaders(&station, geomvla_viewer::rerun_log::SinkSpec::Memory);
+    let mut h = harness(SIZE, DebugScreen::new(station, loaders), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().episode_path = episode.display().to_string();
+    h.get_by_label("Open episode").click();
+    step_until(&mut h, Duration::from_secs(120), "the episode", |s| {
+        !s.busy() && s.frame().is_some()
+    });
+    let points = h.state().frame().map_or(0, |f| f.cloud.len());
+    let mut ms = Vec::with_capacity(STEPS);
+    let mut ui_frames = 0;
+    let start = Instant::now();
+    for i in 1..=STEPS {
+        let t = Instant::now();
+        h.state_mut().seek(i);
+        loop {
+            h.step();
+            h.render().unwrap();
+            ui_frames += 1;
+            if h.state().frame().is_some_and(|f| f.frame == i as u64) {
+                break;
+            }
+            assert!(
+                t.elapsed() < Duration::from_secs(30),
+                "step {i} never shown"
+            );
+        }
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let total = start.elapsed().as_secs_f64();
+    ms.sort_by(f64::total_cmp);
+    println!(
+        "  scrubbing a recorded episode (3 cameras 640×480, {points} cloud points): {:.1} steps/s, \
+         median {:.1} ms from seek to shown, {:.1} UI frames per step",
+        STEPS as f64 / total,
+        ms[ms.len() / 2],
+        ui_frames as f64 / STEPS as f64
+    );
+}
+
 fn main() {
     let mut screen = DebugScreen::new(small_station(), Loaders::default());
     screen.sim_seed = 1;
@@ -73,4 +129,5 @@ fn main() {
         "  orbiting: median {median:.1} ms ({:.0} fps), mean {mean:.1} ms",
         1e3 / median
     );
+    scrub();
 }

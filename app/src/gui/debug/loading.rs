@@ -7,7 +7,11 @@ use crate::frames::{Annotator, FrameSource, Query, compare_checkpoint};
 use crate::jobs::Job;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
+
+/// How long a UI pass waits for the frame it asked for before drawing without it (it is then
+/// shown by a later pass).
+const FRAME_WAIT: Duration = Duration::from_millis(40);
 
 impl DebugScreen {
     /// Starts a simulated rollout of the chosen task and seed as the source.
@@ -196,7 +200,13 @@ impl DebugScreen {
                 Err(e) => self.error = Some(e),
             }
         }
-        // A policy loaded while a frame job holds the source is attached when it returns.
+        self.attach_pending();
+        self.take_frame(Duration::ZERO);
+    }
+
+    /// A policy loaded (or a second one dropped) while a frame job held the source is attached
+    /// once the source is back.
+    fn attach_pending(&mut self) {
         if let Some(l) = &mut self.loaded {
             if self.pending_policy.is_some() {
                 l.policy = self.pending_policy.take();
@@ -205,11 +215,15 @@ impl DebugScreen {
                 l.second = second;
             }
         }
-        if let Some((loaded, index, result, ms)) = self
-            .frame_job
-            .as_ref()
-            .and_then(|j| j.poll(|| (None, 0, Err("reading the frame crashed".into()), 0.0)))
-        {
+    }
+
+    /// Installs the frame job's result when it is there, waiting at most `wait` for it.
+    pub(super) fn take_frame(&mut self, wait: Duration) {
+        if let Some((loaded, index, result, ms)) = self.frame_job.as_ref().and_then(|j| {
+            j.poll_within(wait, || {
+                (None, 0, Err("reading the frame crashed".into()), 0.0)
+            })
+        }) {
             self.frame_job = None;
             self.loaded = loaded;
             self.frame_ms = ms;
@@ -258,10 +272,12 @@ impl DebugScreen {
         if self.frame_job.is_some() || self.shown == Some(self.index) {
             return;
         }
+        self.attach_pending();
         let Some(mut loaded) = self.loaded.take() else {
             return;
         };
         let index = self.index;
+        let read_only = loaded.policy.is_none() && loaded.second.is_none();
         let query = self.query();
         self.asked = Some(query.clone());
         let second_label = self.second_name.clone().unwrap_or_default();
@@ -280,5 +296,10 @@ impl DebugScreen {
             }
             (Some(loaded), index, result, t.elapsed().as_secs_f64() * 1e3)
         }));
+        // A frame read without a policy is quick: shown in this pass instead of the next, it
+        // halves the UI frames a scrubbed step costs. A policy's query is left to run.
+        if read_only {
+            self.take_frame(FRAME_WAIT);
+        }
     }
 }

@@ -66,12 +66,13 @@ impl DebugScreen {
             self.shown = None;
             self.last_advance = now;
         }
+        // Arrow keys seek before the frame is asked for, so it shows in this pass.
+        self.keys(ui);
         self.request_frame();
         self.rebuild_scene(ui.ctx());
         if self.busy() || self.playing || self.live {
             ui.ctx().request_repaint();
         }
-        self.keys(ui);
 
         egui::Panel::top("debug_sources").show(ui, |ui| self.sources_ui(ui));
         egui::Panel::left("debug_side").show(ui, |ui| self.side_ui(ui));
@@ -86,6 +87,11 @@ impl DebugScreen {
                 });
             }
         });
+        // The timeline moved in this pass: ask for its frame now, drawn by the next pass.
+        if self.loaded.is_some() && self.shown != Some(self.index) {
+            self.request_frame();
+            ui.ctx().request_repaint();
+        }
     }
 
     /// The anchor under the pointer (or clicked) in the 3D view: its trajectory drawn on top
