@@ -9,14 +9,17 @@
 mod record_fixture;
 
 use std::collections::BTreeSet;
+use std::path::Path;
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crossbeam_channel::unbounded;
+use crossbeam_channel::{Sender, unbounded};
 use geomvla_recorder::clock::Pacing;
 use geomvla_recorder::episode::{EpisodeReader, LiveFeed, live_tap};
 use geomvla_recorder::lifecycle::LifecycleConfig;
-use geomvla_recorder::record::RecordError;
+use geomvla_recorder::record::{RecordError, RecordOptions, SessionReport};
 use geomvla_recorder::sim::Task;
+use geomvla_recorder::station::StationConfig;
 use record_fixture::*;
 
 fn lifecycle() -> LifecycleConfig {
@@ -45,17 +48,21 @@ fn watch(live: &LiveFeed, ticks: usize, cameras: usize) -> (Vec<u64>, BTreeSet<S
     (stamps, seen)
 }
 
-#[test]
-fn a_preview_streams_without_recording_then_begins_the_session() {
-    let dir = tempfile::tempdir().unwrap();
-    let station = small_station();
-    let cameras = station.cameras.len();
-    let previewed = dir.path().join("preview-options");
+/// A previewing scripted stack_blocks recorder on `station` (options into `out`), running on
+/// its own thread: the sender that begins it, its live feed and the run.
+fn preview(
+    station: StationConfig,
+    out: &Path,
+) -> (
+    Sender<RecordOptions>,
+    LiveFeed,
+    JoinHandle<Result<SessionReport, RecordError>>,
+) {
     let (begin, begin_rx) = unbounded();
     let recorder = scripted_recorder(
         station,
         Task::StackBlocks,
-        &previewed,
+        out,
         lifecycle(),
         Pacing::RealTime,
     )
@@ -63,7 +70,16 @@ fn a_preview_streams_without_recording_then_begins_the_session() {
     .with_preview(begin_rx);
     let (tap, live) = live_tap(512, 8);
     recorder.sink().set_live_tap(tap);
-    let run = std::thread::spawn(move || recorder.run());
+    (begin, live, std::thread::spawn(move || recorder.run()))
+}
+
+#[test]
+fn a_preview_streams_without_recording_then_begins_the_session() {
+    let dir = tempfile::tempdir().unwrap();
+    let station = small_station();
+    let cameras = station.cameras.len();
+    let previewed = dir.path().join("preview-options");
+    let (begin, live, run) = preview(station, &previewed);
 
     let (before, seen) = watch(&live, 10, cameras);
     assert_eq!(seen.len(), cameras, "{seen:?}");
@@ -95,19 +111,7 @@ fn a_preview_streams_without_recording_then_begins_the_session() {
 fn a_preview_ended_without_a_session_leaves_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("session");
-    let (begin, begin_rx) = unbounded();
-    let recorder = scripted_recorder(
-        small_station(),
-        Task::StackBlocks,
-        &out,
-        lifecycle(),
-        Pacing::RealTime,
-    )
-    .with_sim_cameras()
-    .with_preview(begin_rx);
-    let (tap, live) = live_tap(512, 8);
-    recorder.sink().set_live_tap(tap);
-    let run = std::thread::spawn(move || recorder.run());
+    let (begin, live, run) = preview(small_station(), &out);
     watch(&live, 5, 1);
     drop(begin);
     let report = run.join().unwrap().unwrap();
