@@ -94,6 +94,8 @@ fn a_preview_streams_without_recording_then_begins_the_session() {
     let report = run.join().unwrap().unwrap();
     assert_eq!(report.dir, out);
     assert_eq!(report.episodes.len(), 1);
+    // The report is the session's: its 0.5 s episode, not the preview's ticks before it.
+    assert!(report.control.ticks <= 30, "{} ticks", report.control.ticks);
     assert!(!previewed.exists());
     let episode = EpisodeReader::open(out.join(&report.episodes[0].file)).unwrap();
     assert!(episode.is_complete());
@@ -117,7 +119,10 @@ fn a_preview_ended_without_a_session_leaves_nothing() {
     let report = run.join().unwrap().unwrap();
     assert!(report.episodes.is_empty());
     assert!(!out.exists(), "{} was made", out.display());
-    assert!(report.control.ticks >= 5);
+    assert_eq!(
+        report.control.ticks, 0,
+        "a preview's ticks are no session's"
+    );
 }
 
 #[test]

@@ -80,14 +80,16 @@ fn record_next_rerecord_stop_leaves_the_kept_episodes() {
     screen.station_path = write_small_station(dir.path()).display().to_string();
     screen.args.robot = RobotKind::Sim;
     screen.args.leader = LeaderKind::Scripted;
-    screen.args.task = "stack_blocks".into();
+    // The preview first runs another task: "Start session" restarts it with the session's.
+    screen.args.task = "transfer_marker".into();
     screen.args.episodes = 10;
     screen.args.out = session.clone();
     screen.args.countdown = Some(0.0);
     screen.args.reset_time = Some(0.3);
     screen.args.episode_time = 30.0;
     let mut h = harness([1280.0, 800.0], screen, |ui, s| s.ui(ui));
-    h.step();
+    step_until(&mut h, TIMEOUT, "the preview", |s| s.previewing());
+    h.state_mut().args.task = "stack_blocks".into();
     h.get_by_label("Start session").click();
     step_until(&mut h, TIMEOUT, "episode 0", |s| {
         s.log.iter().any(|l| l == "recording episode 0")
@@ -147,6 +149,16 @@ fn record_next_rerecord_stop_leaves_the_kept_episodes() {
         let r = EpisodeReader::open(session.join(f)).unwrap();
         assert!(r.is_complete(), "{f}");
         assert_eq!(r.meta().task, "stack_blocks");
+        // The scene is the session's task's, not the first preview's.
+        let frame = geomvla_viewer::episode_source::EpisodeSource::open(session.join(f))
+            .unwrap()
+            .frame(0, 8, 1)
+            .unwrap();
+        assert!(
+            frame.body_names.iter().any(|(_, n)| n == "red block"),
+            "{:?}",
+            frame.body_names
+        );
     }
     // The screen lists both episodes with their health.
     let rows = h.query_all_by_label("ok").count() + h.query_all_by_label("UNHEALTHY").count();
@@ -179,6 +191,12 @@ fn the_debug_screen_attaches_to_a_running_session() {
     });
     let f = h.state().debug.frame().unwrap();
     assert_eq!(f.arms.len(), 1);
+    // The simulated bodies are named, for picking trajectories by object.
+    assert!(
+        f.body_names.iter().any(|(_, n)| n == "red block"),
+        "{:?}",
+        f.body_names
+    );
     // The wrist camera rides on the tool: its pose follows the posed end effector.
     let wrist = f.cameras.iter().find(|c| c.name == "wrist").unwrap();
     let gap = (wrist.t_world_cam.translation.vector - f.arms[0].ee_pose.translation.vector).norm();

@@ -61,6 +61,13 @@ pub struct CollectScreen {
     preview_key: Option<String>,
     /// The cloud lifted from the latest camera frames.
     cloud: PointCloud,
+    /// New frames came since the cloud was lifted; the scene must be built again.
+    cloud_stale: bool,
+    scene_stale: bool,
+    /// Names of the simulated bodies (by id) the cameras' body-id images show.
+    body_names: Vec<(u16, String)>,
+    /// "Start session" was pressed while the preview was restarting: begin once it runs.
+    start_requested: bool,
     last_tick: Option<Tick>,
     panels: Vec<CameraPanel>,
     view: ScenePanel,
@@ -101,6 +108,10 @@ impl CollectScreen {
             plot_rects: Vec::new(),
             preview_key: None,
             cloud: PointCloud::default(),
+            cloud_stale: false,
+            scene_stale: true,
+            body_names: Vec::new(),
+            start_requested: false,
             last_tick: None,
             panels: Vec::new(),
             view: ScenePanel::default(),
@@ -152,6 +163,16 @@ impl CollectScreen {
         match CollectSession::preview(&self.args) {
             Ok(s) => {
                 self.error = None;
+                self.body_names = match (self.args.robot, Task::from_name(&self.args.task)) {
+                    (RobotKind::Sim, Ok(task)) => {
+                        SimWorld::new(station.clone(), task.layout(self.args.seed))
+                            .body_poses()
+                            .into_iter()
+                            .map(|b| (b.id, b.name))
+                            .collect()
+                    }
+                    _ => Vec::new(),
+                };
                 self.station = station;
                 self.session = Some(s);
                 self.panels.clear();
@@ -171,7 +192,7 @@ impl CollectScreen {
     /// Keeps the preview running with the current settings: started when none runs, restarted
     /// (once the old one has closed its devices) when the station settings changed.
     fn keep_previewing(&mut self, ctx: &egui::Context) {
-        if ctx.egui_wants_keyboard_input() {
+        if ctx.egui_wants_keyboard_input() && !self.start_requested {
             return; // a path being typed: wait until it is done
         }
         let key = self.station_key();
@@ -179,7 +200,11 @@ impl CollectScreen {
             Some(s) if !s.begun() && self.preview_key.as_ref() != Some(&key) => s.end_preview(),
             Some(_) => {}
             None if self.preview_key.as_ref() != Some(&key) => {
-                self.start_preview();
+                if self.start_preview() {
+                    self.begin_requested();
+                } else {
+                    self.start_requested = false;
+                }
             }
             None => {}
         }
@@ -197,23 +222,39 @@ impl CollectScreen {
     }
 
     /// Starts the session with the current settings: the preview becomes the session (the
-    /// station's devices stay open); without a preview, one is started and begun at once.
+    /// station's devices stay open). A preview of other settings is ended first and the
+    /// session begins once the new one runs (its devices are opened after the old one closed
+    /// them).
     pub fn start(&mut self) {
+        if self.running() {
+            return;
+        }
         self.error = None;
         self.finished = None;
         self.episodes.clear();
         self.log.clear();
-        if !self.previewing() || self.preview_key.as_ref() != Some(&self.station_key()) {
-            if let Some(s) = &mut self.session {
+        self.start_requested = true;
+        let current = self.previewing() && self.preview_key.as_ref() == Some(&self.station_key());
+        match &mut self.session {
+            Some(s) if !current => {
                 s.end_preview();
+                self.preview_key = None;
             }
-            // The old preview's devices must close before the new one opens them.
-            if let Some(s) = self.session.take() {
-                let _ = s.done.wait();
+            Some(_) => self.begin_requested(),
+            None => {
+                if self.start_preview() {
+                    self.begin_requested();
+                } else {
+                    self.start_requested = false;
+                }
             }
-            if !self.start_preview() {
-                return;
-            }
+        }
+    }
+
+    /// Begins the session "Start session" asked for on the running preview.
+    fn begin_requested(&mut self) {
+        if !std::mem::take(&mut self.start_requested) {
+            return;
         }
         self.apply_paths();
         let args = self.args.clone();
@@ -340,16 +381,17 @@ impl CollectScreen {
         }
         let begun = s.begun();
         let done = s.done.poll(|| Err("the recorder thread crashed".into()));
-        if updated {
-            self.cloud = lift_cloud(&self.cameras, SIM_GUI_CLOUD_STRIDE);
-        }
         if moved {
             self.pose_follower();
-        } else if updated {
-            self.show_scene();
         }
-        // Only while the Debug screen is attached: lifting the cloud costs a few ms.
+        if updated {
+            self.cloud_stale = true;
+            self.scene_stale = true;
+        }
+        // Only while the Debug screen is attached (the Collect screen lifts its cloud when it
+        // draws): lifting costs a few ms.
         if updated && Arc::strong_count(&self.live) > 1 {
+            self.lift_if_stale();
             self.publish_live();
         }
         if let Some(r) = done {
@@ -376,16 +418,37 @@ impl CollectScreen {
                 Err(e) => {
                     self.error = Some(e);
                     self.phase = "failed".into();
+                    self.preview_key = None;
                 }
             }
         }
     }
 
-    /// Poses the follower of the last tick in the 3D view.
+    /// Poses the follower of the last tick in the 3D view (when it moved).
     fn pose_follower(&mut self) {
         let Some(t) = &self.last_tick else { return };
         let joints: Vec<[f64; 7]> = t.arms.iter().map(|a| a.follower.position).collect();
-        self.pose_arms(&joints);
+        let posed: Vec<[f64; 7]> = self.arms.iter().map(|a| a.joints).collect();
+        if joints != posed {
+            self.pose_arms(&joints);
+        }
+    }
+
+    fn lift_if_stale(&mut self) {
+        if self.cloud_stale {
+            self.cloud = lift_cloud(&self.cameras, SIM_GUI_CLOUD_STRIDE);
+            self.cloud_stale = false;
+        }
+    }
+
+    /// Rebuilds the 3D view's scene when the follower moved or new frames came (once per
+    /// drawn frame, not per tick).
+    fn refresh_view(&mut self) {
+        self.lift_if_stale();
+        if self.scene_stale {
+            self.show_scene();
+            self.scene_stale = false;
+        }
     }
 
     /// Shows the followers at `joints` (per arm) in the 3D view.
@@ -415,7 +478,7 @@ impl CollectScreen {
             })
             .collect();
         self.arms = arms;
-        self.show_scene();
+        self.scene_stale = true;
     }
 
     /// The 3D view: the posed followers, the cameras and the cloud lifted from their latest
@@ -423,7 +486,19 @@ impl CollectScreen {
     fn show_scene(&mut self) {
         let frame = DebugFrame {
             arms: self.arms.clone(),
-            cameras: self.cameras.clone(),
+            // The frustums need each camera's calibration and pose, not its images.
+            cameras: self
+                .cameras
+                .iter()
+                .map(|c| CameraFrame {
+                    name: c.name.clone(),
+                    intrinsics: c.intrinsics,
+                    t_world_cam: c.t_world_cam,
+                    rgb: Vec::new(),
+                    depth_mm: Vec::new(),
+                    body_id: Vec::new(),
+                })
+                .collect(),
             cloud: self.cloud.clone(),
             ..Default::default()
         };
@@ -451,6 +526,7 @@ impl CollectScreen {
             instruction,
             cloud: self.cloud.clone(),
             cameras: self.cameras.clone(),
+            body_names: self.body_names.clone(),
             arms: self.arms.clone(),
             ..Default::default()
         };
@@ -483,6 +559,7 @@ impl CollectScreen {
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         self.poll(ui.ctx());
         self.keep_previewing(ui.ctx());
+        self.refresh_view();
         self.keys(ui);
         if self.session.is_some() {
             ui.ctx().request_repaint();

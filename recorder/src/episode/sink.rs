@@ -2,7 +2,7 @@
 //! frames reach the open episode without blocking.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Mutex, TryLockError};
+use std::sync::{Mutex, OnceLock, TryLockError};
 use std::time::Duration;
 
 use crossbeam_channel::{Receiver, Sender, bounded};
@@ -36,7 +36,8 @@ pub struct RecordingSink {
     failed: AtomicBool,
     tick_tap: Mutex<Option<Sender<Tick>>>,
     frame_tap: Mutex<Option<Sender<RgbdFrame>>>,
-    live: Mutex<Option<LiveTap>>,
+    /// Set once; read without a lock by the control and camera threads.
+    live: OnceLock<LiveTap>,
 }
 
 /// Side-queue length: about five seconds of the control thread's items at 50 Hz.
@@ -85,7 +86,7 @@ impl Default for RecordingSink {
             failed: AtomicBool::new(false),
             tick_tap: Mutex::default(),
             frame_tap: Mutex::default(),
-            live: Mutex::default(),
+            live: OnceLock::new(),
         }
     }
 }
@@ -98,15 +99,16 @@ impl RecordingSink {
     }
 
     /// Sends every tick and frame to `tap` from now on, whether an episode is open or not
-    /// (a live display; see [`LiveTap`]).
-    pub fn set_live_tap(&self, tap: LiveTap) {
-        *self.live.lock().expect("sink poisoned") = Some(tap);
+    /// (a live display; see [`LiveTap`]). A sink has one live tap: `false` (and `tap`
+    /// unused) when one was set already.
+    pub fn set_live_tap(&self, tap: LiveTap) -> bool {
+        self.live.set(tap).is_ok()
     }
 
     /// Offers the control thread's tick of this period to the live tap (built only when one
     /// is set and has room). The control thread calls it every tick, in every phase.
     pub fn offer_live_tick(&self, make: impl FnOnce() -> Tick) {
-        if let Some(t) = self.live.lock().expect("sink poisoned").as_ref() {
+        if let Some(t) = self.live.get() {
             t.offer_tick(make);
         }
     }
@@ -248,7 +250,7 @@ impl RecordingSink {
     /// Queues a frame: `None` without an open episode or on a writer error (see
     /// [`Self::failure`]), `Some(false)` when dropped.
     pub fn record_frame(&self, frame: RgbdFrame) -> Option<bool> {
-        if let Some(t) = self.live.lock().expect("sink poisoned").as_ref() {
+        if let Some(t) = self.live.get() {
             t.offer_frame(&frame);
         }
         let tap = self.frame_tap.lock().expect("sink poisoned").clone();

@@ -26,6 +26,8 @@ pub(super) struct ControlThread {
     pub(super) status: Option<Sender<RecorderStatus>>,
     pub(super) board: Arc<SnapshotBoard>,
     pub(super) lockstep_cameras: usize,
+    /// Whether the station's cameras render the simulated world.
+    pub(super) sim_cameras: bool,
     pub(super) session: Session,
     pub(super) meta: EpisodeMeta,
 }

@@ -13,33 +13,36 @@ use crate::clock::{TickTiming, Ticker};
 use crate::devices::cameras::SnapshotBoard;
 use crate::episode::RecordingSink;
 use crate::lifecycle::EventSource;
-use crate::teleop::{ControlLoop, ControlReport};
+use crate::sim::camera_due;
+use crate::teleop::ControlLoop;
 
 /// What the preview runs on (borrowed from the recorder's control thread).
 pub(super) struct PreviewRun<'a> {
     pub(super) control: &'a mut ControlLoop,
     pub(super) events: &'a mut [Box<dyn EventSource>],
     pub(super) sink: &'a RecordingSink,
-    pub(super) board: &'a SnapshotBoard,
+    /// Where the simulated cameras take the world from (`None`: no simulated cameras).
+    pub(super) board: Option<&'a SnapshotBoard>,
+    pub(super) camera_hz: f64,
+    pub(super) control_hz: f64,
     /// Layout seed of the session's first episode (the simulated scene shown).
     pub(super) seed: u64,
 }
 
 impl PreviewRun<'_> {
-    /// Runs ticks from `timing` on until `begin` brings the session's options (returned with
-    /// the timing of the tick that will run next) or is dropped (`None`). Lifecycle events
-    /// (keys, buttons) mean nothing before a session and are dropped.
+    /// Runs ticks from `timing` on until `begin` brings the session's options or is dropped
+    /// (`None`). Lifecycle events (keys, buttons) mean nothing before a session and are
+    /// dropped. Its ticks are not part of the session's report.
     pub(super) fn run(
         self,
         ticker: &mut Ticker,
         mut timing: TickTiming,
         begin: &Receiver<RecordOptions>,
-        report: &mut ControlReport,
-    ) -> Result<Option<(RecordOptions, TickTiming)>, RecordError> {
+    ) -> Result<Option<RecordOptions>, RecordError> {
         self.control.prepare_episode(self.seed);
         loop {
             match begin.try_recv() {
-                Ok(options) => return Ok(Some((options, timing))),
+                Ok(options) => return Ok(Some(options)),
                 Err(TryRecvError::Disconnected) => return Ok(None),
                 Err(TryRecvError::Empty) => {}
             }
@@ -49,13 +52,13 @@ impl PreviewRun<'_> {
             }
             let rec = self.control.tick(timing.stamp_ns, false)?;
             self.sink.offer_live_tick(|| rec.to_tick());
-            if let Some(world) = self.control.robot.world() {
-                publish_world(self.board, world, timing.stamp_ns, timing.index, 0);
+            let due = camera_due(timing.index as usize, self.control_hz, self.camera_hz);
+            if let (Some(board), Some(world), true) = (self.board, self.control.robot.world(), due)
+            {
+                publish_world(board, world, timing.stamp_ns, timing.index, 0);
             }
             self.control.advance();
             timing = ticker.wait();
-            report.ticks += 1;
-            report.jitter.push(timing.period_s);
         }
     }
 }

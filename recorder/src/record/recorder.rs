@@ -154,6 +154,7 @@ impl Recorder {
             clock: self.clock,
             board: board.clone(),
             lockstep_cameras,
+            sim_cameras: self.sim_cameras,
             specs,
             session,
             preview: self.preview,
@@ -206,6 +207,8 @@ struct SessionStart {
     clock: Clock,
     board: Arc<SnapshotBoard>,
     lockstep_cameras: usize,
+    /// Whether the station's cameras render the simulated world.
+    sim_cameras: bool,
     specs: Vec<CameraSpec>,
     /// Opened already when there is no preview.
     session: Option<Session>,
@@ -219,7 +222,7 @@ impl SessionStart {
             crate::teleop::realtime::make_realtime(crate::teleop::realtime::CONTROL_PRIORITY)
         });
         let mut ticker = Ticker::new(self.clock, hz, self.options.pacing);
-        let mut report = ControlReport {
+        let report = ControlReport {
             jitter: crate::clock::JitterStats::new(hz),
             realtime,
             ..Default::default()
@@ -230,20 +233,24 @@ impl SessionStart {
                 control: &mut self.control,
                 events: &mut self.events,
                 sink: &self.sink,
-                board: &self.board,
+                board: self.sim_cameras.then_some(&*self.board),
+                camera_hz: self.station.camera_hz,
+                control_hz: hz,
                 seed: self.options.seed,
             };
-            match preview.run(&mut ticker, first, &begin, &mut report)? {
-                Some((options, timing)) => {
-                    // The devices, cameras and pacing are the preview's.
-                    self.options = RecordOptions {
-                        pacing: self.options.pacing,
-                        ..options
-                    };
-                    first = timing;
-                }
-                None => return Ok((None, report)),
-            }
+            let Some(options) = preview.run(&mut ticker, first, &begin)? else {
+                return Ok((None, report));
+            };
+            // The devices, cameras and pacing are the preview's.
+            self.options = RecordOptions {
+                pacing: self.options.pacing,
+                ..options
+            };
+            // Opened between two ticks; the session's report starts at its own first tick.
+            let session = open_session(&self.options, self.status.as_ref())?;
+            self.session = Some(session);
+            ticker.skipped = 0;
+            first = ticker.wait();
         }
         let session = match self.session.take() {
             Some(s) => s,
@@ -272,6 +279,7 @@ impl SessionStart {
             status: self.status,
             board: self.board,
             lockstep_cameras: self.lockstep_cameras,
+            sim_cameras: self.sim_cameras,
             session,
             meta,
         };

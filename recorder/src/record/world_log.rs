@@ -79,9 +79,17 @@ impl ControlThread {
     }
 
     /// Outside recording in real time (countdown, reset) the simulated cameras still render
-    /// the world as it is, for a live display; in lockstep they render recorded ticks only.
+    /// the world as it is when a frame is due, for a live display; in lockstep they render
+    /// recorded ticks only.
     pub(super) fn show_world(&self, stamp: u64, tick: u64, layout: u64) {
-        if self.lockstep_cameras == 0
+        let due = camera_due(
+            tick as usize,
+            self.station.control_hz,
+            self.station.camera_hz,
+        );
+        if self.sim_cameras
+            && self.lockstep_cameras == 0
+            && due
             && let Some(world) = self.control.robot.world()
         {
             publish_world(&self.board, world, stamp, tick, layout);
