@@ -72,6 +72,51 @@ fn collect_screen_before_a_session() {
     egui_kittest::image_snapshot_options(&image, "collect_screen", &snapshot_options());
 }
 
+/// A station file picked with the picker replaces the built-in station: the preview restarts
+/// with it (its 160×120 cameras instead of 640×480), and the session folder is picked the
+/// same way.
+#[test]
+fn a_picked_station_file_restarts_the_preview_with_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let station = write_small_station(dir.path());
+    std::fs::create_dir(dir.path().join("sessions")).unwrap();
+    let mut h = harness(
+        [1280.0, 800.0],
+        CollectScreen::new(small_station()),
+        |ui, s| s.ui(ui),
+    );
+    let width = |s: &CollectScreen| s.cameras().first().map(|c| c.intrinsics.width);
+    step_until(&mut h, TIMEOUT, "the built-in station's cameras", |s| {
+        width(s) == Some(640)
+    });
+    h.get_by_label("Browse stations…").click();
+    // A window's first frame only measures it.
+    h.run_steps(4);
+    h.get_by_label("Go to:").focus();
+    h.get_by_label("Go to:")
+        .type_text(&dir.path().display().to_string());
+    h.get_by_label("Go").click();
+    h.run_steps(2);
+    h.get_by_label("station.toml").click();
+    step_until(&mut h, TIMEOUT, "the picked station's cameras", |s| {
+        width(s) == Some(160)
+    });
+    let s = h.state();
+    assert_eq!(s.station_path, station.display().to_string());
+    assert!(s.previewing() && s.error.is_none(), "{:?}", s.error);
+    // The session folder: a folder picked as it is.
+    h.get_by_label("Browse folders…").click();
+    h.run_steps(4);
+    h.get_by_label("Go to:").focus();
+    h.get_by_label("Go to:")
+        .type_text(&dir.path().join("sessions").display().to_string());
+    h.get_by_label("Go").click();
+    h.run_steps(2);
+    h.get_by_label("Choose this folder").click();
+    h.run_steps(2);
+    assert_eq!(h.state().args.out, dir.path().join("sessions"));
+}
+
 #[test]
 fn record_next_rerecord_stop_leaves_the_kept_episodes() {
     let dir = tempfile::tempdir().unwrap();

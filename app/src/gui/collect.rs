@@ -5,6 +5,7 @@
 //! so framing, lighting and the robot can be checked before recording; changing the station,
 //! leader, rig or task restarts it.
 
+use super::file_picker::{FilePicker, PickKind, Picked};
 use super::labelled;
 use super::panels::{CameraPanel, show_row};
 use super::session::CollectSession;
@@ -24,6 +25,14 @@ use geomvla_viewer::render3d::{Layers, Scene3d};
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::Arc;
+
+/// What a picker opened from the Collect screen fills.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum CollectPick {
+    Station,
+    Rig,
+    SessionFolder,
+}
 
 /// Seconds of joint history in the plots.
 const PLOT_SECONDS: f64 = 10.0;
@@ -68,6 +77,8 @@ pub struct CollectScreen {
     body_names: Vec<(u16, String)>,
     /// "Start session" was pressed while the preview was restarting: begin once it runs.
     start_requested: bool,
+    /// The file picker open, and the field it fills.
+    picker: Option<(CollectPick, FilePicker)>,
     last_tick: Option<Tick>,
     panels: Vec<CameraPanel>,
     view: ScenePanel,
@@ -112,6 +123,7 @@ impl CollectScreen {
             scene_stale: true,
             body_names: Vec::new(),
             start_requested: false,
+            picker: None,
             last_tick: None,
             panels: Vec::new(),
             view: ScenePanel::default(),
@@ -558,6 +570,7 @@ impl CollectScreen {
     /// Draws the screen.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         self.poll(ui.ctx());
+        self.show_picker(ui.ctx());
         self.keep_previewing(ui.ctx());
         self.refresh_view();
         self.keys(ui);
@@ -577,6 +590,38 @@ impl CollectScreen {
         });
     }
 
+    /// Opens the picker for `target`, starting where its field points.
+    fn open_picker(&mut self, target: CollectPick) {
+        let (kind, start) = match target {
+            CollectPick::Station => (PickKind::Toml, PathBuf::from(self.station_path.trim())),
+            CollectPick::Rig => (PickKind::Toml, PathBuf::from(self.rig_path.trim())),
+            CollectPick::SessionFolder => (PickKind::Folder, self.args.out.clone()),
+        };
+        self.picker = Some((target, FilePicker::new(kind, &start)));
+    }
+
+    /// Draws the open picker and fills its field with what was picked (a new station or rig
+    /// restarts the preview).
+    fn show_picker(&mut self, ctx: &egui::Context) {
+        let Some((target, picker)) = &mut self.picker else {
+            return;
+        };
+        let target = *target;
+        match picker.show(ctx) {
+            Picked::Nothing => {}
+            Picked::Cancelled => self.picker = None,
+            Picked::Path(path) => {
+                self.picker = None;
+                let text = path.display().to_string();
+                match target {
+                    CollectPick::Station => self.station_path = text,
+                    CollectPick::Rig => self.rig_path = text,
+                    CollectPick::SessionFolder => self.args.out = path,
+                }
+            }
+        }
+    }
+
     fn setup_ui(&mut self, ui: &mut egui::Ui) {
         let idle = !self.running();
         ui.add_enabled_ui(idle, |ui| {
@@ -588,6 +633,19 @@ impl CollectScreen {
                     labelled(ui, "Rig:", |ui| {
                         ui.add(egui::TextEdit::singleline(&mut self.rig_path).hint_text("rig.toml"))
                     });
+                    if ui.button("Browse rigs…").clicked() {
+                        self.open_picker(CollectPick::Rig);
+                    }
+                }
+                labelled(ui, "Station file:", |ui| {
+                    ui.add(
+                        egui::TextEdit::singleline(&mut self.station_path)
+                            .hint_text("built-in simulated ALOHA2")
+                            .desired_width(180.0),
+                    )
+                });
+                if ui.button("Browse stations…").clicked() {
+                    self.open_picker(CollectPick::Station);
                 }
                 let leader = &mut self.args.leader;
                 labelled(ui, "Leader:", |ui| {
@@ -644,6 +702,9 @@ impl CollectScreen {
                 .changed()
                 {
                     self.args.out = PathBuf::from(out);
+                }
+                if ui.button("Browse folders…").clicked() {
+                    self.open_picker(CollectPick::SessionFolder);
                 }
                 labelled(ui, "Episode time (s):", |ui| {
                     ui.add(egui::DragValue::new(&mut self.args.episode_time).range(1.0..=600.0))
@@ -720,6 +781,11 @@ impl CollectScreen {
     /// The cameras shown in the panels, in order.
     pub fn camera_names(&self) -> Vec<&str> {
         self.panels.iter().map(|p| p.name.as_str()).collect()
+    }
+
+    /// The latest frame of each camera, in the station's order.
+    pub fn cameras(&self) -> &[CameraFrame] {
+        &self.cameras
     }
 
     /// The followers as the 3D view poses them.

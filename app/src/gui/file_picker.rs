@@ -1,6 +1,7 @@
 //! An egui-drawn file and folder picker (no desktop portal needed, so it works under Xvfb
-//! and in kittest): browse folders, pick an `.mcap` episode or a checkpoint folder (one
-//! holding `config.json`), or type a folder to go to.
+//! and in kittest): browse folders, pick an `.mcap` episode, a checkpoint folder (one holding
+//! `config.json`), a station or rig `.toml` file or a session folder, or type a folder to go
+//! to.
 
 use std::path::{Path, PathBuf};
 
@@ -11,6 +12,10 @@ pub enum PickKind {
     Episode,
     /// A checkpoint folder (with `config.json`).
     Checkpoint,
+    /// A station or rig file (`*.toml`).
+    Toml,
+    /// Any folder (a session folder: it need not hold anything yet).
+    Folder,
 }
 
 impl PickKind {
@@ -18,6 +23,17 @@ impl PickKind {
         match self {
             PickKind::Episode => "Open an episode (.mcap)",
             PickKind::Checkpoint => "Choose a checkpoint folder",
+            PickKind::Toml => "Choose a station or rig file (.toml)",
+            PickKind::Folder => "Choose a folder",
+        }
+    }
+
+    /// The file extension this kind picks (`None`: it picks folders).
+    fn extension(self) -> Option<&'static str> {
+        match self {
+            PickKind::Episode => Some("mcap"),
+            PickKind::Toml => Some("toml"),
+            PickKind::Checkpoint | PickKind::Folder => None,
         }
     }
 }
@@ -98,8 +114,10 @@ impl FilePicker {
                 let path = e.path();
                 let is_dir = path.is_dir();
                 let wanted = is_dir
-                    || (self.kind == PickKind::Episode
-                        && path.extension().is_some_and(|x| x == "mcap"));
+                    || self
+                        .kind
+                        .extension()
+                        .is_some_and(|want| path.extension().is_some_and(|x| x == want));
                 wanted.then(|| Entry {
                     name: e.file_name().to_string_lossy().into_owned(),
                     is_checkpoint: is_dir && path.join("config.json").is_file(),
@@ -164,7 +182,7 @@ impl FilePicker {
                             if ui.selectable_label(false, text).clicked() {
                                 match (self.kind, e.is_dir, e.is_checkpoint) {
                                     (PickKind::Checkpoint, true, true)
-                                    | (PickKind::Episode, false, _) => {
+                                    | (PickKind::Episode | PickKind::Toml, false, _) => {
                                         picked = Picked::Path(e.path.clone());
                                     }
                                     _ => go = Some(e.path.clone()),
@@ -174,7 +192,7 @@ impl FilePicker {
                     });
                 ui.separator();
                 ui.horizontal(|ui| {
-                    if self.kind == PickKind::Checkpoint
+                    if matches!(self.kind, PickKind::Checkpoint | PickKind::Folder)
                         && ui.button("Choose this folder").clicked()
                     {
                         picked = Picked::Path(self.dir.clone());
@@ -222,6 +240,10 @@ mod tests {
         );
         let c = FilePicker::new(PickKind::Checkpoint, dir.path());
         assert_eq!(c.entries.len(), 2, "folders only");
+        std::fs::write(dir.path().join("station.toml"), "").unwrap();
+        let t = FilePicker::new(PickKind::Toml, dir.path());
+        let names: Vec<&str> = t.entries.iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(names, ["runs", "s35", "station.toml"]);
     }
 
     #[test]
