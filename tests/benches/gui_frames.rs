@@ -69,6 +69,7 @@ fn scrub() {
     });
     let points = h.state().frame().map_or(0, |f| f.cloud.len());
     let mut ms = Vec::with_capacity(STEPS);
+    let (mut read, mut scene) = (Vec::with_capacity(STEPS), Vec::with_capacity(STEPS));
     let mut ui_frames = 0;
     let start = Instant::now();
     for i in 1..=STEPS {
@@ -87,9 +88,21 @@ fn scrub() {
             );
         }
         ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let (r, s) = h.state().read_and_scene_ms();
+        read.push(r);
+        scene.push(s);
     }
     let total = start.elapsed().as_secs_f64();
     ms.sort_by(f64::total_cmp);
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    println!(
+        "    of which: frame read {:.1} ms, 3D scene build {:.1} ms (medians)",
+        median(&mut read),
+        median(&mut scene)
+    );
     println!(
         "  scrubbing a recorded episode (3 cameras 640×480, {points} cloud points): {:.1} steps/s, \
          median {:.1} ms from seek to shown, {:.1} UI frames per step",

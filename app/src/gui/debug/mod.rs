@@ -306,6 +306,12 @@ impl DebugScreen {
         self.errors.iter().map(|(i, e)| (*i, *e)).collect()
     }
 
+    /// The last frame read (the source's frame, with the policy's query when one is loaded)
+    /// and the last 3D scene build, milliseconds.
+    pub fn read_and_scene_ms(&self) -> (f64, f64) {
+        (self.frame_ms, self.scene_ms)
+    }
+
     /// The frame on screen.
     pub fn frame(&self) -> Option<&DebugFrame> {
         self.frame.as_deref()
