@@ -5,7 +5,7 @@
 //! so framing, lighting and the robot can be checked before recording; changing the station,
 //! leader, rig or task restarts it.
 
-use super::file_picker::{FilePicker, PickKind, Picked};
+use super::file_picker::{FilePicker, PickKind, show_open};
 use super::labelled;
 use super::panels::{CameraPanel, show_row};
 use super::session::CollectSession;
@@ -603,22 +603,14 @@ impl CollectScreen {
     /// Draws the open picker and fills its field with what was picked (a new station or rig
     /// restarts the preview).
     fn show_picker(&mut self, ctx: &egui::Context) {
-        let Some((target, picker)) = &mut self.picker else {
+        let Some((target, path)) = show_open(&mut self.picker, ctx) else {
             return;
         };
-        let target = *target;
-        match picker.show(ctx) {
-            Picked::Nothing => {}
-            Picked::Cancelled => self.picker = None,
-            Picked::Path(path) => {
-                self.picker = None;
-                let text = path.display().to_string();
-                match target {
-                    CollectPick::Station => self.station_path = text,
-                    CollectPick::Rig => self.rig_path = text,
-                    CollectPick::SessionFolder => self.args.out = path,
-                }
-            }
+        let text = path.display().to_string();
+        match target {
+            CollectPick::Station => self.station_path = text,
+            CollectPick::Rig => self.rig_path = text,
+            CollectPick::SessionFolder => self.args.out = path,
         }
     }
 

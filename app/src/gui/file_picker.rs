@@ -209,6 +209,27 @@ impl FilePicker {
     }
 }
 
+/// Draws the picker open in `slot` (with the field it fills) and closes it on a pick or a
+/// cancel: the field and the path picked this frame.
+pub fn show_open<T: Copy>(
+    slot: &mut Option<(T, FilePicker)>,
+    ctx: &egui::Context,
+) -> Option<(T, PathBuf)> {
+    let (target, picker) = slot.as_mut()?;
+    let target = *target;
+    match picker.show(ctx) {
+        Picked::Nothing => None,
+        Picked::Cancelled => {
+            *slot = None;
+            None
+        }
+        Picked::Path(path) => {
+            *slot = None;
+            Some((target, path))
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

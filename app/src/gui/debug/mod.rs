@@ -11,7 +11,7 @@ mod ui;
 
 use super::panels::CameraPanel;
 use crate::frames::{Annotator, FrameSource, Loaders, Query};
-use crate::gui::file_picker::{FilePicker, PickKind, Picked};
+use crate::gui::file_picker::{FilePicker, PickKind, show_open};
 use crate::gui::recent::Recent;
 use crate::jobs::Job;
 use geomvla_recorder::sim::Task;
@@ -216,30 +216,22 @@ impl DebugScreen {
     }
 
     fn show_picker(&mut self, ctx: &egui::Context) {
-        let Some((target, picker)) = &mut self.picker else {
+        let Some((target, path)) = show_open(&mut self.picker, ctx) else {
             return;
         };
-        let target = *target;
-        match picker.show(ctx) {
-            Picked::Nothing => {}
-            Picked::Cancelled => self.picker = None,
-            Picked::Path(path) => {
-                self.picker = None;
-                let text = path.display().to_string();
-                match target {
-                    PickTarget::Episode => {
-                        self.episode_path = text;
-                        self.open_episode();
-                    }
-                    PickTarget::Checkpoint => {
-                        self.checkpoint_path = text;
-                        self.load_policy();
-                    }
-                    PickTarget::SecondCheckpoint => {
-                        self.second_checkpoint_path = text;
-                        self.load_second_policy();
-                    }
-                }
+        let text = path.display().to_string();
+        match target {
+            PickTarget::Episode => {
+                self.episode_path = text;
+                self.open_episode();
+            }
+            PickTarget::Checkpoint => {
+                self.checkpoint_path = text;
+                self.load_policy();
+            }
+            PickTarget::SecondCheckpoint => {
+                self.second_checkpoint_path = text;
+                self.load_second_policy();
             }
         }
     }
