@@ -171,6 +171,24 @@ fn record_episode(dir: &std::path::Path, seconds: f64) -> std::path::PathBuf {
     dir.join("session").join(&report.episodes[0].file)
 }
 
+/// A Debug screen (1000×700, the app's loaders) opening a 0.4 s episode recorded under `dir`,
+/// and a tiny checkpoint written to `dir/tiny` (its path) for the test to load.
+fn opening_episode(
+    dir: &std::path::Path,
+) -> (
+    egui_kittest::Harness<'static, DebugScreen>,
+    std::path::PathBuf,
+) {
+    let episode = record_episode(dir, 0.4);
+    let ckpt = dir.join("tiny");
+    checkpoint::init_random("tiny", 0, &ckpt).unwrap();
+    let mut h = harness([1000.0, 700.0], screen(app_loaders()), |ui, s| s.ui(ui));
+    h.step();
+    h.state_mut().episode_path = episode.display().to_string();
+    h.get_by_label("Open episode").click();
+    (h, ckpt)
+}
+
 /// The app's own loaders (the viewer's episode source and policy runner), Rerun in memory.
 fn app_loaders() -> Loaders {
     geomvla_app::gui::loaders(
@@ -242,14 +260,7 @@ fn debug_screen_with_a_tiny_model() {
 #[test]
 fn a_recorded_episode_opens_with_its_prediction_error_and_goes_to_rerun() {
     let dir = tempfile::tempdir().unwrap();
-    let episode = record_episode(dir.path(), 0.4);
-    let ckpt = dir.path().join("tiny");
-    checkpoint::init_random("tiny", 0, &ckpt).unwrap();
-
-    let mut h = harness([1000.0, 700.0], screen(app_loaders()), |ui, s| s.ui(ui));
-    h.step();
-    h.state_mut().episode_path = episode.display().to_string();
-    h.get_by_label("Open episode").click();
+    let (mut h, ckpt) = opening_episode(dir.path());
     step_until(&mut h, MINUTE, "the episode's first frame", |s| {
         s.frame().is_some_and(|f| !f.cameras.is_empty())
     });
@@ -359,13 +370,7 @@ fn a_second_checkpoint_predicts_beside_the_first_until_dropped() {
 #[test]
 fn a_sweep_plots_each_querys_action_error_and_a_click_jumps_there() {
     let dir = tempfile::tempdir().unwrap();
-    let episode = record_episode(dir.path(), 0.4);
-    let ckpt = dir.path().join("tiny");
-    checkpoint::init_random("tiny", 0, &ckpt).unwrap();
-    let mut h = harness([1000.0, 700.0], screen(app_loaders()), |ui, s| s.ui(ui));
-    h.step();
-    h.state_mut().episode_path = episode.display().to_string();
-    h.get_by_label("Open episode").click();
+    let (mut h, ckpt) = opening_episode(dir.path());
     h.state_mut().checkpoint_path = ckpt.display().to_string();
     h.get_by_label("Load checkpoint").click();
     step_until(&mut h, MINUTE, "the first prediction", |s| {

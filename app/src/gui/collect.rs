@@ -172,7 +172,7 @@ impl CollectScreen {
                 return false;
             }
         };
-        match CollectSession::preview(&self.args) {
+        match CollectSession::preview(&self.args, station.cameras.len()) {
             Ok(s) => {
                 self.error = None;
                 self.body_names = match (self.args.robot, Task::from_name(&self.args.task)) {

@@ -44,9 +44,9 @@ pub struct CollectSession {
 }
 
 impl CollectSession {
-    /// Opens the station, leader and cameras of `args` and previews them: teleop on, cameras
-    /// streaming, nothing recorded until [`Self::begin`].
-    pub fn preview(args: &SessionOptions) -> anyhow::Result<Self> {
+    /// Opens the station, leader and cameras of `args` (a station of `cameras` cameras) and
+    /// previews them: teleop on, cameras streaming, nothing recorded until [`Self::begin`].
+    pub fn preview(args: &SessionOptions, cameras: usize) -> anyhow::Result<Self> {
         let (status_tx, status) = unbounded();
         let (keys_tx, keys_rx) = unbounded();
         let keyboard = args.leader == LeaderKind::Keyboard;
@@ -56,9 +56,6 @@ impl CollectSession {
         let rec = rec
             .add_events(Box::new(GuiEvents(events_rx)))
             .with_preview(begin_rx);
-        let cameras = crate::station::load_station(args.station.as_deref())?
-            .cameras
-            .len();
         let (tap, live) = live_tap(LIVE_TICKS, LIVE_FRAMES_PER_CAMERA * cameras.max(1));
         rec.sink().set_live_tap(tap);
         let done = Job::spawn("recording", move |_| {

@@ -3,6 +3,24 @@
 
 use super::{DebugScreen, PLAY_FPS, PickTarget};
 
+/// A checkpoint field with its load and browse buttons (`labels`: field, load, browse; load
+/// only when `can_load`): whether each button was clicked.
+fn checkpoint_row(
+    ui: &mut egui::Ui,
+    labels: [&str; 3],
+    path: &mut String,
+    hint: &str,
+    can_load: bool,
+) -> (bool, bool) {
+    labelled(ui, labels[0], |ui| {
+        ui.add(egui::TextEdit::singleline(path).hint_text(hint))
+    });
+    let load = ui
+        .add_enabled(can_load, egui::Button::new(labels[1]))
+        .clicked();
+    (load, ui.button(labels[2]).clicked())
+}
+
 /// The trajectories of the anchors on the body picked in "Trajectories starting on".
 const PICKED_BODY_COLOR: egui::Color32 = egui::Color32::from_rgb(255, 230, 90);
 use crate::gui::labelled;
@@ -223,22 +241,17 @@ impl DebugScreen {
         }
         if self.loaders.load_policy.is_some() {
             ui.horizontal(|ui| {
-                labelled(ui, "Checkpoint:", |ui| {
-                    ui.add(
-                        egui::TextEdit::singleline(&mut self.checkpoint_path)
-                            .hint_text("checkpoint directory (empty: built-in)"),
-                    )
-                });
-                if ui
-                    .add_enabled(
-                        self.policy_job.is_none(),
-                        egui::Button::new("Load checkpoint"),
-                    )
-                    .clicked()
-                {
+                let (load, browse) = checkpoint_row(
+                    ui,
+                    ["Checkpoint:", "Load checkpoint", "Browse checkpoints…"],
+                    &mut self.checkpoint_path,
+                    "checkpoint directory (empty: built-in)",
+                    self.policy_job.is_none(),
+                );
+                if load {
                     self.load_policy();
                 }
-                if ui.button("Browse checkpoints…").clicked() {
+                if browse {
                     self.open_picker(PickTarget::Checkpoint);
                 }
                 if let Some(p) = recent_menu(ui, "Recent checkpoints", &self.recent.checkpoints) {
@@ -273,22 +286,17 @@ impl DebugScreen {
                 }
             });
             ui.horizontal(|ui| {
-                labelled(ui, "Second checkpoint:", |ui| {
-                    ui.add(
-                        egui::TextEdit::singleline(&mut self.second_checkpoint_path)
-                            .hint_text("another checkpoint to compare (empty: built-in)"),
-                    )
-                });
-                if ui
-                    .add_enabled(
-                        self.second_job.is_none(),
-                        egui::Button::new("Load second checkpoint"),
-                    )
-                    .clicked()
-                {
+                let (load, browse) = checkpoint_row(
+                    ui,
+                    ["Second checkpoint:", "Load second checkpoint", "Browse…"],
+                    &mut self.second_checkpoint_path,
+                    "another checkpoint to compare (empty: built-in)",
+                    self.second_job.is_none(),
+                );
+                if load {
                     self.load_second_policy();
                 }
-                if ui.button("Browse…").clicked() {
+                if browse {
                     self.open_picker(PickTarget::SecondCheckpoint);
                 }
                 if self.second_name.is_some() && ui.button("Drop second").clicked() {
