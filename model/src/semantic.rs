@@ -13,6 +13,13 @@
 //! Classes ([`SEMANTIC_CLASSES`] of them): 0 nothing (background), 1 the table, 2 any arm link,
 //! then one class per task object in the layout's order (object 0, the first the task names,
 //! is class 3), the last object class shared by every later object.
+//!
+//! A second, optional target ([`geometry`]) asks the same tokens for each object's heading in
+//! the image and the offset from a cell to the object's centre.
+
+pub mod geometry;
+
+use std::collections::HashMap;
 
 use candle_core::{D, Device, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
@@ -93,43 +100,89 @@ pub fn cell_fractions(
 }
 
 /// The semantic targets of one sample: per observation view (in the preset's order) its
-/// cells' class fractions, `None` for a view without body ids (a real camera).
+/// cells' class fractions, `None` for a view without body ids (a real camera), and, where
+/// the body poses are known, its cells' object geometry.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PatchLabels {
     /// Patch grid side `G` the fractions are over.
     pub grid: usize,
     /// Per view: `G² × SEMANTIC_CLASSES` fractions ([`cell_fractions`]).
     pub views: Vec<Option<Vec<f32>>>,
+    /// Per view: `G² × GEOMETRY_FIELDS` labels ([`geometry::cell_geometry`]); empty, or
+    /// `None` for a view, where the episode has no body poses.
+    pub geometry: Vec<Option<Vec<f32>>>,
 }
 
 impl PatchLabels {
     /// Each labelled view's fractions as a `(G², K)` tensor, with its view index.
     pub fn tensors(&self, device: &Device) -> Result<Vec<(usize, Tensor)>> {
-        let (p, k) = (self.grid * self.grid, SEMANTIC_CLASSES);
-        self.views
-            .iter()
-            .enumerate()
-            .filter_map(|(v, f)| f.as_ref().map(|f| (v, f)))
-            .map(|(v, f)| Ok((v, Tensor::from_slice(f, (p, k), device)?)))
-            .collect()
+        view_tensors(&self.views, self.grid, SEMANTIC_CLASSES, device)
+    }
+
+    /// Each view's geometry labels as a `(G², GEOMETRY_FIELDS)` tensor, with its view index.
+    pub fn geometry_tensors(&self, device: &Device) -> Result<Vec<(usize, Tensor)>> {
+        view_tensors(&self.geometry, self.grid, geometry::GEOMETRY_FIELDS, device)
     }
 }
 
-/// The linear classifier over patch tokens, `semantic.*` in a checkpoint. Zero-initialised: it
-/// starts at the uniform distribution, the same for every seed.
+/// The views that have rows of `width` values per cell, as `(G², width)` tensors.
+fn view_tensors(
+    views: &[Option<Vec<f32>>],
+    grid: usize,
+    width: usize,
+    device: &Device,
+) -> Result<Vec<(usize, Tensor)>> {
+    views
+        .iter()
+        .enumerate()
+        .filter_map(|(v, f)| f.as_ref().map(|f| (v, f)))
+        .map(|(v, f)| Ok((v, Tensor::from_slice(f, (grid * grid, width), device)?)))
+        .collect()
+}
+
+/// The linear classifier over patch tokens, `semantic.*` in a checkpoint, with its linear
+/// geometry regressor (`semantic.geometry.*`; checkpoints written before it have none).
+/// Zero-initialised: it starts at the uniform distribution and zero geometry, the same for
+/// every seed.
 #[derive(Clone, Debug)]
 pub struct SemanticHead {
     linear: Linear,
+    geometry: Option<Linear>,
 }
 
 impl SemanticHead {
-    /// A head over `hidden`-wide tokens.
+    /// A head over `hidden`-wide tokens, with the geometry regressor.
     pub fn new(hidden: usize, vb: VarBuilder) -> Result<Self> {
         let w = vb.get_with_hints((SEMANTIC_CLASSES, hidden), "weight", Init::Const(0.0))?;
         let b = vb.get_with_hints(SEMANTIC_CLASSES, "bias", Init::Const(0.0))?;
+        let vb = vb.pp("geometry");
+        let n = geometry::GEOMETRY_TARGETS;
+        let gw = vb.get_with_hints((n, hidden), "weight", Init::Const(0.0))?;
+        let gb = vb.get_with_hints(n, "bias", Init::Const(0.0))?;
         Ok(Self {
             linear: Linear::new(w, Some(b)),
+            geometry: Some(Linear::new(gw, Some(gb))),
         })
+    }
+
+    /// The head in a checkpoint's tensors (`semantic.*`, `semantic.geometry.*` if present);
+    /// `Ok(None)` when the checkpoint has no classifier.
+    pub fn from_checkpoint(
+        tensors: &HashMap<String, Tensor>,
+        hidden: usize,
+    ) -> Result<Option<Self>> {
+        let (Some(w), Some(b)) = (tensors.get("semantic.weight"), tensors.get("semantic.bias"))
+        else {
+            return Ok(None);
+        };
+        let head = Self::from_tensors(w.clone(), b.clone(), hidden)?;
+        match (
+            tensors.get("semantic.geometry.weight"),
+            tensors.get("semantic.geometry.bias"),
+        ) {
+            (Some(w), Some(b)) => head.with_geometry(w.clone(), b.clone()).map(Some),
+            _ => Ok(Some(head)),
+        }
     }
 
     /// The head of a checkpoint's `semantic.weight` `(K, hidden)` and `semantic.bias` `(K)`.
@@ -144,12 +197,34 @@ impl SemanticHead {
         }
         Ok(Self {
             linear: Linear::new(weight, Some(bias)),
+            geometry: None,
         })
+    }
+
+    /// This head with the geometry regressor `weight` `(GEOMETRY_TARGETS, hidden)`, `bias`.
+    pub fn with_geometry(mut self, weight: Tensor, bias: Tensor) -> Result<Self> {
+        let n = geometry::GEOMETRY_TARGETS;
+        let hidden = self.linear.weight().dim(1)?;
+        if weight.dims() != [n, hidden] || bias.dims() != [n] {
+            return Err(candle_core::Error::Msg(format!(
+                "geometry regressor of shape {:?} + {:?}; the model wants [{n}, {hidden}] + [{n}]",
+                weight.dims(),
+                bias.dims()
+            )));
+        }
+        self.geometry = Some(Linear::new(weight, Some(bias)));
+        Ok(self)
     }
 
     /// Class logits `(…, K)` of tokens `(…, hidden)`.
     pub fn logits(&self, tokens: &Tensor) -> Result<Tensor> {
         self.linear.forward(tokens)
+    }
+
+    /// Geometry predictions `(…, GEOMETRY_TARGETS)` of tokens `(…, hidden)`, if the head has
+    /// the regressor.
+    pub fn geometry(&self, tokens: &Tensor) -> Option<Result<Tensor>> {
+        self.geometry.as_ref().map(|g| g.forward(tokens))
     }
 }
 

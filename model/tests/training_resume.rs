@@ -83,7 +83,11 @@ fn patch_labels(obs: &Observation, grid: usize, i: usize) -> PatchLabels {
             cell_fractions(&classes, w, h, grid)
         })
         .collect();
-    PatchLabels { grid, views }
+    PatchLabels {
+        grid,
+        views,
+        geometry: Vec::new(),
+    }
 }
 
 fn options(stage: Stage, steps: usize) -> TrainOptions {

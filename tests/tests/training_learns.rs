@@ -16,6 +16,7 @@ use candle_core::Device;
 use geomvla_model::action::ActionMode;
 use geomvla_model::checkpoint::random_weights;
 use geomvla_model::config::GeomVlaConfig;
+use geomvla_model::semantic::geometry::GeometryErrors;
 use geomvla_model::semantic::{PatchClass, SEMANTIC_CLASSES, SemanticHead};
 use geomvla_model::train::{Sample, Stage, StatsUpdate, TrainOptions, Trainer, apply_stats};
 use geomvla_viewer::episode_source::EpisodeSource;
@@ -149,7 +150,8 @@ fn stage_two_on_one_episode_learns_its_actions() {
 /// The semantic stage teaches Florence-2's patch tokens where the block is: after a seeded run
 /// on one episode's body-id labels, the classifier gives the red block's class several times
 /// the probability in the cells that show it than in those that do not (the zero-initialised
-/// head starts at the same probability everywhere), and its cross-entropy halves.
+/// head starts at the same probability everywhere), its cross-entropy halves, and the geometry
+/// regressor points the objects' cells nearer their centres than "here" does.
 #[test]
 fn the_semantic_stage_learns_which_patches_show_the_block() {
     let dir = tempfile::tempdir().unwrap();
@@ -173,20 +175,19 @@ fn the_semantic_stage_learns_which_patches_show_the_block() {
     // (cross-entropy, P(red block) in cells showing it, P(red block) elsewhere), over the episode.
     let measure = |trainer: &Trainer| {
         let w = trainer.tensors();
-        let head = SemanticHead::from_tensors(
-            w["semantic.weight"].clone(),
-            w["semantic.bias"].clone(),
-            cfg.florence2.hidden_size(),
-        )
-        .unwrap();
+        let head = SemanticHead::from_checkpoint(&w, cfg.florence2.hidden_size())
+            .unwrap()
+            .unwrap();
         let (mut ce, mut on, mut off) = (0.0, Vec::new(), Vec::new());
+        let mut geometry = GeometryErrors::default();
         for s in &samples {
             let labels = s.patch_labels.as_ref().unwrap();
             let l = trainer
                 .model()
                 .semantic_loss(&s.observation, labels, &head)
                 .unwrap();
-            ce += l.total.to_scalar::<f32>().unwrap() as f64 / samples.len() as f64;
+            ce += l.classes.to_scalar::<f32>().unwrap() as f64 / samples.len() as f64;
+            geometry.add(&l.geometry_errors);
             let logits = trainer
                 .model()
                 .semantic_logits(&s.observation, &head)
@@ -208,7 +209,12 @@ fn the_semantic_stage_learns_which_patches_show_the_block() {
         }
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
         assert!(!on.is_empty(), "no cell shows the block");
-        (ce, mean(&on), mean(&off))
+        (
+            ce,
+            mean(&on),
+            mean(&off),
+            geometry.mean_offset_cells().unwrap(),
+        )
     };
     let before = measure(&trainer);
     trainer
@@ -222,11 +228,13 @@ fn the_semantic_stage_learns_which_patches_show_the_block() {
         .unwrap();
     let after = measure(&trainer);
     let said = format!(
-        "cross-entropy {:.3} → {:.3}; P(red block) where shown / elsewhere {:.3}/{:.3} → {:.3}/{:.3}",
-        before.0, after.0, before.1, before.2, after.1, after.2
+        "cross-entropy {:.3} → {:.3}; P(red block) where shown / elsewhere {:.3}/{:.3} → \
+         {:.3}/{:.3}; centre offset error {:.3} → {:.3} cells",
+        before.0, after.0, before.1, before.2, after.1, after.2, before.3, after.3
     );
     eprintln!("{said}");
     assert!((before.1 - before.2).abs() < 1e-6, "{said}");
     assert!(after.0 * 2.0 <= before.0, "{said}");
     assert!(after.1 >= 3.0 * after.2, "{said}");
+    assert!(after.3 <= 0.9 * before.3, "{said}");
 }

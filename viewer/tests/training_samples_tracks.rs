@@ -376,3 +376,67 @@ fn patch_labels_count_the_body_id_images_and_find_the_block() {
     // Without a patch grid there are no labels.
     assert!(sim_samples().iter().all(|s| s.patch_labels.is_none()));
 }
+
+/// The geometry labels of the cells showing the red block point at where its recorded pose
+/// projects and carry the heading of its x axis in the image, four-fold (both projected here
+/// from points of the recorded pose).
+#[test]
+fn geometry_labels_point_at_the_block_and_carry_its_heading() {
+    use geomvla_model::semantic::geometry::{GEOMETRY_FIELDS, MAX_OFFSET_CELLS};
+    let grid = 8;
+    let opts = SampleOptions {
+        patch_grid: Some(grid),
+        ..options(TrackSource::None)
+    };
+    let samples = episode_samples(episode(), &opts).unwrap();
+    let rec = recorded();
+    let red = OBJECT_BODY_BASE;
+    let mut checked = 0;
+    for sample in [&samples[0], &samples[samples.len() / 2]] {
+        let t = sample.origin.frame;
+        let labels = sample.patch_labels.as_ref().unwrap();
+        assert_eq!(labels.geometry.len(), 3);
+        let pose = rec.body_pose(t, red);
+        for (v, view) in sample.observation.views.iter().enumerate() {
+            let classes = labels.views[v].as_ref().unwrap();
+            let geometry = labels.geometry[v].as_ref().unwrap();
+            let Some([u, w, _]) = project(view, &(pose * Point3::origin())) else {
+                continue;
+            };
+            let [u1, w1, _] = project(view, &(pose * Point3::new(0.01, 0.0, 0.0))).unwrap();
+            let phi = (w1 - w).atan2(u1 - u);
+            let (cw, ch) = (
+                view.width as f64 / grid as f64,
+                view.height as f64 / grid as f64,
+            );
+            for cell in 0..grid * grid {
+                let red_share = classes[cell * SEMANTIC_CLASSES + PatchClass::Object(0).index()];
+                if red_share < 0.5 {
+                    continue;
+                }
+                let g = &geometry[cell * GEOMETRY_FIELDS..(cell + 1) * GEOMETRY_FIELDS];
+                assert!((g[5] - red_share).abs() < 1e-6, "offset weight {g:?}");
+                let (row, col) = ((cell / grid) as f64, (cell % grid) as f64);
+                // Pixel centres at integer coordinates: the cell's centre is half a pixel in.
+                let ox = (u + 0.5) / cw - (col + 0.5);
+                let oy = (w + 0.5) / ch - (row + 0.5);
+                let clamp = |o: f64| o.clamp(-MAX_OFFSET_CELLS as f64, MAX_OFFSET_CELLS as f64);
+                assert!(
+                    (g[2] as f64 - clamp(ox)).abs() < 1e-4
+                        && (g[3] as f64 - clamp(oy)).abs() < 1e-4,
+                    "{} frame {t} cell {cell}: offset {g:?} vs ({ox}, {oy})",
+                    view.name
+                );
+                assert!(g[4] > 0.0, "an upright block has a heading");
+                assert!(
+                    (g[0] as f64 - (4.0 * phi).cos()).abs() < 0.05
+                        && (g[1] as f64 - (4.0 * phi).sin()).abs() < 0.05,
+                    "{} frame {t}: heading {g:?} vs {phi} rad",
+                    view.name
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 2, "only {checked} block cells checked");
+}

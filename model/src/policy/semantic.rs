@@ -1,19 +1,28 @@
 //! The semantic loss through Florence-2 ([`crate::semantic`]): the patch tokens of every view
-//! the policy encodes, classified by a [`SemanticHead`] against the views' class fractions.
+//! the policy encodes, classified by a [`SemanticHead`] against the views' class fractions,
+//! and, where the head and the labels have it, their object geometry regressed.
 
 use candle_core::Tensor;
 
 use super::{GeomVla, PolicyError};
 use crate::observation::Observation;
+use crate::semantic::geometry::{GEOMETRY_WEIGHT, GeometryErrors, geometry_loss};
 use crate::semantic::{PatchLabels, SemanticHead, object_hits, semantic_loss};
 
 /// The semantic loss of one sample and how often its head found the task objects.
 #[derive(Clone, Debug)]
 pub struct SemanticLoss {
-    /// [`semantic_loss`] over the labelled views' cells together.
+    /// `classes + GEOMETRY_WEIGHT · geometry`.
     pub total: Tensor,
+    /// [`semantic_loss`] over the labelled views' cells together.
+    pub classes: Tensor,
+    /// [`geometry_loss`] over the views with geometry labels together (`None`: the head has
+    /// no regressor or no view has geometry labels).
+    pub geometry: Option<Tensor>,
     /// [`object_hits`] over the labelled views' cells together: `(hits, object cells)`.
     pub object_hits: (usize, usize),
+    /// The regressor's errors over the views with geometry labels.
+    pub geometry_errors: GeometryErrors,
 }
 
 impl GeomVla {
@@ -24,9 +33,14 @@ impl GeomVla {
         obs: &Observation,
         head: &SemanticHead,
     ) -> Result<Tensor, PolicyError> {
+        Ok(head.logits(&self.patch_tokens(obs)?)?)
+    }
+
+    /// The patch tokens `(V, G², hidden)` of every view of `obs`.
+    fn patch_tokens(&self, obs: &Observation) -> Result<Tensor, PolicyError> {
         self.check(obs)?;
         let views: Vec<usize> = (0..obs.views.len()).collect();
-        Ok(head.logits(&self.encode_vlm(obs, &views)?.patches)?)
+        Ok(self.encode_vlm(obs, &views)?.patches)
     }
 
     /// Florence-2 encodes every view of `obs` with its instruction (as a policy query does);
@@ -59,16 +73,46 @@ impl GeomVla {
                 "no view has patch labels (body-id images)".into(),
             ));
         }
-        let all = self.semantic_logits(obs, head)?;
-        let (mut logits, mut targets) = (Vec::new(), Vec::new());
-        for (v, target) in labelled {
-            logits.push(all.get(v)?);
-            targets.push(target);
-        }
-        let (logits, targets) = (Tensor::cat(&logits, 0)?, Tensor::cat(&targets, 0)?);
+        let tokens = self.patch_tokens(obs)?;
+        let all = head.logits(&tokens)?;
+        let (logits, targets) = gather(&all, labelled)?;
+        let classes = semantic_loss(&logits, &targets)?;
+        let object_hits = object_hits(&logits, &targets)?;
+        let geometry_labels = if labels.geometry.len() == obs.views.len() {
+            labels.geometry_tensors(&self.device)?
+        } else {
+            Vec::new()
+        };
+        let (geometry, geometry_errors) = match head.geometry(&tokens) {
+            Some(predicted) if !geometry_labels.is_empty() => {
+                let (predicted, targets) = gather(&predicted?, geometry_labels)?;
+                (
+                    Some(geometry_loss(&predicted, &targets)?),
+                    GeometryErrors::measure(&predicted, &targets)?,
+                )
+            }
+            _ => (None, GeometryErrors::default()),
+        };
+        let total = match &geometry {
+            Some(g) => (&classes + (g * GEOMETRY_WEIGHT)?)?,
+            None => classes.clone(),
+        };
         Ok(SemanticLoss {
-            total: semantic_loss(&logits, &targets)?,
-            object_hits: object_hits(&logits, &targets)?,
+            total,
+            classes,
+            geometry,
+            object_hits,
+            geometry_errors,
         })
     }
+}
+
+/// The rows of `all` `(V, G², n)` of the listed views, stacked, and their targets stacked.
+fn gather(all: &Tensor, views: Vec<(usize, Tensor)>) -> candle_core::Result<(Tensor, Tensor)> {
+    let (mut rows, mut targets) = (Vec::new(), Vec::new());
+    for (v, target) in views {
+        rows.push(all.get(v)?);
+        targets.push(target);
+    }
+    Ok((Tensor::cat(&rows, 0)?, Tensor::cat(&targets, 0)?))
 }

@@ -28,7 +28,8 @@ pub struct StepReport {
     /// Mean flow-matching term (the whole loss in stage one); in the semantic stage, its
     /// cross-entropy.
     pub flow: f64,
-    /// Mean gripper BCE (stage two; 0 in stage one).
+    /// Mean gripper BCE (stage two; 0 in stage one); in the semantic stage, its geometry loss
+    /// (0 without geometry labels).
     pub bce: f64,
     /// Mean joint-angle flow loss (stage two of GeomVLA-JA; 0 otherwise).
     pub joint: f64,

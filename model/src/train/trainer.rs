@@ -243,8 +243,12 @@ impl Trainer {
                     .model
                     .semantic_loss(&s.observation, labels, head)
                     .map_err(refused)?;
-                let v = l.total.to_scalar::<f32>()? as f64;
-                Ok((l.total, [v, 0.0, 0.0]))
+                let classes = l.classes.to_scalar::<f32>()? as f64;
+                let geometry = match &l.geometry {
+                    Some(g) => g.to_scalar::<f32>()? as f64,
+                    None => 0.0,
+                };
+                Ok((l.total, [classes, geometry, 0.0]))
             }
         }
     }

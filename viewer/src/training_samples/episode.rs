@@ -31,7 +31,7 @@ use crate::runtime::policy_input::camera_views;
 ///   (see `ArmSeries::target`).
 /// - Tracks: per `opts.tracks` ([`sim_tracks`], [`npz_tracks`]).
 /// - Patch labels: with `opts.patch_grid`, from the views' body-id images where the episode
-///   has them ([`super::patch_labels`]).
+///   has them, with object geometry where it has body poses ([`super::patch_labels`]).
 ///
 /// A view without valid depth at a frame is kept as it is (the policy leaves it out of that
 /// step, in training as at inference); a front frame without any gives fully masked tracks.
@@ -56,10 +56,16 @@ pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>,
     if frames.is_empty() {
         return Err(err(format!("camera `{front}` recorded no frames")));
     }
-    let tracks_from = match &opts.tracks {
-        TrackSource::None => Tracks::None,
-        TrackSource::Simulator => Tracks::Simulator(BodyPoseTimeline::read(path)?),
-        TrackSource::SpatialTracker { dir } => Tracks::Tracker(dir),
+    // Simulator tracks need the body poses; patch labels use them where the episode has them.
+    let timeline = match (&opts.tracks, opts.patch_grid) {
+        (TrackSource::Simulator, _) => Some(BodyPoseTimeline::read(path)?),
+        (_, Some(_)) => BodyPoseTimeline::read(path).ok(),
+        _ => None,
+    };
+    let tracks_from = match (&opts.tracks, &timeline) {
+        (TrackSource::Simulator, Some(timeline)) => Tracks::Simulator(timeline),
+        (TrackSource::SpatialTracker { dir }, _) => Tracks::Tracker(dir),
+        _ => Tracks::None,
     };
     let max_gap_ns = (1e9 / meta.control_hz.max(1.0)) as u64;
     let episode = path.display().to_string();
@@ -117,9 +123,9 @@ pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>,
                 None => untracked(),
             }),
         };
-        let patch_labels = opts
-            .patch_grid
-            .and_then(|g| step_patch_labels(step, &opts.views, g));
+        let patch_labels = opts.patch_grid.and_then(|g| {
+            step_patch_labels(step, &observation.views, g, timeline.as_ref(), max_gap_ns)
+        });
         samples.push(Sample {
             origin: SampleOrigin {
                 episode: episode.clone(),
@@ -137,6 +143,6 @@ pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>,
 /// Where the tracks of an episode's samples come from, once opened.
 enum Tracks<'a> {
     None,
-    Simulator(BodyPoseTimeline),
+    Simulator(&'a BodyPoseTimeline),
     Tracker(&'a Path),
 }

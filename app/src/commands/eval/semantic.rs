@@ -1,12 +1,16 @@
 //! `geomvla eval semantic`: what a semantic-stage checkpoint's patch tokens say on held-out
 //! episodes — the classifier's cross-entropy against the body-id images and how many of the
 //! cells showing a task object it names as that object (object recall; always guessing the
-//! commonest class, the table or the background, scores 0).
+//! commonest class, the table or the background, scores 0), and, for a head with the geometry
+//! regressor, its mean errors in the objects' image heading (degrees, modulo a quarter turn)
+//! and in the offset to their centres (cells), weighted by how much of a cell the object
+//! covers.
 
 use anyhow::{Context, Result, bail};
 use candle_core::Device;
 use geomvla_model::checkpoint::{self, WEIGHTS_FILE};
 use geomvla_model::semantic::SemanticHead;
+use geomvla_model::semantic::geometry::GeometryErrors;
 use serde_json::{Value, json};
 
 use crate::commands::eval::{EvalDataArgs, held_out_samples};
@@ -19,21 +23,20 @@ pub fn eval_semantic(a: &EvalDataArgs) -> Result<Value> {
     let device = Device::Cpu;
     let ckpt = checkpoint::load(dir, &device)?;
     let w = dir.join(WEIGHTS_FILE);
-    let mut tensors = candle_core::safetensors::load(&w, &device)
+    let tensors = candle_core::safetensors::load(&w, &device)
         .with_context(|| format!("{}: cannot read the weights", w.display()))?;
-    let (Some(weight), Some(bias)) = (
-        tensors.remove("semantic.weight"),
-        tensors.remove("semantic.bias"),
-    ) else {
-        bail!(
-            "{}: no semantic classifier (`semantic.*`): not a checkpoint of the semantic stage",
-            w.display()
-        );
-    };
-    let head = SemanticHead::from_tensors(weight, bias, ckpt.config.florence2.hidden_size())
-        .with_context(|| format!("{}: the semantic classifier", w.display()))?;
+    let head = SemanticHead::from_checkpoint(&tensors, ckpt.config.florence2.hidden_size())
+        .with_context(|| format!("{}: the semantic classifier", w.display()))?
+        .with_context(|| {
+            format!(
+                "{}: no semantic classifier (`semantic.*`): not a checkpoint of the semantic \
+                 stage",
+                w.display()
+            )
+        })?;
     let samples = held_out_samples(&ckpt.config, a)?;
     let (mut loss, mut hits, mut cells, mut n) = (0.0, 0usize, 0usize, 0usize);
+    let mut geometry = GeometryErrors::default();
     for (k, s) in samples.iter().enumerate() {
         let at = || format!("{} frame {}", s.origin.episode, s.origin.frame);
         let labels = s
@@ -44,7 +47,8 @@ pub fn eval_semantic(a: &EvalDataArgs) -> Result<Value> {
             .model
             .semantic_loss(&s.observation, labels, &head)
             .with_context(at)?;
-        loss += l.total.to_scalar::<f32>()? as f64;
+        loss += l.classes.to_scalar::<f32>()? as f64;
+        geometry.add(&l.geometry_errors);
         hits += l.object_hits.0;
         cells += l.object_hits.1;
         n += 1;
@@ -57,5 +61,7 @@ pub fn eval_semantic(a: &EvalDataArgs) -> Result<Value> {
         "cross_entropy": loss / n.max(1) as f64,
         "object_cells": cells,
         "object_recall": (cells > 0).then(|| hits as f64 / cells as f64),
+        "heading_error_deg": geometry.mean_heading_deg(),
+        "centre_offset_error_cells": geometry.mean_offset_cells(),
     }))
 }

@@ -173,10 +173,11 @@ pub(super) fn finish(
     Ok(text)
 }
 
-/// The loss terms a progress line shows: the semantic stage has one, its cross-entropy.
+/// The loss terms a progress line shows: the semantic stage's cross-entropy and geometry
+/// loss, or the flow loss and gripper BCE.
 fn loss_terms(stage: Stage, r: &StepReport) -> String {
     match stage {
-        Stage::Semantic => " (cross-entropy)".into(),
+        Stage::Semantic => format!(" (cross-entropy {:.4}, geometry {:.4})", r.flow, r.bce),
         _ => format!(" (flow {:.4}, bce {:.4})", r.flow, r.bce),
     }
 }
