@@ -309,6 +309,15 @@ fn episode_pseudo_labels_are_mapped_with_the_front_camera() {
     assert!(e.contains("frame_000025_result.npz"), "{e}");
 }
 
+/// The test episode's samples with patch labels over a `grid × grid` grid, without tracks.
+fn labelled_samples(grid: usize) -> Vec<geomvla_model::train::Sample> {
+    let opts = SampleOptions {
+        patch_grid: Some(grid),
+        ..options(TrackSource::None)
+    };
+    episode_samples(episode(), &opts).unwrap()
+}
+
 /// Patch labels count each cell of every view's body-id image (object pixels summed over the
 /// cells equal those in the image), and the red block's recorded pose projects into a front
 /// cell that the labels say shows it.
@@ -316,11 +325,7 @@ fn episode_pseudo_labels_are_mapped_with_the_front_camera() {
 fn patch_labels_count_the_body_id_images_and_find_the_block() {
     let grid = 8;
     let k = SEMANTIC_CLASSES;
-    let opts = SampleOptions {
-        patch_grid: Some(grid),
-        ..options(TrackSource::None)
-    };
-    let samples = episode_samples(episode(), &opts).unwrap();
+    let samples = labelled_samples(grid);
     let rec = recorded();
     let red = OBJECT_BODY_BASE;
     for sample in [&samples[0], &samples[samples.len() / 2]] {
@@ -384,11 +389,7 @@ fn patch_labels_count_the_body_id_images_and_find_the_block() {
 fn geometry_labels_point_at_the_block_and_carry_its_heading() {
     use geomvla_model::semantic::geometry::{GEOMETRY_FIELDS, MAX_OFFSET_CELLS};
     let grid = 8;
-    let opts = SampleOptions {
-        patch_grid: Some(grid),
-        ..options(TrackSource::None)
-    };
-    let samples = episode_samples(episode(), &opts).unwrap();
+    let samples = labelled_samples(grid);
     let rec = recorded();
     let red = OBJECT_BODY_BASE;
     let mut checked = 0;

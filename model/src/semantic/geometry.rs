@@ -301,24 +301,17 @@ mod tests {
     fn the_loss_and_errors_vanish_at_the_labels_and_grow_with_the_error() -> Result<()> {
         let dev = Device::Cpu;
         let phi = 0.2f32;
-        let labels = Tensor::from_slice(
-            &[
-                (4.0 * phi).cos(),
-                (4.0 * phi).sin(),
-                0.5,
-                -0.25,
-                1.0,
-                1.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ],
-            (2, GEOMETRY_FIELDS),
-            &dev,
-        )?;
+        // One cell showing an object, one showing none.
+        let mut l = vec![0f32; 2 * GEOMETRY_FIELDS];
+        l[..GEOMETRY_FIELDS].copy_from_slice(&[
+            (4.0 * phi).cos(),
+            (4.0 * phi).sin(),
+            0.5,
+            -0.25,
+            1.0,
+            1.0,
+        ]);
+        let labels = Tensor::from_vec(l, (2, GEOMETRY_FIELDS), &dev)?;
         let exact = labels.narrow(1, 0, GEOMETRY_TARGETS)?;
         assert!(geometry_loss(&exact, &labels)?.to_scalar::<f32>()? < 1e-12);
         let e = GeometryErrors::measure(&exact, &labels)?;
