@@ -44,7 +44,8 @@ pub enum EvalCommand {
     /// demonstrations differ.
     Views(EvalDataArgs),
     /// What a semantic-stage checkpoint's patch tokens name on held-out simulated episodes:
-    /// its classifier's cross-entropy and object recall against the body-id images.
+    /// its classifier's cross-entropy and object recall against the body-id images, and its
+    /// geometry regressor's heading and centre-offset errors.
     Semantic(EvalDataArgs),
 }
 

@@ -14,7 +14,8 @@ pub enum StageArg {
     /// Stage two: the whole policy with the action loss.
     Policy,
     /// Before stage one (not in the paper): Florence-2 learns what each patch shows from the
-    /// simulator's body-id images, a stand-in for pretrained weights.
+    /// simulator's body-id images (and, with body poses, each object's image heading and
+    /// centre), a stand-in for pretrained weights.
     Semantic,
 }
 
