@@ -187,7 +187,7 @@ fn the_semantic_stage_learns_which_patches_show_the_block() {
                 .semantic_loss(&s.observation, labels, &head)
                 .unwrap();
             ce += l.classes.to_scalar::<f32>().unwrap() as f64 / samples.len() as f64;
-            geometry.add(&l.geometry_errors);
+            l.geometry_errors.iter().for_each(|e| geometry.add(e));
             let logits = trainer
                 .model()
                 .semantic_logits(&s.observation, &head)

@@ -21,8 +21,9 @@ pub struct SemanticLoss {
     pub geometry: Option<Tensor>,
     /// [`object_hits`] over the labelled views' cells together: `(hits, object cells)`.
     pub object_hits: (usize, usize),
-    /// The regressor's errors over the views with geometry labels.
-    pub geometry_errors: GeometryErrors,
+    /// The regressor's errors per observation view (zero sums for a view without geometry
+    /// labels, or without a regressor).
+    pub geometry_errors: Vec<GeometryErrors>,
 }
 
 impl GeomVla {
@@ -83,15 +84,17 @@ impl GeomVla {
         } else {
             Vec::new()
         };
-        let (geometry, geometry_errors) = match head.geometry(&tokens) {
+        let mut geometry_errors = vec![GeometryErrors::default(); obs.views.len()];
+        let geometry = match head.geometry(&tokens) {
             Some(predicted) if !geometry_labels.is_empty() => {
-                let (predicted, targets) = gather(&predicted?, geometry_labels)?;
-                (
-                    Some(geometry_loss(&predicted, &targets)?),
-                    GeometryErrors::measure(&predicted, &targets)?,
-                )
+                let predicted = predicted?;
+                for (v, t) in &geometry_labels {
+                    geometry_errors[*v] = GeometryErrors::measure(&predicted.get(*v)?, t)?;
+                }
+                let (predicted, targets) = gather(&predicted, geometry_labels)?;
+                Some(geometry_loss(&predicted, &targets)?)
             }
-            _ => (None, GeometryErrors::default()),
+            _ => None,
         };
         let total = match &geometry {
             Some(g) => (&classes + (g * GEOMETRY_WEIGHT)?)?,
