@@ -214,9 +214,11 @@ fn worker_threads_give_the_same_weights_as_one() {
             assert_same(&one, &run(workers));
         }
         // The steps did move the weights (the comparison is not between two initialisations).
-        assert!(one.iter().any(|(k, t)| {
-            t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
-                != init[k].flatten_all().unwrap().to_vec1::<f32>().unwrap()
+        // A head the stage adds (the semantic classifier and regressor) starts at zero.
+        let values = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert!(one.iter().any(|(k, t)| match init.get(k) {
+            Some(i) => values(t) != values(i),
+            None => values(t).iter().any(|&v| v != 0.0),
         }));
     }
 }
