@@ -6,7 +6,7 @@ use candle_core::Tensor;
 
 use super::{GeomVla, PolicyError};
 use crate::observation::Observation;
-use crate::semantic::geometry::{GEOMETRY_WEIGHT, GeometryErrors, geometry_loss};
+use crate::semantic::geometry::{GEOMETRY_WEIGHT, GeometryErrors, views_geometry_loss};
 use crate::semantic::{PatchLabels, SemanticHead, object_hits, semantic_loss};
 
 /// The semantic loss of one sample and how often its head found the task objects.
@@ -16,8 +16,8 @@ pub struct SemanticLoss {
     pub total: Tensor,
     /// [`semantic_loss`] over the labelled views' cells together.
     pub classes: Tensor,
-    /// [`geometry_loss`] over the views with geometry labels together (`None`: the head has
-    /// no regressor or no view has geometry labels).
+    /// [`views_geometry_loss`] over the views with geometry labels (`None`: the head has no
+    /// regressor or no view has geometry labels).
     pub geometry: Option<Tensor>,
     /// [`object_hits`] over the labelled views' cells together: `(hits, object cells)`.
     pub object_hits: (usize, usize),
@@ -88,11 +88,13 @@ impl GeomVla {
         let geometry = match head.geometry(&tokens) {
             Some(predicted) if !geometry_labels.is_empty() => {
                 let predicted = predicted?;
-                for (v, t) in &geometry_labels {
-                    geometry_errors[*v] = GeometryErrors::measure(&predicted.get(*v)?, t)?;
+                let mut views = Vec::with_capacity(geometry_labels.len());
+                for (v, t) in geometry_labels {
+                    let p = predicted.get(v)?;
+                    geometry_errors[v] = GeometryErrors::measure(&p, &t)?;
+                    views.push((p, t));
                 }
-                let (predicted, targets) = gather(&predicted, geometry_labels)?;
-                Some(geometry_loss(&predicted, &targets)?)
+                Some(views_geometry_loss(&views, &self.device)?)
             }
             _ => None,
         };

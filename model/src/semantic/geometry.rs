@@ -15,7 +15,7 @@
 //!
 //! Each cell's weight is the fraction of its pixels showing that object.
 
-use candle_core::{D, Result, Tensor};
+use candle_core::{D, DType, Device, Result, Tensor};
 use nalgebra::{Isometry3, Vector3};
 
 use crate::observation::CameraView;
@@ -138,6 +138,25 @@ pub fn geometry_loss(predicted: &Tensor, labels: &Tensor) -> Result<Tensor> {
     (heading + offset)?.sum_all()? / total.max(1e-6)
 }
 
+/// The mean of [`geometry_loss`] over the views `(predicted, labels)` in which a task object
+/// is seen (0 when none is): every view counts alike, however many cells its objects fill.
+/// Pooling the cells instead lets the wrist view, where a block near the fingers fills a
+/// dozen cells, outweigh the front view, where it fills one or two.
+pub fn views_geometry_loss(views: &[(Tensor, Tensor)], device: &Device) -> Result<Tensor> {
+    let mut losses = Vec::with_capacity(views.len());
+    for (predicted, labels) in views {
+        let (_, w_heading, w_offset) = split(labels)?;
+        let weight = (w_heading.sum_all()? + w_offset.sum_all()?)?.to_scalar::<f32>()?;
+        if weight > 0.0 {
+            losses.push(geometry_loss(predicted, labels)?);
+        }
+    }
+    match losses.len() {
+        0 => Tensor::zeros((), DType::F32, device),
+        n => Tensor::stack(&losses, 0)?.sum_all()? / n as f64,
+    }
+}
+
 /// Weighted sums of the geometry head's errors over some cells, to be averaged.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct GeometryErrors {
@@ -205,7 +224,6 @@ fn split(labels: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
     use nalgebra::{Translation3, UnitQuaternion};
     use std::f64::consts::FRAC_PI_2;
 
@@ -331,6 +349,36 @@ mod tests {
         let chord = 2.0 * (1.0 - 40f32.to_radians().cos());
         let l = geometry_loss(&wrong, &labels)?.to_scalar::<f32>()?;
         assert!((l - (chord + 0.25) / 2.0).abs() < 1e-5, "{l}");
+        Ok(())
+    }
+
+    #[test]
+    fn every_view_that_shows_an_object_counts_alike() -> Result<()> {
+        let dev = Device::Cpu;
+        // A view with one object cell 1 cell off, one with four cells exact, one with none.
+        let view = |cells: usize, off: f32| -> Result<(Tensor, Tensor)> {
+            let mut l = vec![0f32; 4 * GEOMETRY_FIELDS];
+            let mut p = vec![0f32; 4 * GEOMETRY_TARGETS];
+            for c in 0..cells {
+                l[c * GEOMETRY_FIELDS..][..GEOMETRY_FIELDS]
+                    .copy_from_slice(&[1.0, 0.0, 0.0, 0.0, 1.0, 1.0]);
+                p[c * GEOMETRY_TARGETS..][..GEOMETRY_TARGETS]
+                    .copy_from_slice(&[1.0, 0.0, off, 0.0]);
+            }
+            Ok((
+                Tensor::from_vec(p, (4, GEOMETRY_TARGETS), &dev)?,
+                Tensor::from_vec(l, (4, GEOMETRY_FIELDS), &dev)?,
+            ))
+        };
+        let (small, big, empty) = (view(1, 1.0)?, view(4, 0.0)?, view(0, 5.0)?);
+        // The small view's loss is 1 / 2 (offset error 1, weights 1 + 1); pooled with the big
+        // view's four exact cells it would be 1 / 10.
+        let l = views_geometry_loss(&[small.clone(), big, empty.clone()], &dev)?;
+        assert!((l.to_scalar::<f32>()? - 0.25).abs() < 1e-6);
+        let l = views_geometry_loss(&[small], &dev)?;
+        assert!((l.to_scalar::<f32>()? - 0.5).abs() < 1e-6);
+        let l = views_geometry_loss(&[empty], &dev)?;
+        assert_eq!(l.to_scalar::<f32>()?, 0.0);
         Ok(())
     }
 }
