@@ -8,7 +8,9 @@
 //!
 //! A frame here is the UI pass plus kittest's render, which reads the 1600×1000 image back
 //! from the GPU; a window presents it instead, so the figures are an upper bound on a window's
-//! frame time.
+//! frame time. egui's renderer is set up as eframe sets it up for a window (the snapshot tests'
+//! shader-side texture filtering would not be what a user's frame costs). Two floors follow:
+//! a frame with nothing filled, and one panel filling the window, which every screen pays.
 
 // A failed unwrap is this benchmark failing, with its message.
 #![allow(clippy::unwrap_used)]
@@ -22,27 +24,63 @@ use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use geomvla_app::frames::Loaders;
 use geomvla_app::gui::debug::DebugScreen;
-use gui_common::{harness, small_station, step_until};
+use geomvla_viewer::render3d::egui_view;
+use gui_common::{small_station, step_until, window_harness};
 
 const SIZE: [f32; 2] = [1600.0, 1000.0];
 const FRAMES: usize = 30;
 
-/// Median and mean of `FRAMES` frames, each prepared by `before` and then stepped and rendered.
-fn time_frames(
-    h: &mut Harness<'_, DebugScreen>,
-    mut before: impl FnMut(&mut Harness<'_, DebugScreen>, usize),
-) -> (f64, f64) {
-    let mut ms = Vec::with_capacity(FRAMES);
+/// Frame times of `FRAMES` frames, each prepared by `before` and then stepped and rendered.
+struct FrameTimes {
+    /// Median and mean of the whole frame (ms).
+    median: f64,
+    mean: f64,
+    /// Medians of its two parts: egui's pass (input, layout, the app's code)
+    /// and kittest's render (tessellation, upload, rasterisation, read-back).
+    ui_pass: f64,
+    render: f64,
+}
+
+impl FrameTimes {
+    fn print(&self, what: &str) {
+        println!(
+            "  {what}: median {:.1} ms ({:.0} fps), mean {:.1} ms; UI pass {:.1} ms, render {:.1} ms",
+            self.median,
+            1e3 / self.median,
+            self.mean,
+            self.ui_pass,
+            self.render
+        );
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time_frames<S>(
+    h: &mut Harness<'_, S>,
+    mut before: impl FnMut(&mut Harness<'_, S>, usize),
+) -> FrameTimes {
+    let (mut ms, mut pass, mut render) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..FRAMES {
         before(h, i);
         let t = Instant::now();
         h.step();
+        let stepped = Instant::now();
         h.render().unwrap();
-        ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let done = Instant::now();
+        ms.push((done - t).as_secs_f64() * 1e3);
+        pass.push((stepped - t).as_secs_f64() * 1e3);
+        render.push((done - stepped).as_secs_f64() * 1e3);
     }
-    let mean = ms.iter().sum::<f64>() / ms.len() as f64;
-    ms.sort_by(f64::total_cmp);
-    (ms[ms.len() / 2], mean)
+    FrameTimes {
+        mean: ms.iter().sum::<f64>() / ms.len() as f64,
+        median: median(&mut ms),
+        ui_pass: median(&mut pass),
+        render: median(&mut render),
+    }
 }
 
 /// Scrubs `STEPS` steps of a 4 s episode recorded on the built-in station: the time from each
@@ -60,7 +98,7 @@ fn scrub() {
     let episode = dir.path().join("s").join(&report.episodes[0].file);
     let station = geomvla_recorder::station::StationConfig::builtin_sim().unwrap();
     let loaders = geomvla_app::gui::loaders(&station, geomvla_viewer::rerun_log::SinkSpec::Memory);
-    let mut h = harness(SIZE, DebugScreen::new(station, loaders), |ui, s| s.ui(ui));
+    let (mut h, _) = window_harness(SIZE, DebugScreen::new(station, loaders), |ui, s| s.ui(ui));
     h.step();
     h.state_mut().episode_path = episode.display().to_string();
     h.get_by_label("Open episode").click();
@@ -93,11 +131,6 @@ fn scrub() {
         scene.push(s);
     }
     let total = start.elapsed().as_secs_f64();
-    ms.sort_by(f64::total_cmp);
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     println!(
         "    of which: frame read {:.1} ms, 3D scene build {:.1} ms (medians)",
         median(&mut read),
@@ -107,15 +140,35 @@ fn scrub() {
         "  scrubbing a recorded episode (3 cameras 640×480, {points} cloud points): {:.1} steps/s, \
          median {:.1} ms from seek to shown, {:.1} UI frames per step",
         STEPS as f64 / total,
-        ms[ms.len() / 2],
+        median(&mut ms),
         ui_frames as f64 / STEPS as f64
     );
+}
+
+/// The floors under every screen at this size: a frame with one label and nothing filled
+/// (kittest clears the target), then the same with one panel filling the window, as every
+/// screen of the app has (egui shades each of its pixels).
+fn floors() {
+    for (what, panel) in [
+        ("one label, nothing filled", false),
+        ("one panel filling the window", true),
+    ] {
+        let (mut h, _) = window_harness(SIZE, (), move |ui, _| {
+            if panel {
+                egui::CentralPanel::default().show(ui, |ui| ui.label("a label"));
+            } else {
+                ui.label("a label");
+            }
+        });
+        h.run_steps(3);
+        time_frames(&mut h, |_, _| ()).print(&format!("floor, {what}"));
+    }
 }
 
 fn main() {
     let mut screen = DebugScreen::new(small_station(), Loaders::default());
     screen.sim_seed = 1;
-    let mut h = harness(SIZE, screen, |ui, s| s.ui(ui));
+    let (mut h, rs) = window_harness(SIZE, screen, |ui, s| s.ui(ui));
     h.step();
     h.get_by_label("Run").click();
     step_until(&mut h, Duration::from_secs(120), "the first frame", |s| {
@@ -127,20 +180,19 @@ fn main() {
         "Debug screen {}×{}, scripted stack_blocks (seed 1), {points} cloud points, {FRAMES} frames each",
         SIZE[0], SIZE[1]
     );
-    let (median, mean) = time_frames(&mut h, |_, _| ());
+    let draws = egui_view::draws(&rs);
+    time_frames(&mut h, |_, _| ()).print("idle");
     println!(
-        "  idle:     median {median:.1} ms ({:.0} fps), mean {mean:.1} ms",
-        1e3 / median
+        "    3D scene draws in those {FRAMES} frames: {}",
+        egui_view::draws(&rs) - draws
     );
     let centre = egui::pos2(SIZE[0] / 2.0, SIZE[1] / 2.0 - 100.0);
     h.drag_at(centre);
-    let (median, mean) = time_frames(&mut h, |h, i| {
+    let orbiting = time_frames(&mut h, |h, i| {
         h.hover_at(centre + egui::vec2(4.0 * (i + 1) as f32, 0.0));
     });
     h.drop_at(centre + egui::vec2(4.0 * (FRAMES + 1) as f32, 0.0));
-    println!(
-        "  orbiting: median {median:.1} ms ({:.0} fps), mean {mean:.1} ms",
-        1e3 / median
-    );
+    orbiting.print("orbiting");
+    floors();
     scrub();
 }

@@ -53,10 +53,28 @@ pub fn harness_and_render_state<'a, S>(
     state: S,
     app: impl FnMut(&mut egui::Ui, &mut S) + 'a,
 ) -> (Harness<'a, S>, egui_wgpu::RenderState) {
-    let rs = egui_kittest::wgpu::create_render_state(
-        egui_kittest::wgpu::default_wgpu_setup(),
-        egui_wgpu::RendererOptions::PREDICTABLE,
-    );
+    harness_rendered_with(size, state, app, egui_wgpu::RendererOptions::PREDICTABLE)
+}
+
+/// [`harness_and_render_state`] with egui's renderer set up as eframe sets it up for a window
+/// (the hardware's texture filtering and dithering), not for snapshots (filtering done in the
+/// shader, so images match across GPUs): what a frame-rate benchmark must measure.
+pub fn window_harness<'a, S>(
+    size: [f32; 2],
+    state: S,
+    app: impl FnMut(&mut egui::Ui, &mut S) + 'a,
+) -> (Harness<'a, S>, egui_wgpu::RenderState) {
+    harness_rendered_with(size, state, app, egui_wgpu::RendererOptions::default())
+}
+
+fn harness_rendered_with<'a, S>(
+    size: [f32; 2],
+    state: S,
+    app: impl FnMut(&mut egui::Ui, &mut S) + 'a,
+    options: egui_wgpu::RendererOptions,
+) -> (Harness<'a, S>, egui_wgpu::RenderState) {
+    let rs =
+        egui_kittest::wgpu::create_render_state(egui_kittest::wgpu::default_wgpu_setup(), options);
     geomvla_viewer::render3d::egui_view::install(&rs, 1);
     let h = Harness::builder()
         .with_size(size)
