@@ -1,5 +1,6 @@
 //! `geomvla gui`: the eframe app (wgpu backend) with the Collect and Debug screens.
 
+pub mod background;
 pub mod collect;
 pub mod debug;
 pub mod file_picker;
@@ -77,6 +78,11 @@ impl eframe::App for Gui {
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
         Gui::ui(self, ui);
     }
+
+    /// The panels are unfilled in a window ([`background`]): the clear colour is their colour.
+    fn clear_color(&self, visuals: &egui::Visuals) -> [f32; 4] {
+        background::clear_color(visuals)
+    }
 }
 
 /// Opens the GUI on `station` in a window (wgpu backend), with the app's [`loaders`], and runs
@@ -101,6 +107,7 @@ pub fn run(station: StationConfig, sink: SinkSpec) -> anyhow::Result<()> {
                 .as_ref()
                 .ok_or("eframe started without the wgpu renderer")?;
             geomvla_viewer::render3d::egui_view::install(rs, msaa);
+            background::unfill_panels(&cc.egui_ctx);
             let mut gui = Gui::new(station, loaders);
             if let Some(file) = recent::default_file() {
                 gui.debug.keep_recent(&file);
