@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use geomvla_app::frames::Loaders;
+use geomvla_app::gui::background;
 use geomvla_app::gui::debug::DebugScreen;
 use geomvla_viewer::render3d::egui_view;
 use gui_common::{small_station, step_until, window_harness};
@@ -99,6 +100,7 @@ fn scrub() {
     let station = geomvla_recorder::station::StationConfig::builtin_sim().unwrap();
     let loaders = geomvla_app::gui::loaders(&station, geomvla_viewer::rerun_log::SinkSpec::Memory);
     let (mut h, _) = window_harness(SIZE, DebugScreen::new(station, loaders), |ui, s| s.ui(ui));
+    background::unfill_panels(&h.ctx);
     h.step();
     h.state_mut().episode_path = episode.display().to_string();
     h.get_by_label("Open episode").click();
@@ -147,11 +149,13 @@ fn scrub() {
 
 /// The floors under every screen at this size: a frame with one label and nothing filled
 /// (kittest clears the target), then the same with one panel filling the window, as every
-/// screen of the app has (egui shades each of its pixels).
+/// screen has (egui shades each of its pixels), then that panel unfilled, as the app's window
+/// leaves it (its background is the clear colour).
 fn floors() {
-    for (what, panel) in [
-        ("one label, nothing filled", false),
-        ("one panel filling the window", true),
+    for (what, panel, unfilled) in [
+        ("one label, nothing filled", false, false),
+        ("one panel filling the window", true, false),
+        ("one panel, unfilled as in a window", true, true),
     ] {
         let (mut h, _) = window_harness(SIZE, (), move |ui, _| {
             if panel {
@@ -160,6 +164,9 @@ fn floors() {
                 ui.label("a label");
             }
         });
+        if unfilled {
+            background::unfill_panels(&h.ctx);
+        }
         h.run_steps(3);
         time_frames(&mut h, |_, _| ()).print(&format!("floor, {what}"));
     }
@@ -180,6 +187,10 @@ fn main() {
         "Debug screen {}×{}, scripted stack_blocks (seed 1), {points} cloud points, {FRAMES} frames each",
         SIZE[0], SIZE[1]
     );
+    time_frames(&mut h, |_, _| ()).print("idle, panels filled (egui's default)");
+    // From here on as the app's window draws: panels unfilled, the background cleared.
+    background::unfill_panels(&h.ctx);
+    h.run_steps(2);
     let draws = egui_view::draws(&rs);
     time_frames(&mut h, |_, _| ()).print("idle");
     println!(

@@ -13,8 +13,10 @@ use geomvla_app::gui::debug::DebugScreen;
 use geomvla_model::checkpoint;
 use geomvla_model::config::GeomVlaConfig;
 use geomvla_recorder::sim::Task;
-use geomvla_viewer::render3d::egui_view::{draws, view3d};
+use geomvla_viewer::render3d::egui_view::{draws, preview_draws, view3d};
 use geomvla_viewer::render3d::fixture::synthetic_prediction;
+use geomvla_viewer::render3d::renderer::POINT_BUDGET;
+use geomvla_viewer::render3d::scene::{PointBatch, Vertex};
 use geomvla_viewer::render3d::sim_frame::scripted_frame;
 use geomvla_viewer::render3d::{Layers, OrbitCamera, Scene3d};
 use gui_common::*;
@@ -100,7 +102,8 @@ fn view3d_draws_a_seeded_frame_with_prediction() {
 }
 
 /// The scene cache: frames with nothing changed blit the last image without drawing the
-/// scene; a camera move draws it once more, a new scene version once more.
+/// scene; a camera move draws it once more (after a preview over a big cloud), a new scene
+/// version once more.
 #[test]
 fn view3d_draws_only_when_the_scene_or_the_camera_changes() {
     let station = small_station();
@@ -129,13 +132,72 @@ fn view3d_draws_only_when_the_scene_or_the_camera_changes() {
     assert_eq!(first, 1);
     assert_eq!(render(&mut h, 5), first, "idle frames drew the scene again");
     h.state_mut().0.orbit(40.0, 0.0);
-    assert_eq!(render(&mut h, 3), first + 1, "a camera move draws once");
+    let moved = render(&mut h, 3);
+    // Over a cloud above the point budget the move draws a preview first (tested below).
+    let previews = preview_draws(&rs);
+    assert!(previews <= 1);
+    assert_eq!(moved, first + 1 + previews, "a camera move draws once");
     h.state_mut().1 += 1;
     assert_eq!(
         render(&mut h, 3),
-        first + 2,
+        moved + 1,
         "a new scene version draws once"
     );
+}
+
+/// The point budget: over a cloud larger than [`POINT_BUDGET`], a frame whose camera moved
+/// draws a preview with fewer points, the next frame at rest draws every point, and that image
+/// is exactly what a view opened at that camera shows.
+#[test]
+fn a_moving_camera_draws_a_preview_of_a_big_cloud_and_every_point_at_rest() {
+    let station = small_station();
+    let frame = scripted_frame(&station, Task::StackBlocks, 2, 60, 1).unwrap();
+    let mut scene = Scene3d::from_frame(&frame, &Layers::default());
+    // A 300 × 300 grid of points over the table (90 000, more than the budget).
+    let grid: Vec<Vertex> = (0..300 * 300)
+        .map(|i| Vertex {
+            position: [
+                0.1 + 0.5 * (i % 300) as f32 / 300.0,
+                -0.25 + 0.5 * (i / 300) as f32 / 300.0,
+                0.01,
+            ],
+            color: [255, (i % 256) as u8, 40, 255],
+        })
+        .collect();
+    assert!(grid.len() > POINT_BUDGET);
+    scene.points.push(PointBatch {
+        size_px: 2.0,
+        points: grid,
+    });
+    let scene = Arc::new(scene);
+    let view = |camera: OrbitCamera| {
+        let scene = scene.clone();
+        harness_and_render_state([320.0, 240.0], camera, move |ui, cam| {
+            egui::CentralPanel::default()
+                .frame(egui::Frame::NONE)
+                .show(ui, |ui| {
+                    let size = ui.available_size();
+                    view3d(ui, size, scene.clone(), 1, cam);
+                });
+        })
+    };
+    let (mut h, rs) = view(OrbitCamera::station_default());
+    let frame = |h: &mut egui_kittest::Harness<'_, OrbitCamera>| {
+        h.step();
+        let image = h.render().unwrap();
+        (draws(&rs), preview_draws(&rs), image)
+    };
+    assert_eq!(frame(&mut h).0, 1);
+    h.state_mut().orbit(40.0, 0.0);
+    let (d, p, moving) = frame(&mut h);
+    assert_eq!((d, p), (2, 1), "a camera move draws the preview");
+    let (d, p, rest) = frame(&mut h);
+    assert_eq!((d, p), (3, 1), "the camera at rest draws every point");
+    assert_eq!(frame(&mut h).0, 3, "and then nothing more");
+    assert_ne!(moving, rest, "the preview leaves points out");
+    let (mut fresh, _) = view(*h.state());
+    fresh.step();
+    assert_eq!(fresh.render().unwrap(), rest);
 }
 
 /// The Debug screen (1280×800, the app's loaders) with the checkpoint at `ckpt` loaded,

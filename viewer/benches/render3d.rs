@@ -9,6 +9,7 @@
 use geomvla_recorder::sim::Task;
 use geomvla_recorder::station::StationConfig;
 use geomvla_viewer::render3d::fixture::{resample_cloud, synthetic_prediction};
+use geomvla_viewer::render3d::renderer::POINT_BUDGET;
 use geomvla_viewer::render3d::sim_frame::scripted_frame;
 use geomvla_viewer::render3d::snapshot::SNAPSHOT_SIZE;
 use geomvla_viewer::render3d::{Gpu, Layers, OffscreenRenderer, OrbitCamera, Scene3d, Snapshotter};
@@ -82,6 +83,13 @@ fn main() {
     });
     println!(
         "Debug screen frame while orbiting (scene stays uploaded, draw only, no readback): median {redraw:.1} ms, worst {redraw_max:.1} ms"
+    );
+    let (preview, preview_max) = time(ITERATIONS, || {
+        orbit.orbit(3.0, 0.0);
+        r.redraw_preview(&orbit.camera()).expect("redraw");
+    });
+    println!(
+        "  the same with the point budget (at most {POINT_BUDGET} points, what the GUI draws while the camera moves): median {preview:.1} ms, worst {preview_max:.1} ms"
     );
     for (what, layers) in [
         (

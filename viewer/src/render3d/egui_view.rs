@@ -20,8 +20,11 @@ pub struct View3dResources {
     uploaded_scene: Option<u64>,
     /// What the target holds now: a frame asking for the same is blitted without drawing.
     drawn: Option<DrawKey>,
-    /// Scene draws so far (the [`draws`] counter).
+    /// Whether that image has only the point budget's points (drawn while the camera moved).
+    drawn_preview: bool,
+    /// Scene draws so far (the [`draws`] counter), and how many of them were previews.
     draws: u64,
+    preview_draws: u64,
 }
 
 /// Everything a drawn image depends on: the scene version, the camera and the size.
@@ -41,6 +44,19 @@ pub fn draws(render_state: &egui_wgpu::RenderState) -> u64 {
         .callback_resources
         .get::<View3dResources>()
         .map_or(0, |r| r.draws)
+}
+
+/// How many of the [`draws`] drew only the point budget's points
+/// ([`super::renderer::POINT_BUDGET`]): a frame whose camera moved since the last draw, over a
+/// scene with more points than the budget. The first frame with the camera at rest again
+/// draws every point.
+pub fn preview_draws(render_state: &egui_wgpu::RenderState) -> u64 {
+    render_state
+        .renderer
+        .read()
+        .callback_resources
+        .get::<View3dResources>()
+        .map_or(0, |r| r.preview_draws)
 }
 
 /// A new scene version, unique in the process, so two panels' scenes never share one.
@@ -127,7 +143,9 @@ pub fn install(render_state: &egui_wgpu::RenderState, msaa_samples: u32) {
             blit_group,
             uploaded_scene: None,
             drawn: None,
+            drawn_preview: false,
             draws: 0,
+            preview_draws: 0,
         });
 }
 
@@ -154,7 +172,8 @@ fn blit_group(
 }
 
 /// One frame of the 3D view: the scene (uploaded again only when `scene_id` changes) and the
-/// camera, at the widget's size in physical pixels; drawn only when one of them changed.
+/// camera, at the widget's size in physical pixels; drawn only when one of them changed, with
+/// the point budget when only the camera did.
 struct View3dCallback {
     scene: Arc<Scene3d>,
     scene_id: u64,
@@ -179,9 +198,12 @@ impl egui_wgpu::CallbackTrait for View3dCallback {
             camera: self.camera,
             size: self.size,
         };
-        if r.drawn == Some(key) {
+        if r.drawn == Some(key) && !r.drawn_preview {
             return Vec::new();
         }
+        let camera_moved = r.drawn.is_some_and(|d| {
+            d.scene_id == key.scene_id && d.size == key.size && d.camera != key.camera
+        });
         let [w, h] = self.size;
         if (r.target.width, r.target.height) != (w.max(1), h.max(1)) {
             r.target = RenderTarget::new(device, w, h);
@@ -192,8 +214,15 @@ impl egui_wgpu::CallbackTrait for View3dCallback {
             r.renderer.upload(device, queue, &self.scene);
             r.uploaded_scene = Some(self.scene_id);
         }
-        r.target.draw(encoder, &r.renderer);
+        let preview = camera_moved && r.renderer.has_preview();
+        if preview {
+            r.target.draw_preview(encoder, &r.renderer);
+            r.preview_draws += 1;
+        } else {
+            r.target.draw(encoder, &r.renderer);
+        }
         r.drawn = Some(key);
+        r.drawn_preview = preview;
         r.draws += 1;
         Vec::new()
     }
@@ -247,7 +276,8 @@ impl ScenePanel {
 }
 
 /// The 3D view widget filling `size` points: drag to orbit, right- or middle-drag (or
-/// shift-drag) to pan, scroll to zoom, double-click to reset the camera.
+/// shift-drag) to pan, scroll to zoom, double-click to reset the camera. While the camera
+/// moves over a big cloud, the view draws at most [`super::renderer::POINT_BUDGET`] points.
 pub fn view3d(
     ui: &mut egui::Ui,
     size: egui::Vec2,
@@ -256,6 +286,7 @@ pub fn view3d(
     camera: &mut OrbitCamera,
 ) -> egui::Response {
     let (rect, response) = ui.allocate_exact_size(size, egui::Sense::click_and_drag());
+    let before = *camera;
     let delta = response.drag_delta();
     let shift = ui.input(|i| i.modifiers.shift);
     let ppp = ui.ctx().pixels_per_point();
@@ -272,6 +303,10 @@ pub fn view3d(
     }
     if response.double_clicked() {
         camera.reset();
+    }
+    // A moving camera draws the point budget's preview; one more frame shows every point.
+    if *camera != before {
+        ui.ctx().request_repaint();
     }
     let size = [
         (rect.width() * ppp).round() as u32,

@@ -52,11 +52,25 @@ impl OffscreenRenderer {
     /// and waits for the GPU, without reading back: what a GUI frame costs while the view
     /// orbits (the scene stays on the GPU).
     pub fn redraw(&mut self, camera: &VirtualCamera) -> Result<(), Render3dError> {
+        self.redraw_with(camera, RenderTarget::draw)
+    }
+
+    /// [`OffscreenRenderer::redraw`] with the point budget
+    /// ([`super::renderer::POINT_BUDGET`]): what the GUI draws while its camera moves.
+    pub fn redraw_preview(&mut self, camera: &VirtualCamera) -> Result<(), Render3dError> {
+        self.redraw_with(camera, RenderTarget::draw_preview)
+    }
+
+    fn redraw_with(
+        &mut self,
+        camera: &VirtualCamera,
+        draw: fn(&RenderTarget, &mut wgpu::CommandEncoder, &SceneRenderer),
+    ) -> Result<(), Render3dError> {
         let (w, h) = self.size();
         let Gpu { device, queue, .. } = &self.gpu;
         self.renderer.set_camera(queue, camera, w, h);
         let mut encoder = device.create_command_encoder(&Default::default());
-        self.target.draw(&mut encoder, &self.renderer);
+        draw(&self.target, &mut encoder, &self.renderer);
         queue.submit([encoder.finish()]);
         device
             .poll(wgpu::PollType::wait_indefinitely())

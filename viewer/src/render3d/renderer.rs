@@ -15,6 +15,11 @@ const SHADER: &str = include_str!("scene.wgsl");
 const UNIFORM_BYTES: u64 = 80;
 /// Point vertex: position, colour, corner offset in pixels.
 const POINT_VERTEX_BYTES: usize = 24;
+/// Points a [`SceneRenderer::draw_preview`] draws at most: every k-th point of each batch, k
+/// as small as keeps the total under this. On lavapipe 100 k points cost about 35 ms a draw
+/// (`cargo bench --profile dev -p geomvla-viewer --bench render3d`); the GUI's 3D view draws
+/// the preview while its camera moves and everything once it rests.
+pub const POINT_BUDGET: usize = 25_000;
 
 /// A vertex buffer that grows as needed.
 struct GrowBuffer {
@@ -70,6 +75,8 @@ pub struct SceneRenderer {
     triangle_vertices: GrowBuffer,
     line_vertices: GrowBuffer,
     point_vertices: GrowBuffer,
+    /// Every k-th point of each batch (see [`POINT_BUDGET`]); empty when k is 1.
+    point_preview: GrowBuffer,
 }
 
 fn vertex_attributes(first_location: u32) -> [wgpu::VertexAttribute; 2] {
@@ -205,6 +212,7 @@ impl SceneRenderer {
             triangle_vertices: GrowBuffer::new("render3d triangles"),
             line_vertices: GrowBuffer::new("render3d lines"),
             point_vertices: GrowBuffer::new("render3d points"),
+            point_preview: GrowBuffer::new("render3d point preview"),
         }
     }
 
@@ -245,23 +253,54 @@ impl SceneRenderer {
         self.line_vertices
             .upload(device, queue, &vertex_bytes(lines), lines.len());
         let count: usize = scene.points.iter().map(|b| b.points.len()).sum();
+        let stride = count.div_ceil(POINT_BUDGET).max(1);
         let mut bytes = Vec::with_capacity(count * 6 * POINT_VERTEX_BYTES);
+        let mut preview = Vec::new();
+        let mut preview_count = 0;
         for batch in &scene.points {
             let h = batch.size_px / 2.0;
             let corners = [[-h, -h], [h, -h], [h, h], [-h, -h], [h, h], [-h, h]];
-            for p in &batch.points {
+            for (i, p) in batch.points.iter().enumerate() {
+                let start = bytes.len();
                 for c in corners {
                     p.write_to(&mut bytes);
                     bytes.extend_from_slice(&c[0].to_le_bytes());
                     bytes.extend_from_slice(&c[1].to_le_bytes());
                 }
+                if stride > 1 && i % stride == 0 {
+                    preview.extend_from_slice(&bytes[start..]);
+                    preview_count += 1;
+                }
             }
         }
         self.point_vertices.upload(device, queue, &bytes, count * 6);
+        self.point_preview
+            .upload(device, queue, &preview, preview_count * 6);
     }
 
-    /// Draws what [`SceneRenderer::prepare`] uploaded: triangles, then lines, then points.
+    /// Whether [`SceneRenderer::draw_preview`] draws fewer points than
+    /// [`SceneRenderer::draw`] (the uploaded scene has more than [`POINT_BUDGET`]).
+    pub fn has_preview(&self) -> bool {
+        self.point_preview.count > 0
+    }
+
+    /// Draws what [`SceneRenderer::upload`] uploaded: triangles, then lines, then points.
     pub fn draw(&self, pass: &mut wgpu::RenderPass<'_>) {
+        self.draw_with_points(pass, &self.point_vertices);
+    }
+
+    /// [`SceneRenderer::draw`] with at most about [`POINT_BUDGET`] points (all of them when
+    /// the scene has no more); triangles and lines in full.
+    pub fn draw_preview(&self, pass: &mut wgpu::RenderPass<'_>) {
+        let points = if self.has_preview() {
+            &self.point_preview
+        } else {
+            &self.point_vertices
+        };
+        self.draw_with_points(pass, points);
+    }
+
+    fn draw_with_points(&self, pass: &mut wgpu::RenderPass<'_>, points: &GrowBuffer) {
         pass.set_bind_group(0, &self.bind_group, &[]);
         if let Some(s) = self.triangle_vertices.slice() {
             pass.set_pipeline(&self.triangles);
@@ -273,10 +312,10 @@ impl SceneRenderer {
             pass.set_vertex_buffer(0, s);
             pass.draw(0..self.line_vertices.count, 0..1);
         }
-        if let Some(s) = self.point_vertices.slice() {
+        if let Some(s) = points.slice() {
             pass.set_pipeline(&self.points);
             pass.set_vertex_buffer(0, s);
-            pass.draw(0..self.point_vertices.count, 0..1);
+            pass.draw(0..points.count, 0..1);
         }
     }
 }

@@ -52,8 +52,22 @@ impl RenderTarget {
         }
     }
 
-    /// Clears the target to the background and draws what `renderer` has prepared.
+    /// Clears the target to the background and draws what `renderer` has uploaded.
     pub fn draw(&self, encoder: &mut wgpu::CommandEncoder, renderer: &SceneRenderer) {
+        self.draw_with(encoder, |pass| renderer.draw(pass));
+    }
+
+    /// [`RenderTarget::draw`] with `renderer`'s point budget
+    /// ([`SceneRenderer::draw_preview`]).
+    pub fn draw_preview(&self, encoder: &mut wgpu::CommandEncoder, renderer: &SceneRenderer) {
+        self.draw_with(encoder, |pass| renderer.draw_preview(pass));
+    }
+
+    fn draw_with(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        draw: impl FnOnce(&mut wgpu::RenderPass<'_>),
+    ) {
         let [r, g, b] = BACKGROUND.map(|c| c as f64 / 255.0);
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("render3d"),
@@ -78,6 +92,6 @@ impl RenderTarget {
             occlusion_query_set: None,
             multiview_mask: None,
         });
-        renderer.draw(&mut pass);
+        draw(&mut pass);
     }
 }
