@@ -22,10 +22,14 @@ use std::time::{Duration, Instant};
 
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
-use geomvla_app::frames::Loaders;
+use geomvla_app::frames::{FrameSource, Loaders};
 use geomvla_app::gui::background;
 use geomvla_app::gui::debug::DebugScreen;
+use geomvla_recorder::sim::Task;
+use geomvla_viewer::debug_frame::DebugFrame;
 use geomvla_viewer::render3d::egui_view;
+use geomvla_viewer::render3d::fixture::{resample_cloud, synthetic_prediction};
+use geomvla_viewer::render3d::sim_frame::scripted_frame;
 use gui_common::{small_station, step_until, window_harness};
 
 const SIZE: [f32; 2] = [1600.0, 1000.0];
@@ -172,6 +176,51 @@ fn floors() {
     }
 }
 
+/// One frame of the built-in station with its cloud resampled to 100 000 points and a
+/// synthetic prediction of 400 anchors × 16 steps (the render3d bench's scene).
+struct BigFrame(DebugFrame);
+
+impl FrameSource for BigFrame {
+    fn describe(&self) -> String {
+        "100 000 points, 400 × 16 trajectories".into()
+    }
+    fn len(&self) -> usize {
+        1
+    }
+    fn frame(&mut self, _: usize) -> Result<DebugFrame, String> {
+        Ok(self.0.clone())
+    }
+}
+
+/// Orbiting the Debug screen's 3D view over [`BigFrame`]: each frame moves the camera, so
+/// the view draws its point budget's preview.
+fn orbit_big_cloud() {
+    let station = geomvla_recorder::station::StationConfig::builtin_sim().unwrap();
+    let mut frame = scripted_frame(&station, Task::StackBlocks, 0, 60, 1).unwrap();
+    frame.cloud = resample_cloud(&frame.cloud, 100_000);
+    frame.prediction = Some(synthetic_prediction(&frame, 16, 0));
+    let mut screen = DebugScreen::new(station, Loaders::default());
+    screen.attach(Box::new(BigFrame(frame)), false);
+    let (mut h, rs) = window_harness(SIZE, screen, |ui, s| s.ui(ui));
+    background::unfill_panels(&h.ctx);
+    step_until(&mut h, Duration::from_secs(120), "the big frame", |s| {
+        !s.busy() && s.frame().is_some()
+    });
+    h.run_steps(3);
+    let previews = egui_view::preview_draws(&rs);
+    let centre = egui::pos2(SIZE[0] / 2.0, SIZE[1] / 2.0 - 100.0);
+    h.drag_at(centre);
+    let orbiting = time_frames(&mut h, |h, i| {
+        h.hover_at(centre + egui::vec2(4.0 * (i + 1) as f32, 0.0));
+    });
+    h.drop_at(centre + egui::vec2(4.0 * (FRAMES + 1) as f32, 0.0));
+    orbiting.print("orbiting over 100 000 points and 400 × 16 trajectories");
+    println!(
+        "    point-budget previews in those {FRAMES} frames: {}",
+        egui_view::preview_draws(&rs) - previews
+    );
+}
+
 fn main() {
     let mut screen = DebugScreen::new(small_station(), Loaders::default());
     screen.sim_seed = 1;
@@ -204,6 +253,7 @@ fn main() {
     });
     h.drop_at(centre + egui::vec2(4.0 * (FRAMES + 1) as f32, 0.0));
     orbiting.print("orbiting");
+    orbit_big_cloud();
     floors();
     scrub();
 }
