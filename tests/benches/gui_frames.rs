@@ -176,6 +176,17 @@ fn floors() {
     }
 }
 
+/// Frame times while the 3D view is dragged sideways, 4 points a frame (it orbits).
+fn orbit(h: &mut Harness<'_, DebugScreen>) -> FrameTimes {
+    let centre = egui::pos2(SIZE[0] / 2.0, SIZE[1] / 2.0 - 100.0);
+    h.drag_at(centre);
+    let orbiting = time_frames(h, |h, i| {
+        h.hover_at(centre + egui::vec2(4.0 * (i + 1) as f32, 0.0));
+    });
+    h.drop_at(centre + egui::vec2(4.0 * (FRAMES + 1) as f32, 0.0));
+    orbiting
+}
+
 /// One frame of the built-in station with its cloud resampled to 100 000 points and a
 /// synthetic prediction of 400 anchors × 16 steps (the render3d bench's scene).
 struct BigFrame(DebugFrame);
@@ -208,12 +219,7 @@ fn orbit_big_cloud() {
     });
     h.run_steps(3);
     let previews = egui_view::preview_draws(&rs);
-    let centre = egui::pos2(SIZE[0] / 2.0, SIZE[1] / 2.0 - 100.0);
-    h.drag_at(centre);
-    let orbiting = time_frames(&mut h, |h, i| {
-        h.hover_at(centre + egui::vec2(4.0 * (i + 1) as f32, 0.0));
-    });
-    h.drop_at(centre + egui::vec2(4.0 * (FRAMES + 1) as f32, 0.0));
+    let orbiting = orbit(&mut h);
     orbiting.print("orbiting over 100 000 points and 400 × 16 trajectories");
     println!(
         "    point-budget previews in those {FRAMES} frames: {}",
@@ -246,12 +252,7 @@ fn main() {
         "    3D scene draws in those {FRAMES} frames: {}",
         egui_view::draws(&rs) - draws
     );
-    let centre = egui::pos2(SIZE[0] / 2.0, SIZE[1] / 2.0 - 100.0);
-    h.drag_at(centre);
-    let orbiting = time_frames(&mut h, |h, i| {
-        h.hover_at(centre + egui::vec2(4.0 * (i + 1) as f32, 0.0));
-    });
-    h.drop_at(centre + egui::vec2(4.0 * (FRAMES + 1) as f32, 0.0));
+    let orbiting = orbit(&mut h);
     orbiting.print("orbiting");
     orbit_big_cloud();
     floors();
