@@ -38,12 +38,7 @@ struct DrawKey {
 /// How many times the 3D view has drawn its scene in `render_state` since [`install`]: a frame
 /// whose scene, camera and size are the previous frame's reuses the last image instead.
 pub fn draws(render_state: &egui_wgpu::RenderState) -> u64 {
-    render_state
-        .renderer
-        .read()
-        .callback_resources
-        .get::<View3dResources>()
-        .map_or(0, |r| r.draws)
+    counter(render_state, |r| r.draws)
 }
 
 /// How many of the [`draws`] drew only the point budget's points
@@ -51,12 +46,17 @@ pub fn draws(render_state: &egui_wgpu::RenderState) -> u64 {
 /// scene with more points than the budget. The first frame with the camera at rest again
 /// draws every point.
 pub fn preview_draws(render_state: &egui_wgpu::RenderState) -> u64 {
+    counter(render_state, |r| r.preview_draws)
+}
+
+/// One of the 3D view's counters in `render_state` (0 before [`install`]).
+fn counter(render_state: &egui_wgpu::RenderState, read: fn(&View3dResources) -> u64) -> u64 {
     render_state
         .renderer
         .read()
         .callback_resources
         .get::<View3dResources>()
-        .map_or(0, |r| r.preview_draws)
+        .map_or(0, read)
 }
 
 /// A new scene version, unique in the process, so two panels' scenes never share one.
