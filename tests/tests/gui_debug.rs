@@ -109,6 +109,7 @@ fn view3d_draws_only_when_the_scene_or_the_camera_changes() {
     let station = small_station();
     let frame = scripted_frame(&station, Task::StackBlocks, 2, 60, 1).unwrap();
     let scene = Arc::new(Scene3d::from_frame(&frame, &Layers::default()));
+    let points: usize = scene.points.iter().map(|b| b.points.len()).sum();
     let (mut h, rs) = harness_and_render_state(
         [320.0, 240.0],
         (OrbitCamera::station_default(), 1u64),
@@ -134,8 +135,8 @@ fn view3d_draws_only_when_the_scene_or_the_camera_changes() {
     h.state_mut().0.orbit(40.0, 0.0);
     let moved = render(&mut h, 3);
     // Over a cloud above the point budget the move draws a preview first (tested below).
-    let previews = preview_draws(&rs);
-    assert!(previews <= 1);
+    let previews = u64::from(points > POINT_BUDGET);
+    assert_eq!(preview_draws(&rs), previews);
     assert_eq!(moved, first + 1 + previews, "a camera move draws once");
     h.state_mut().1 += 1;
     assert_eq!(

@@ -130,12 +130,18 @@ pub fn cell_geometry(
 /// `(P, GEOMETRY_FIELDS)`: heading and offset errors each weighted by their cell weight,
 /// normalised by the sum of the weights (0 when no cell shows an object).
 pub fn geometry_loss(predicted: &Tensor, labels: &Tensor) -> Result<Tensor> {
+    let (loss, _) = weighted_geometry_loss(predicted, labels)?;
+    Ok(loss)
+}
+
+/// [`geometry_loss`] and the sum of the weights it was normalised by.
+fn weighted_geometry_loss(predicted: &Tensor, labels: &Tensor) -> Result<(Tensor, f64)> {
     let (targets, w_heading, w_offset) = split(labels)?;
     let sq = (predicted - targets)?.sqr()?;
     let heading = (sq.narrow(1, 0, 2)?.sum(D::Minus1)? * &w_heading)?;
     let offset = (sq.narrow(1, 2, 2)?.sum(D::Minus1)? * &w_offset)?;
     let total = (w_heading.sum_all()? + w_offset.sum_all()?)?.to_scalar::<f32>()? as f64;
-    (heading + offset)?.sum_all()? / total.max(1e-6)
+    Ok((((heading + offset)?.sum_all()? / total.max(1e-6))?, total))
 }
 
 /// The mean of [`geometry_loss`] over the views `(predicted, labels)` in which a task object
@@ -145,10 +151,9 @@ pub fn geometry_loss(predicted: &Tensor, labels: &Tensor) -> Result<Tensor> {
 pub fn views_geometry_loss(views: &[(Tensor, Tensor)], device: &Device) -> Result<Tensor> {
     let mut losses = Vec::with_capacity(views.len());
     for (predicted, labels) in views {
-        let (_, w_heading, w_offset) = split(labels)?;
-        let weight = (w_heading.sum_all()? + w_offset.sum_all()?)?.to_scalar::<f32>()?;
+        let (loss, weight) = weighted_geometry_loss(predicted, labels)?;
         if weight > 0.0 {
-            losses.push(geometry_loss(predicted, labels)?);
+            losses.push(loss);
         }
     }
     match losses.len() {
