@@ -28,6 +28,7 @@ pub fn sample_options(
         tracks,
         actions,
         patch_grid: Some(cfg.florence2.patch_grid()),
+        objects: cfg.privileged_objects > 0,
     }
 }
 

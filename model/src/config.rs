@@ -136,6 +136,14 @@ pub struct GeomVlaConfig {
     pub motion_heads: usize,
     /// Ablation variant.
     pub ablation: Ablation,
+    /// Privileged-state diagnostic (not in the paper; 0 in every preset): the action denoiser
+    /// also attends to one token per task object, placed at the object's exact base-frame
+    /// centre and carrying its slot and heading ([`crate::policy`]'s object tokens), read
+    /// from [`crate::observation::Observation::objects`]. It tells perception from control:
+    /// a policy that stacks with the answer given has a perception problem. The value is
+    /// the number of object slots.
+    #[serde(default)]
+    pub privileged_objects: usize,
 }
 
 /// Widened default translation bounds for absolute actions in an arm base frame (x forward,
@@ -259,6 +267,7 @@ impl GeomVlaConfig {
             joint: None,
             motion_heads,
             ablation: Ablation::Full,
+            privileged_objects: 0,
         })
     }
 
@@ -273,6 +282,13 @@ impl GeomVlaConfig {
             ffn_dim: a.ffn_dim,
             inference_steps: a.inference_steps,
         });
+        self
+    }
+
+    /// The same configuration with `slots` privileged object tokens
+    /// ([`GeomVlaConfig::privileged_objects`]).
+    pub fn with_privileged_objects(mut self, slots: usize) -> Self {
+        self.privileged_objects = slots;
         self
     }
 

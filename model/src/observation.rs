@@ -50,6 +50,11 @@ pub struct Observation {
     pub proprio: Vec<ArmProprio>,
     /// The language instruction.
     pub instruction: String,
+    /// Privileged state, known exactly only in simulation: the task objects' poses in the
+    /// robot base frame, in the task's order (object 0 is the first the task names). Read
+    /// only by a model built for the privileged-state diagnostic
+    /// ([`crate::config::GeomVlaConfig::privileged_objects`]); empty everywhere else.
+    pub objects: Vec<Isometry3<f64>>,
 }
 
 impl CameraView {
@@ -165,6 +170,15 @@ impl Observation {
         }
         for (i, a) in self.proprio.iter().enumerate() {
             a.validate(i)?;
+        }
+        for (i, p) in self.objects.iter().enumerate() {
+            let finite = p.translation.vector.iter().all(|v| v.is_finite())
+                && p.rotation.coords.iter().all(|v| v.is_finite());
+            if !finite {
+                return Err(ModelError::InvalidObservation(format!(
+                    "task object {i}: pose has non-finite entries"
+                )));
+            }
         }
         Ok(())
     }

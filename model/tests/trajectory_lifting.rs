@@ -135,6 +135,7 @@ fn valid_observation() -> Observation {
             gripper_open: 0.5,
         }],
         instruction: "pick up the cup".into(),
+        objects: Vec::new(),
     }
 }
 

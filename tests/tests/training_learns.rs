@@ -46,6 +46,7 @@ fn sample_options(
         tracks: TrackSource::None,
         actions: ActionSource::Follower,
         patch_grid,
+        objects: false,
     }
 }
 

@@ -112,6 +112,44 @@ fn a_closed_loop_run_logs_every_step() {
     assert!(logged > 0);
 }
 
+/// A policy built for the privileged-state diagnostic reads the simulator's task-object poses
+/// at every query: without them its first query would be refused.
+#[test]
+fn the_closed_loop_gives_a_privileged_policy_the_task_objects() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("privileged");
+    let cfg = geomvla_model::config::GeomVlaConfig::preset("tiny")
+        .unwrap()
+        .with_privileged_objects(2);
+    geomvla_model::checkpoint::init_random_config(&cfg, 7, &ckpt).unwrap();
+    let policy = PolicyRunner::load(ckpt).unwrap();
+    let options = RunOptions {
+        episodes: 1,
+        seed: 4,
+        max_steps: 4,
+        execute: Some(2),
+        ..RunOptions::default()
+    };
+    let outcomes = run_sim(
+        &small_station(),
+        Task::StackBlocks,
+        &policy,
+        None,
+        &options,
+        |_| {},
+    )
+    .unwrap();
+    let o = &outcomes[0];
+    assert!(o.queries >= 1, "{:?}", o.aborted);
+    assert!(
+        o.aborted
+            .as_ref()
+            .is_none_or(|a| !a.contains("task objects")),
+        "{:?}",
+        o.aborted
+    );
+}
+
 /// The simulated follower behind a probe: it reports `limits` (narrower than the world's, as
 /// a rig with a tight range), records every command the closed loop sends, and from the
 /// `nan_reads_after`-th command on reads its shoulder as NaN (a broken encoder reading).

@@ -309,6 +309,44 @@ fn episode_pseudo_labels_are_mapped_with_the_front_camera() {
     assert!(e.contains("frame_000025_result.npz"), "{e}");
 }
 
+/// With `objects`, every sample carries the layout's objects' recorded poses at its front
+/// frame, in the task's order (the red block, the blue one, then the distractors), exactly;
+/// without, none.
+#[test]
+fn samples_carry_the_task_objects_recorded_poses_when_asked() {
+    let rec = recorded();
+    let opts = SampleOptions {
+        objects: true,
+        ..options(TrackSource::None)
+    };
+    let samples = episode_samples(episode(), &opts).unwrap();
+    assert!(!samples.is_empty());
+    let mut moved = 0.0f64;
+    for sample in &samples {
+        let t = sample.origin.frame;
+        let objects = &sample.observation.objects;
+        let layout = rec.bodies[&rec.front_stamp(t)]
+            .iter()
+            .filter(|b| b.id >= OBJECT_BODY_BASE)
+            .count();
+        assert!(layout >= 3, "two blocks and a distractor or two");
+        assert_eq!(objects.len(), layout);
+        for (i, pose) in objects.iter().enumerate() {
+            assert_eq!(
+                *pose,
+                rec.body_pose(t, OBJECT_BODY_BASE + i as u16),
+                "frame {t}"
+            );
+        }
+        let first = rec.body_pose(0, OBJECT_BODY_BASE);
+        moved = moved.max((objects[0].translation.vector - first.translation.vector).norm());
+    }
+    // The red block is grasped within the episode: the poses are the frame's, not the first.
+    assert!(moved > 1e-4, "the red block moved only {moved} m");
+    let plain = episode_samples(episode(), &options(TrackSource::None)).unwrap();
+    assert!(plain.iter().all(|s| s.observation.objects.is_empty()));
+}
+
 /// The test episode's samples with patch labels over a `grid × grid` grid, without tracks.
 fn labelled_samples(grid: usize) -> Vec<geomvla_model::train::Sample> {
     let opts = SampleOptions {

@@ -13,7 +13,8 @@ pub fn arbitrary_frame(translation: [f64; 3], rpy: [f64; 3]) -> Isometry3<f64> {
     )
 }
 
-/// The observation with every camera extrinsic and end-effector pose re-expressed by `t`.
+/// The observation with every camera extrinsic, end-effector pose and object pose
+/// re-expressed by `t`.
 pub fn transform_observation(obs: &Observation, t: &Isometry3<f64>) -> Observation {
     let mut out = obs.clone();
     for v in &mut out.views {
@@ -21,6 +22,9 @@ pub fn transform_observation(obs: &Observation, t: &Isometry3<f64>) -> Observati
     }
     for a in &mut out.proprio {
         a.ee_pose_base = t * a.ee_pose_base;
+    }
+    for p in &mut out.objects {
+        *p = t * *p;
     }
     out
 }

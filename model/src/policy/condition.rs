@@ -7,6 +7,7 @@ use std::time::Instant;
 use candle_core::Tensor;
 use rand_chacha::ChaCha8Rng;
 
+use super::objects::ObjectInputs;
 use super::stage::MotionStage;
 use super::{GeomVla, PolicyError, StepTimings, StepWarning, VlmFeatures, ms, points_tensor};
 use crate::action::{PROPRIO_DIM, proprio_features};
@@ -27,6 +28,36 @@ pub(super) struct Conditioned {
     pub(super) lifted: Vec<(usize, LiftedGrid)>,
     pub(super) warnings: Vec<StepWarning>,
     pub(super) text_tokens: usize,
+    /// The privileged-state diagnostic's object tokens, appended to the scene tokens by
+    /// [`Conditioned::attended`].
+    pub(super) objects: Option<ObjectInputs>,
+}
+
+/// The tokens the action and joint-angle denoisers attend to besides language and
+/// proprioception: the scene tokens, then any object tokens.
+pub(super) struct Attended {
+    pub(super) scene: Tensor,
+    pub(super) positions: Tensor,
+    pub(super) valid: Tensor,
+}
+
+impl Conditioned {
+    /// `scene` (this step's scene tokens, `scene_mot` or a noised copy) with its positions and
+    /// validity, followed by the object tokens when the model has them.
+    pub(super) fn attended(&self, scene: &Tensor) -> candle_core::Result<Attended> {
+        Ok(match &self.objects {
+            Some(o) => Attended {
+                scene: Tensor::cat(&[scene, &o.tokens], 1)?,
+                positions: Tensor::cat(&[&self.scene_positions, &o.positions], 1)?,
+                valid: Tensor::cat(&[&self.scene_valid, &o.valid], 1)?,
+            },
+            None => Attended {
+                scene: scene.clone(),
+                positions: self.scene_positions.clone(),
+                valid: self.scene_valid.clone(),
+            },
+        })
+    }
 }
 
 impl GeomVla {
@@ -130,6 +161,10 @@ impl GeomVla {
             .flat_map(|a| proprio_features(&a.ee_pose_base, a.gripper_open))
             .collect();
         let proprio = Tensor::from_vec(proprio, (1, acfg.arms, PROPRIO_DIM), dev)?;
+        let objects = match &self.objects {
+            Some(o) => Some(o.inputs(&obs.objects, dev)?),
+            None => None,
+        };
         timings.action_ms = ms(t2);
         Ok(Conditioned {
             scene_mot,
@@ -141,6 +176,7 @@ impl GeomVla {
             lifted,
             warnings,
             text_tokens: l,
+            objects,
         })
     }
 }

@@ -13,6 +13,7 @@ mod content_cache;
 mod error;
 mod feature_cache;
 mod feature_noise;
+mod objects;
 mod params;
 mod pixel_cache;
 mod prediction;
@@ -53,6 +54,7 @@ use crate::joint::JointDenoiser;
 use crate::motion::MotionFusion;
 use crate::observation::Observation;
 use crate::trajectory::TrajectoryDenoiser;
+use objects::ObjectTokens;
 use stage::TrajectoryStage;
 use trajectory_cache::TrajectoryCache;
 use vlm::VlmFeatures;
@@ -67,6 +69,8 @@ pub struct GeomVla {
     motion: Option<MotionFusion>,
     action: ActionDenoiser,
     joint: Option<JointDenoiser>,
+    /// The privileged-state diagnostic's object tokens (`None` in every preset).
+    objects: Option<ObjectTokens>,
     tokenizer: TextTokenizer,
     frozen_vlm: bool,
     /// With a trained VLM, DaViT stages `0..frozen_vision_stages` are fixed and their output
@@ -104,7 +108,7 @@ fn points_tensor(points: &[[f32; 3]], device: &Device) -> candle_core::Result<Te
 
 impl GeomVla {
     /// Builds the policy reading (or, with a `VarMap`, creating) weights under the prefixes
-    /// `florence2`, `trajectory`, `motion`, `action` and `joint` of `vb`. The tokenizer is the
+    /// `florence2`, `trajectory`, `motion`, `action`, `joint` and `objects` of `vb`. The tokenizer is the
     /// byte-level fallback until [`GeomVla::with_tokenizer`].
     pub fn new(cfg: &GeomVlaConfig, vb: VarBuilder) -> Result<Self, PolicyError> {
         cfg.validate()?;
@@ -135,6 +139,10 @@ impl GeomVla {
             )?),
             None => None,
         };
+        let objects = match cfg.privileged_objects {
+            0 => None,
+            slots => Some(ObjectTokens::new(slots, d, vb.pp("objects"))?),
+        };
         Ok(Self {
             tokenizer: TextTokenizer::byte_level(cfg.florence2.text.vocab_size),
             cfg: cfg.clone(),
@@ -144,6 +152,7 @@ impl GeomVla {
             motion,
             action,
             joint,
+            objects,
             frozen_vlm: false,
             frozen_vision_stages: 0,
             stem_cache: None,

@@ -40,8 +40,8 @@ impl SimpleBackend for ShapeRecorder {
     }
 }
 
-/// Parameters per top-level module (`florence2`, `trajectory`, `motion`, `action`, `joint`),
-/// in that order, for `cfg`; modules the configuration does not build are left out.
+/// Parameters per top-level module (`florence2`, `trajectory`, `motion`, `action`, `joint`,
+/// `objects`), in that order, for `cfg`; modules the configuration does not build are left out.
 pub fn parameter_counts(cfg: &GeomVlaConfig) -> Result<Vec<(String, usize)>, PolicyError> {
     let recorder = ShapeRecorder {
         sizes: Mutex::new(BTreeMap::new()),
@@ -70,7 +70,14 @@ pub fn parameter_counts(cfg: &GeomVlaConfig) -> Result<Vec<(String, usize)>, Pol
     GeomVla::new(cfg, vb)?;
     let sizes = recorder.sizes.lock().expect("recorder lock");
     let mut out: Vec<(String, usize)> = Vec::new();
-    for module in ["florence2", "trajectory", "motion", "action", "joint"] {
+    for module in [
+        "florence2",
+        "trajectory",
+        "motion",
+        "action",
+        "joint",
+        "objects",
+    ] {
         let prefix = format!("{module}.");
         let total: usize = sizes
             .iter()

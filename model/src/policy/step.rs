@@ -73,24 +73,25 @@ impl GeomVla {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut timings = StepTimings::default();
 
+        let conditioned = self.condition(obs, &mut rng, &mut timings)?;
+        let t2 = Instant::now();
+        let attended = conditioned.attended(&conditioned.scene_mot)?;
         let Conditioned {
             scene_mot,
-            scene_positions,
-            scene_valid,
             language,
             proprio,
             stage,
             lifted,
             warnings,
             text_tokens: l,
-        } = self.condition(obs, &mut rng, &mut timings)?;
-        let t2 = Instant::now();
+            ..
+        } = conditioned;
         let acfg = &self.cfg.action;
         let grid = self.florence.config().patch_grid();
         let actx = self.action.prepare(ActionConditioning {
-            scene: &scene_mot,
-            scene_positions: &scene_positions,
-            scene_valid: Some(&scene_valid),
+            scene: &attended.scene,
+            scene_positions: &attended.positions,
+            scene_valid: Some(&attended.valid),
             language: &language,
             proprio: &proprio,
         })?;
@@ -126,9 +127,9 @@ impl GeomVla {
         let joint_angles = match (&self.joint, &self.cfg.joint) {
             (Some(joint), Some(jcfg)) => {
                 let jctx = joint.prepare(JointConditioning {
-                    scene: &scene_mot,
-                    scene_positions: &scene_positions,
-                    scene_valid: Some(&scene_valid),
+                    scene: &attended.scene,
+                    scene_positions: &attended.positions,
+                    scene_valid: Some(&attended.valid),
                     language: &language,
                     action: &self.one_step_action(sample.first, &actx)?,
                     proprio: &proprio,

@@ -81,11 +81,12 @@ impl GeomVla {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut timings = StepTimings::default();
         let c = self.condition(&obs, &mut rng, &mut timings)?;
-        let scene = feature_noise(&c.scene_mot, self.feature_noise, seed)?;
+        // Feature noise blurs the scene tokens only, never the object tokens behind them.
+        let attended = c.attended(&feature_noise(&c.scene_mot, self.feature_noise, seed)?)?;
         let actx = self.action.prepare(ActionConditioning {
-            scene: &scene,
-            scene_positions: &c.scene_positions,
-            scene_valid: Some(&c.scene_valid),
+            scene: &attended.scene,
+            scene_positions: &attended.positions,
+            scene_valid: Some(&attended.valid),
             language: &c.language,
             proprio: &c.proprio,
         })?;
@@ -120,9 +121,9 @@ impl GeomVla {
                 .velocity(&noise, &Tensor::zeros(1, DType::F32, dev)?, &actx)?;
             let first = self.one_step_action(first, &actx)?;
             let jctx = joint.prepare(JointConditioning {
-                scene: &scene,
-                scene_positions: &c.scene_positions,
-                scene_valid: Some(&c.scene_valid),
+                scene: &attended.scene,
+                scene_positions: &attended.positions,
+                scene_valid: Some(&attended.valid),
                 language: &c.language,
                 action: &first,
                 proprio: &c.proprio,

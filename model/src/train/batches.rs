@@ -95,6 +95,7 @@ mod tests {
                 gripper_open: 0.7,
             }],
             instruction: "stack".into(),
+            objects: Vec::new(),
         };
         let sigma = 0.01;
         let n = 4000;

@@ -81,5 +81,6 @@ pub fn tiny_observation() -> Observation {
             gripper_open: 1.0,
         }],
         instruction: "put the red block in the bowl".into(),
+        objects: Vec::new(),
     }
 }

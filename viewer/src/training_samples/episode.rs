@@ -18,7 +18,7 @@ use super::{SampleOptions, TrackSource, data_error, npz_tracks, sim_tracks};
 use crate::cloud::step_cameras;
 use crate::episode_source::EpisodeSource;
 use crate::error::ViewerError;
-use crate::runtime::policy_input::camera_views;
+use crate::runtime::policy_input::{camera_views, task_object_poses};
 
 /// The samples of the episode at `path` under `opts`, in frame order.
 ///
@@ -30,6 +30,8 @@ use crate::runtime::policy_input::camera_views;
 ///   leader's at `i ..= i+H_a−1` (holding the last step past the end), grippers binarised
 ///   (see `ArmSeries::target`).
 /// - Tracks: per `opts.tracks` ([`sim_tracks`], [`npz_tracks`]).
+/// - Objects: with `opts.objects`, the task objects' poses nearest the front frame's stamp
+///   (the privileged-state diagnostic).
 /// - Patch labels: with `opts.patch_grid`, from the views' body-id images where the episode
 ///   has them, with object geometry where it has body poses ([`super::patch_labels`]).
 ///
@@ -58,6 +60,7 @@ pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>,
     }
     // Simulator tracks need the body poses; patch labels use them where the episode has them.
     let timeline = match (&opts.tracks, opts.patch_grid) {
+        _ if opts.objects => Some(BodyPoseTimeline::read(path)?),
         (TrackSource::Simulator, _) => Some(BodyPoseTimeline::read(path)?),
         (_, Some(_)) => BodyPoseTimeline::read(path).ok(),
         _ => None,
@@ -76,10 +79,20 @@ pub fn episode_samples(path: &Path, opts: &SampleOptions) -> Result<Vec<Sample>,
         let step = source.step(i);
         let cameras = step_cameras(step).map_err(at)?;
         let views = camera_views(&cameras, &opts.views).map_err(at)?;
+        let objects = match (&timeline, opts.objects) {
+            (Some(timeline), true) => {
+                let bodies = timeline
+                    .nearest(frames[t].stamp_ns(), max_gap_ns)
+                    .ok_or_else(|| at("no body poses within a control period".into()))?;
+                task_object_poses(bodies)
+            }
+            _ => Vec::new(),
+        };
         let observation = Observation {
             views,
             proprio: arms.proprio(i).map_err(at)?,
             instruction: meta.instruction.clone(),
+            objects,
         };
         // `None`: the front frame has no valid depth, so its anchors have no 3D position.
         let anchors = || -> Result<Option<LiftedGrid>, ViewerError> {

@@ -16,6 +16,7 @@
 //!     tracks: TrackSource::Simulator,
 //!     actions: ActionSource::Follower,
 //!     patch_grid: Some(12),
+//!     objects: false,
 //! };
 //! let episodes = session_episodes(&["/data/sessions/today".into()])?;
 //! let samples = load_samples(&episodes, &opts, 4)?;
@@ -93,6 +94,10 @@ pub struct SampleOptions {
     /// `G × G` scene-token cells' class fractions, the semantic stage's targets
     /// (`Sample::patch_labels`); `None`: no labels.
     pub patch_grid: Option<usize>,
+    /// Fill each observation's task-object poses from the episode's body poses (the
+    /// privileged-state diagnostic, `Observation::objects`); an episode without body poses is
+    /// then an error.
+    pub objects: bool,
 }
 
 impl SampleOptions {

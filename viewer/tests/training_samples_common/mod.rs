@@ -53,6 +53,7 @@ pub fn options(tracks: TrackSource) -> SampleOptions {
         tracks,
         actions: ActionSource::Follower,
         patch_grid: None,
+        objects: false,
     }
 }
 

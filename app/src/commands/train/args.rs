@@ -101,6 +101,12 @@ pub struct TrainArgs {
     /// tokens 27×20 px instead of 53×40).
     #[arg(long)]
     pub fine_patches: bool,
+    /// Privileged-state diagnostic (not the paper's policy): the action denoiser also reads
+    /// one token per task object at its exact pose, from the simulator's recorded body poses
+    /// (the value: object slots, e.g. 2 for stack_blocks). Such a policy runs only on the
+    /// simulator (`eval sim`); it tells perception failures from control ones.
+    #[arg(long, default_value_t = 0)]
+    pub privileged_objects: usize,
     /// Optimiser steps of the run.
     #[arg(long, default_value_t = 1000)]
     pub steps: usize,

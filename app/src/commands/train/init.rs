@@ -34,8 +34,9 @@ pub(super) fn track_source(args: &TrainArgs, stage: Stage) -> Result<TrackSource
 pub(super) enum InitWeights {
     /// Seeded random initialisation.
     Random(u64),
-    /// A checkpoint's `model.safetensors`; with `Some(seed)`, the joint-angle denoiser it
-    /// lacks (`--joint-angles`) starts from seeded random weights.
+    /// A checkpoint's `model.safetensors`; with `Some(seed)`, the joint-angle denoiser
+    /// (`--joint-angles`) and the object tokens (`--privileged-objects`) it lacks start from
+    /// seeded random weights.
     File(PathBuf, Option<u64>),
 }
 
@@ -43,12 +44,12 @@ impl InitWeights {
     pub(super) fn load(&self, cfg: &GeomVlaConfig) -> Result<HashMap<String, Tensor>> {
         Ok(match self {
             InitWeights::Random(seed) => random_weights(cfg, *seed, &Device::Cpu)?.1,
-            InitWeights::File(w, new_joint) => {
+            InitWeights::File(w, new_modules) => {
                 let mut t = candle_core::safetensors::load(w, &Device::Cpu)
                     .with_context(|| format!("{}: cannot read the weights", w.display()))?;
-                if let Some(seed) = new_joint {
+                if let Some(seed) = new_modules {
                     for (name, v) in random_weights(cfg, *seed, &Device::Cpu)?.1 {
-                        if name.starts_with("joint.") {
+                        if name.starts_with("joint.") || name.starts_with("objects.") {
                             t.entry(name).or_insert(v);
                         }
                     }
@@ -99,6 +100,19 @@ pub(super) fn new_run(
             if new_joint {
                 cfg = cfg.with_joint_angles();
             }
+            let new_objects = args.privileged_objects > 0 && cfg.privileged_objects == 0;
+            if new_objects {
+                cfg = cfg.with_privileged_objects(args.privileged_objects);
+            } else if args.privileged_objects > 0
+                && args.privileged_objects != cfg.privileged_objects
+            {
+                bail!(
+                    "{}: --init has {} privileged object slot(s), --privileged-objects asks for {}",
+                    dir.join(checkpoint::CONFIG_FILE).display(),
+                    cfg.privileged_objects,
+                    args.privileged_objects
+                );
+            }
             if stage == Stage::Policy && !meta.trained && ablation.uses_trajectory() {
                 eprintln!(
                     "note: --init {} is untrained; stage two normally starts from a stage-one run",
@@ -107,7 +121,10 @@ pub(super) fn new_run(
             }
             Ok((
                 cfg,
-                InitWeights::File(dir.join(WEIGHTS_FILE), new_joint.then_some(args.seed)),
+                InitWeights::File(
+                    dir.join(WEIGHTS_FILE),
+                    (new_joint || new_objects).then_some(args.seed),
+                ),
                 meta.pretrained_vlm,
             ))
         }
@@ -120,6 +137,7 @@ pub(super) fn new_run(
             if args.fine_patches {
                 cfg.florence2 = cfg.florence2.with_fine_last_stage();
             }
+            cfg = cfg.with_privileged_objects(args.privileged_objects);
             if stage == Stage::Policy && ablation.uses_trajectory() {
                 eprintln!(
                     "note: stage two without --init: the trajectory denoiser starts from random weights"

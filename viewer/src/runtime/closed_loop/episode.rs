@@ -17,7 +17,7 @@ use crate::debug_frame::{CameraFrame, DebugFrame};
 use crate::error::ViewerError;
 use crate::rerun_log::Logger;
 use crate::robot_pose::pose_arm;
-use crate::runtime::policy_input::{ArmJoints, PolicyInput};
+use crate::runtime::policy_input::{ArmJoints, PolicyInput, task_object_poses};
 use crate::runtime::runner::PolicyRunner;
 
 fn robot_err(e: impl std::fmt::Display) -> ViewerError {
@@ -99,6 +99,10 @@ pub fn run_episode(
         };
         // The policy reads the camera frames as they came; the debug frame (and its lifted
         // cloud) is built only for a logger, after the query.
+        let objects = r
+            .robot
+            .world()
+            .map_or_else(Vec::new, |w| task_object_poses(&w.body_poses()));
         let input = PolicyInput {
             cameras: &cameras,
             arms: &[ArmJoints {
@@ -106,6 +110,7 @@ pub fn run_episode(
                 joints: &state.position,
             }],
             instruction,
+            objects: &objects,
         };
         let t = Instant::now();
         let query = policy.query_input(input, station, seed ^ ((out.steps as u64) << 20));
