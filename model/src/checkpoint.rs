@@ -227,6 +227,36 @@ pub fn random_weights(
     Ok((model, map))
 }
 
+/// `build` on a trainable `VarMap` whose variables start from the seeded initialisation of
+/// [`random_weights`] (the same values for the same names and seed), for training a module
+/// on its own deterministically.
+pub fn seeded_trainable<T>(
+    seed: u64,
+    device: &Device,
+    build: impl Fn(VarBuilder) -> candle_core::Result<T>,
+) -> candle_core::Result<(T, VarMap)> {
+    let tensors = Arc::new(Mutex::new(HashMap::new()));
+    let backend = SeededInit {
+        seed,
+        tensors: tensors.clone(),
+    };
+    build(VarBuilder::from_backend(
+        Box::new(backend),
+        DType::F32,
+        device.clone(),
+    ))?;
+    let varmap = VarMap::new();
+    let module = build(VarBuilder::from_varmap(&varmap, DType::F32, device))?;
+    let seeded = tensors.lock().expect("init lock");
+    for (name, var) in varmap.data().lock().expect("varmap lock").iter() {
+        let t = seeded
+            .get(name)
+            .ok_or_else(|| candle_core::Error::Msg(format!("no seeded tensor {name}")))?;
+        var.set(t)?;
+    }
+    Ok((module, varmap))
+}
+
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
     move |source| CheckpointError::Io {
         path: path.to_path_buf(),

@@ -169,6 +169,7 @@ fn action(hidden: usize, horizon: usize, rotation: RotationFormat, arms: usize) 
         prediction: FlowPrediction::Velocity,
         rope: RopeBand::default(),
         proprio_normalised: false,
+        context_positions: false,
     }
 }
 
@@ -224,6 +225,7 @@ impl GeomVlaConfig {
                     prediction: FlowPrediction::Data,
                     rope: RopeBand::TABLETOP,
                     proprio_normalised: true,
+                    context_positions: false,
                 },
                 Florence2Config::sim(),
             ),
@@ -244,6 +246,7 @@ impl GeomVlaConfig {
                     prediction: FlowPrediction::Velocity,
                     rope: RopeBand::default(),
                     proprio_normalised: false,
+                    context_positions: false,
                 },
                 Florence2Config::tiny(),
             ),

@@ -37,6 +37,7 @@ fn cfg(mode: ActionMode, rotation: RotationFormat, arms: usize) -> ActionConfig 
         prediction: FlowPrediction::Velocity,
         rope: Default::default(),
         proprio_normalised: false,
+        context_positions: false,
     }
 }
 

@@ -42,6 +42,16 @@ pub struct ActionConfig {
     /// hundredths of an input, too small a change for a small network to learn from quickly.
     #[serde(default)]
     pub proprio_normalised: bool,
+    /// Whether the conditioning tokens' base-frame positions (in the action's normalised
+    /// units, as `proprio_normalised` puts the current pose) are also added to their features
+    /// through a learned linear map (`context_position`). 3D RoPE puts a token's position in
+    /// the attention scores only: what attention returns, a mix of values, then says how much
+    /// of what was read but not where it is, so a chunk can only find a block by how strongly
+    /// it attends to it. With this the values carry where each token is, and the offset from
+    /// the tool to a block is a difference of two things the network reads. Not in 3D
+    /// FlowMatch Actor (configurations written before this field existed have it off).
+    #[serde(default)]
+    pub context_positions: bool,
 }
 
 /// What a flow denoiser's heads output. Either way sampling integrates the same velocity

@@ -127,6 +127,8 @@ pub struct ActionDenoiser {
     cfg: ActionConfig,
     ctx_norm: LayerNorm,
     ctx_proj: Linear,
+    /// `context_positions`: the normalised position of a conditioning token → its features.
+    context_position: Option<Linear>,
     proprio_token: Linear,
     proprio_cond: Linear,
     time_mlp: Mlp,
@@ -166,6 +168,10 @@ impl ActionDenoiser {
         Ok(Self {
             ctx_norm: layer_norm(context_dim, 1e-6, vb.pp("ctx_norm"))?,
             ctx_proj: linear(context_dim, h, vb.pp("ctx_proj"))?,
+            context_position: match cfg.context_positions {
+                true => Some(linear(3, h, vb.pp("context_position"))?),
+                false => None,
+            },
             proprio_token: linear(PROPRIO_DIM, h, vb.pp("proprio_token"))?,
             proprio_cond: linear(PROPRIO_DIM * cfg.arms, h, vb.pp("proprio_cond"))?,
             time_mlp: Mlp::new(h, h, h, vb.pp("time_mlp"))?,
@@ -205,13 +211,14 @@ impl ActionDenoiser {
                 c.proprio.dims()
             );
         }
-        let scene = self.ctx_proj.forward(&self.ctx_norm.forward(c.scene)?)?;
+        let mut scene = self.ctx_proj.forward(&self.ctx_norm.forward(c.scene)?)?;
+        if let Some(p) = &self.context_position {
+            scene = (scene + p.forward(&self.normalise_positions(c.scene_positions)?)?)?;
+        }
         let lang = self.ctx_proj.forward(&self.ctx_norm.forward(c.language)?)?;
         let current_positions = c.proprio.narrow(D::Minus1, 0, 3)?.contiguous()?;
         let proprio_in = if self.cfg.proprio_normalised {
-            let normalised = current_positions
-                .broadcast_sub(&self.denorm_offset)?
-                .broadcast_div(&self.denorm_scale)?;
+            let normalised = self.normalise_positions(&current_positions)?;
             Tensor::cat(
                 &[
                     &normalised,
@@ -238,6 +245,13 @@ impl ActionDenoiser {
             cond,
             current_positions,
         })
+    }
+
+    /// Metric base-frame positions `(B, N, 3)` in the action's normalised units.
+    fn normalise_positions(&self, metres: &Tensor) -> Result<Tensor> {
+        metres
+            .broadcast_sub(&self.denorm_offset)?
+            .broadcast_div(&self.denorm_scale)
     }
 
     /// Metric base-frame positions of the action tokens of `x: (B, T, 3 + r)` (no gradient).

@@ -107,6 +107,12 @@ pub struct TrainArgs {
     /// simulator (`eval sim`); it tells perception failures from control ones.
     #[arg(long, default_value_t = 0)]
     pub privileged_objects: usize,
+    /// The action denoiser also reads where each scene token is: its base-frame position,
+    /// through a learned linear map, added to its features (`ActionConfig::context_positions`;
+    /// 3D RoPE alone puts positions in the attention scores only). New runs, or an `--init`
+    /// checkpoint without it (the map starts from seeded weights).
+    #[arg(long)]
+    pub context_positions: bool,
     /// Optimiser steps of the run.
     #[arg(long, default_value_t = 1000)]
     pub steps: usize,

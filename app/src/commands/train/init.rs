@@ -35,8 +35,8 @@ pub(super) enum InitWeights {
     /// Seeded random initialisation.
     Random(u64),
     /// A checkpoint's `model.safetensors`; with `Some(seed)`, the joint-angle denoiser
-    /// (`--joint-angles`) and the object tokens (`--privileged-objects`) it lacks start from
-    /// seeded random weights.
+    /// (`--joint-angles`), the object tokens (`--privileged-objects`) and the context-position
+    /// map (`--context-positions`) it lacks start from seeded random weights.
     File(PathBuf, Option<u64>),
 }
 
@@ -49,7 +49,10 @@ impl InitWeights {
                     .with_context(|| format!("{}: cannot read the weights", w.display()))?;
                 if let Some(seed) = new_modules {
                     for (name, v) in random_weights(cfg, *seed, &Device::Cpu)?.1 {
-                        if name.starts_with("joint.") || name.starts_with("objects.") {
+                        let new_module = ["joint.", "objects.", "action.context_position."]
+                            .iter()
+                            .any(|m| name.starts_with(m));
+                        if new_module {
                             t.entry(name).or_insert(v);
                         }
                     }
@@ -100,9 +103,12 @@ pub(super) fn new_run(
             if new_joint {
                 cfg = cfg.with_joint_angles();
             }
+            let new_positions = args.context_positions && !cfg.action.context_positions;
+            cfg.action.context_positions |= args.context_positions;
             let new_objects = args.privileged_objects > 0 && cfg.privileged_objects == 0;
             if new_objects {
                 cfg = cfg.with_privileged_objects(args.privileged_objects);
+                cfg.action.context_positions |= args.context_positions;
             } else if args.privileged_objects > 0
                 && args.privileged_objects != cfg.privileged_objects
             {
@@ -123,7 +129,7 @@ pub(super) fn new_run(
                 cfg,
                 InitWeights::File(
                     dir.join(WEIGHTS_FILE),
-                    (new_joint || new_objects).then_some(args.seed),
+                    (new_joint || new_objects || new_positions).then_some(args.seed),
                 ),
                 meta.pretrained_vlm,
             ))
@@ -138,6 +144,7 @@ pub(super) fn new_run(
                 cfg.florence2 = cfg.florence2.with_fine_last_stage();
             }
             cfg = cfg.with_privileged_objects(args.privileged_objects);
+            cfg.action.context_positions |= args.context_positions;
             if stage == Stage::Policy && ablation.uses_trajectory() {
                 eprintln!(
                     "note: stage two without --init: the trajectory denoiser starts from random weights"
