@@ -131,13 +131,16 @@ impl CameraView {
     }
 }
 
+/// Whether every entry of `pose` (translation and rotation quaternion) is finite.
+fn pose_is_finite(pose: &Isometry3<f64>) -> bool {
+    pose.translation.vector.iter().all(|v| v.is_finite())
+        && pose.rotation.coords.iter().all(|v| v.is_finite())
+}
+
 impl ArmProprio {
     /// Checks that the pose and gripper value are finite and the gripper is in `[0, 1]`.
     pub fn validate(&self, arm: usize) -> ModelResult<()> {
-        let p = &self.ee_pose_base;
-        let finite = p.translation.vector.iter().all(|v| v.is_finite())
-            && p.rotation.coords.iter().all(|v| v.is_finite());
-        if !finite {
+        if !pose_is_finite(&self.ee_pose_base) {
             return Err(ModelError::InvalidObservation(format!(
                 "arm {arm}: end-effector pose has non-finite entries"
             )));
@@ -172,9 +175,7 @@ impl Observation {
             a.validate(i)?;
         }
         for (i, p) in self.objects.iter().enumerate() {
-            let finite = p.translation.vector.iter().all(|v| v.is_finite())
-                && p.rotation.coords.iter().all(|v| v.is_finite());
-            if !finite {
+            if !pose_is_finite(p) {
                 return Err(ModelError::InvalidObservation(format!(
                     "task object {i}: pose has non-finite entries"
                 )));

@@ -2,7 +2,7 @@
 //! demonstrator did next, step by step.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use geomvla_recorder::episode::messages::body_poses_from_msg;
 use geomvla_recorder::episode::schema::geomvla;
@@ -15,6 +15,8 @@ use crate::cloud::{lift_cloud, step_cameras};
 use crate::debug_frame::{DebugFrame, EePathStep};
 use crate::error::ViewerError;
 use crate::robot_pose::{gripper_open, pose_arm};
+use crate::runtime::policy_input::task_object_poses;
+use crate::training_samples::sim_tracks::BodyPoseTimeline;
 
 /// An opened episode with all its steps in memory (frames are shared between steps).
 pub struct EpisodeSource {
@@ -27,6 +29,9 @@ pub struct EpisodeSource {
     arm_index: Vec<usize>,
     /// The simulated bodies' names by id (empty off the simulator).
     body_names: Vec<(u16, String)>,
+    /// The recorded body poses, read on the first [`EpisodeSource::frame`] of an episode
+    /// that has them (`Err`: why they could not be read).
+    body_poses: OnceLock<Result<Option<BodyPoseTimeline>, String>>,
 }
 
 /// The names of the bodies in the episode's first `/sim/body_poses` message (they do not change
@@ -93,6 +98,7 @@ impl EpisodeSource {
             steps,
             arm_index,
             body_names,
+            body_poses: OnceLock::new(),
         })
     }
 
@@ -176,12 +182,41 @@ impl EpisodeSource {
             cameras,
             cloud,
             body_names: self.body_names.clone(),
+            objects: self.object_poses(i)?,
             arms,
             prediction: None,
             recorded_future: self.recorded_future(i, horizon),
             action_error: None,
             alternatives: Vec::new(),
         })
+    }
+
+    /// The task objects' recorded poses at step `i` (the nearest `/sim/body_poses` within a
+    /// control period); empty for an episode without body poses.
+    fn object_poses(&self, i: usize) -> Result<Vec<Isometry3<f64>>, ViewerError> {
+        let timeline = self.body_poses.get_or_init(|| {
+            if self.body_names.is_empty() {
+                return Ok(None);
+            }
+            BodyPoseTimeline::read(&self.path)
+                .map(Some)
+                .map_err(|e| e.to_string())
+        });
+        let timeline = match timeline {
+            Ok(Some(t)) => t,
+            Ok(None) => return Ok(Vec::new()),
+            Err(e) => {
+                return Err(ViewerError::Mismatch {
+                    path: self.path.clone(),
+                    message: e.clone(),
+                });
+            }
+        };
+        let max_gap_ns = (1e9 / self.meta.control_hz.max(1.0)) as u64;
+        Ok(timeline
+            .nearest(self.steps[i].stamp_ns, max_gap_ns)
+            .map(task_object_poses)
+            .unwrap_or_default())
     }
 
     /// Per episode arm, the end-effector poses and gripper openness of steps `i+1 ..= i+h`

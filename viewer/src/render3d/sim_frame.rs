@@ -12,6 +12,7 @@ use std::sync::Arc;
 use crate::cloud::camera_frame;
 pub use crate::cloud::lift_cloud;
 use crate::robot_pose::gripper_open;
+use crate::runtime::policy_input::task_object_poses;
 
 /// The frame of `world` as it is now: every camera rendered, the cloud lifted with
 /// `cloud_stride`, every follower posed. `frame` numbers it on the timeline.
@@ -45,17 +46,15 @@ pub fn world_frame(
             ee_pose: world.ee_pose(a),
         })
         .collect();
+    let bodies = world.body_poses();
     Ok(DebugFrame {
         frame,
         time_s: world.time_ns as f64 * 1e-9,
         instruction: instruction.to_string(),
         cloud: lift_cloud(&cameras, cloud_stride),
         cameras,
-        body_names: world
-            .body_poses()
-            .into_iter()
-            .map(|b| (b.id, b.name))
-            .collect(),
+        objects: task_object_poses(&bodies),
+        body_names: bodies.into_iter().map(|b| (b.id, b.name)).collect(),
         arms,
         prediction: None,
         recorded_future: Vec::new(),

@@ -96,7 +96,7 @@ pub fn observation(
         cameras: &frame.cameras,
         arms: &joints,
         instruction: &frame.instruction,
-        objects: &[],
+        objects: &frame.objects,
     };
     observation_from(input, station, views, arms)
 }
