@@ -79,6 +79,7 @@ fn full_frame(i: u64) -> DebugFrame {
         cameras,
         cloud,
         body_names: Vec::new(),
+        objects: Vec::new(),
         arms: vec![arm],
         prediction: Some(PolicyFrame {
             anchor_valid: vec![true; 400],
