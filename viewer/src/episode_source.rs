@@ -11,12 +11,11 @@ use geomvla_recorder::station::StationConfig;
 use geomvla_recorder::station::kinematics::ArmModel;
 use nalgebra::Isometry3;
 
+use crate::body_poses::{BodyPoseTimeline, task_object_poses};
 use crate::cloud::{lift_cloud, step_cameras};
 use crate::debug_frame::{DebugFrame, EePathStep};
 use crate::error::ViewerError;
 use crate::robot_pose::{gripper_open, pose_arm};
-use crate::runtime::policy_input::task_object_poses;
-use crate::training_samples::sim_tracks::BodyPoseTimeline;
 
 /// An opened episode with all its steps in memory (frames are shared between steps).
 pub struct EpisodeSource {

@@ -50,3 +50,11 @@ impl From<CheckpointError> for ViewerError {
         Self::Checkpoint(e)
     }
 }
+
+/// A [`ViewerError::TrainingData`] naming `path`.
+pub(crate) fn data_error(path: &std::path::Path, message: String) -> ViewerError {
+    ViewerError::TrainingData {
+        path: path.to_path_buf(),
+        message,
+    }
+}

@@ -8,6 +8,7 @@ pub use geomvla_recorder as recorder;
 
 pub mod action_error;
 pub mod anchor_bodies;
+pub mod body_poses;
 pub mod calibration_overlay;
 pub mod cloud;
 pub mod debug_frame;

@@ -9,10 +9,10 @@ use geomvla_recorder::station::StationConfig;
 use geomvla_recorder::station::frame::RgbdFrame;
 use std::sync::Arc;
 
+use crate::body_poses::task_object_poses;
 use crate::cloud::camera_frame;
 pub use crate::cloud::lift_cloud;
 use crate::robot_pose::gripper_open;
-use crate::runtime::policy_input::task_object_poses;
 
 /// The frame of `world` as it is now: every camera rendered, the cloud lifted with
 /// `cloud_stride`, every follower posed. `frame` numbers it on the timeline.

@@ -3,8 +3,6 @@
 //! from what the cameras and the robot give ([`observation_from`]) or from a debug frame.
 
 use geomvla_model::observation::{ArmProprio, CameraView, Observation};
-use geomvla_recorder::sim::BodyPose;
-use geomvla_recorder::sim::world::OBJECT_BODY_BASE;
 use geomvla_recorder::station::{ArmConfig, StationConfig};
 use nalgebra::Isometry3;
 
@@ -25,22 +23,9 @@ pub struct PolicyInput<'a> {
     pub cameras: &'a [CameraFrame],
     pub arms: &'a [ArmJoints<'a>],
     pub instruction: &'a str,
-    /// The task objects' poses (privileged simulator state, [`task_object_poses`]); empty
+    /// The task objects' poses (privileged simulator state, [`crate::body_poses::task_object_poses`]); empty
     /// off the simulator. Only a policy built for the privileged-state diagnostic reads them.
     pub objects: &'a [Isometry3<f64>],
-}
-
-/// The task objects' poses among the simulator's `bodies`, in the task's order (object `i` is
-/// body `OBJECT_BODY_BASE + i`): the privileged state of
-/// [`geomvla_model::config::GeomVlaConfig::privileged_objects`].
-pub fn task_object_poses(bodies: &[BodyPose]) -> Vec<Isometry3<f64>> {
-    let mut objects: Vec<(u16, Isometry3<f64>)> = bodies
-        .iter()
-        .filter(|b| b.id >= OBJECT_BODY_BASE)
-        .map(|b| (b.id, b.pose))
-        .collect();
-    objects.sort_by_key(|(id, _)| *id);
-    objects.into_iter().map(|(_, p)| p).collect()
 }
 
 /// The observation of `input` for a model that expects `views` (in its order) and `arms`
@@ -192,26 +177,6 @@ mod tests {
         assert_eq!(names, ["wrist", "front"]);
         assert_eq!(obs.views[0].depth_m[5], 1.25);
         assert_eq!(obs.instruction, "stack");
-    }
-
-    #[test]
-    fn task_objects_come_in_the_tasks_order_without_the_table_or_the_arms() {
-        let body = |id: u16, x: f64| BodyPose {
-            id,
-            name: format!("body {id}"),
-            pose: Isometry3::translation(x, 0.0, 0.0),
-        };
-        let bodies = [
-            body(OBJECT_BODY_BASE + 1, 2.0),
-            body(0, 9.0),
-            body(OBJECT_BODY_BASE, 1.0),
-            body(OBJECT_BODY_BASE - 1, 8.0),
-        ];
-        let xs: Vec<f64> = task_object_poses(&bodies)
-            .iter()
-            .map(|p| p.translation.vector.x)
-            .collect();
-        assert_eq!(xs, [1.0, 2.0]);
     }
 
     #[test]

@@ -13,12 +13,13 @@ use geomvla_recorder::episode::camera_frame_id;
 use super::actions::ArmSeries;
 use super::frames::camera_frames;
 use super::patch_labels::step_patch_labels;
-use super::sim_tracks::BodyPoseTimeline;
 use super::{SampleOptions, TrackSource, data_error, npz_tracks, sim_tracks};
+use crate::body_poses::BodyPoseTimeline;
+use crate::body_poses::task_object_poses;
 use crate::cloud::step_cameras;
 use crate::episode_source::EpisodeSource;
 use crate::error::ViewerError;
-use crate::runtime::policy_input::{camera_views, task_object_poses};
+use crate::runtime::policy_input::camera_views;
 
 /// The samples of the episode at `path` under `opts`, in frame order.
 ///

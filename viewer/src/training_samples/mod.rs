@@ -26,7 +26,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::error::ViewerError;
+use crate::error::{ViewerError, data_error};
 
 mod actions;
 mod episode;
@@ -128,13 +128,5 @@ impl SampleOptions {
             }
         }
         Ok(())
-    }
-}
-
-/// A [`ViewerError::TrainingData`] naming `path`.
-fn data_error(path: &Path, message: String) -> ViewerError {
-    ViewerError::TrainingData {
-        path: path.to_path_buf(),
-        message,
     }
 }

@@ -10,7 +10,7 @@ use geomvla_recorder::episode::Step;
 use geomvla_recorder::sim::BodyPose;
 use geomvla_recorder::sim::world::{ARM_BODY_BASE, OBJECT_BODY_BASE, TABLE_BODY_ID};
 
-use super::sim_tracks::BodyPoseTimeline;
+use crate::body_poses::BodyPoseTimeline;
 
 /// What the pixel of body id `id` shows: the simulator numbers the table, then the arms' links,
 /// then the layout's objects (see `geomvla_recorder::sim::world`).

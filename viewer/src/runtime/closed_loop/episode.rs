@@ -12,12 +12,13 @@ use geomvla_recorder::station::arm::JointState;
 
 use super::targets::finite_targets;
 use super::{EpisodeOutcome, LoopRobot, RunOptions, SimProgress, TemporalEnsemble};
+use crate::body_poses::task_object_poses;
 use crate::cloud::lift_cloud;
 use crate::debug_frame::{CameraFrame, DebugFrame};
 use crate::error::ViewerError;
 use crate::rerun_log::Logger;
 use crate::robot_pose::pose_arm;
-use crate::runtime::policy_input::{ArmJoints, PolicyInput, task_object_poses};
+use crate::runtime::policy_input::{ArmJoints, PolicyInput};
 use crate::runtime::runner::PolicyRunner;
 
 fn robot_err(e: impl std::fmt::Display) -> ViewerError {
