@@ -150,9 +150,10 @@ pub struct DebugFrame {
     /// Names of the simulated bodies the cameras' body-id images show, by id (empty off the
     /// simulator).
     pub body_names: Vec<(u16, String)>,
-    /// The task objects' poses in the world frame, in the task's order (recorded simulator
-    /// episodes; empty elsewhere): the privileged state a diagnostic policy reads
-    /// (`GeomVlaConfig::privileged_objects`).
+    /// The task objects' poses in the world frame, in the task's order: the privileged state
+    /// a diagnostic policy reads (`GeomVlaConfig::privileged_objects`). Simulated frames have
+    /// them; a replay fills them in for such a policy only
+    /// (`EpisodeSource::object_poses`); empty elsewhere.
     pub objects: Vec<nalgebra::Isometry3<f64>>,
     /// Arms in episode order.
     pub arms: Vec<ArmPose>,

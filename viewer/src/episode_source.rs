@@ -28,8 +28,8 @@ pub struct EpisodeSource {
     arm_index: Vec<usize>,
     /// The simulated bodies' names by id (empty off the simulator).
     body_names: Vec<(u16, String)>,
-    /// The recorded body poses, read on the first [`EpisodeSource::frame`] of an episode
-    /// that has them (`Err`: why they could not be read).
+    /// The recorded body poses, read on the first [`EpisodeSource::object_poses`] of an
+    /// episode that has them (`Err`: why they could not be read).
     body_poses: OnceLock<Result<Option<BodyPoseTimeline>, String>>,
 }
 
@@ -181,7 +181,7 @@ impl EpisodeSource {
             cameras,
             cloud,
             body_names: self.body_names.clone(),
-            objects: self.object_poses(i)?,
+            objects: Vec::new(),
             arms,
             prediction: None,
             recorded_future: self.recorded_future(i, horizon),
@@ -191,8 +191,10 @@ impl EpisodeSource {
     }
 
     /// The task objects' recorded poses at step `i` (the nearest `/sim/body_poses` within a
-    /// control period); empty for an episode without body poses.
-    fn object_poses(&self, i: usize) -> Result<Vec<Isometry3<f64>>, ViewerError> {
+    /// control period); empty for an episode without body poses. Only a privileged-state
+    /// policy reads them ([`DebugFrame::objects`]), so [`EpisodeSource::frame`] leaves them
+    /// out: the first call reads the episode's body poses, a second pass over the file.
+    pub fn object_poses(&self, i: usize) -> Result<Vec<Isometry3<f64>>, ViewerError> {
         let timeline = self.body_poses.get_or_init(|| {
             if self.body_names.is_empty() {
                 return Ok(None);

@@ -345,12 +345,12 @@ fn samples_carry_the_task_objects_recorded_poses_when_asked() {
     assert!(moved > 1e-4, "the red block moved only {moved} m");
     let plain = episode_samples(episode(), &options(TrackSource::None)).unwrap();
     assert!(plain.iter().all(|s| s.observation.objects.is_empty()));
-    // A replay's debug frames carry the same poses, so a privileged policy replays too.
+    // A replay gives a privileged policy the same poses.
     let source = geomvla_viewer::episode_source::EpisodeSource::open(episode()).unwrap();
     for sample in samples.iter().step_by(3) {
         let step = rec.front[sample.origin.frame];
-        let frame = source.frame(step, 64, 1).unwrap();
-        assert_eq!(frame.objects, sample.observation.objects, "step {step}");
+        let objects = source.object_poses(step).unwrap();
+        assert_eq!(objects, sample.observation.objects, "step {step}");
     }
 }
 

@@ -182,6 +182,9 @@ pub fn replay(
         }
         let mut frame = source.frame(i, options.cloud_stride, horizon)?;
         if let (true, Some(p)) = (query, policy) {
+            if p.reads_objects() {
+                frame.objects = source.object_poses(i)?;
+            }
             p.annotate(&mut frame, source.station(), options.seed + i as u64)?;
             let pf = frame
                 .prediction

@@ -65,6 +65,12 @@ impl PolicyRunner {
         self.checkpoint.trained
     }
 
+    /// Whether the policy reads the task objects' poses (the privileged-state diagnostic,
+    /// `GeomVlaConfig::privileged_objects`): its frames need [`DebugFrame::objects`].
+    pub fn reads_objects(&self) -> bool {
+        self.checkpoint.config.privileged_objects > 0
+    }
+
     /// Steps of the predicted action chunk.
     pub fn horizon(&self) -> usize {
         self.checkpoint.config.action.horizon
